@@ -1,0 +1,127 @@
+"""The `sattn` command: train, evaluate, data, bench."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from collections.abc import Sequence
+
+from .data import FOLDS
+
+__all__ = ["main"]
+
+
+def _train(a: argparse.Namespace) -> int:
+    from .train import TrainArgs, train
+
+    model = json.loads(a.model_config) if a.model_config else {}
+    args = TrainArgs(
+        fold=a.fold, out=a.out or f"runs/{a.fold}.pt", epochs=a.epochs, stride=a.stride,
+        batch=a.batch, lr=a.lr, lr_schedule=a.lr_schedule, clip=a.clip, seed=a.seed,
+        bf16=a.bf16, augment=not a.no_augment, rollout=not a.teacher_forcing,
+        ade_weight=a.ade_weight, paper=a.paper,
+        val_stride=a.val_stride, max_windows=a.max_windows, data=a.data, threads=a.threads,
+        model=model,
+    )
+    best = train(args, resume=a.resume)
+    print(json.dumps({"checkpoint": args.out, "best_val": best}))
+    return 0
+
+
+def _evaluate(a: argparse.Namespace) -> int:
+    from .evaluate import evaluate_folds, parse_folds
+
+    evaluate_folds(parse_folds(a.fold), a.protocol, a.samples, a.model, a.data, a.seed,
+                   a.bf16, a.device, a.json)
+    return 0
+
+
+def _data(a: argparse.Namespace) -> int:
+    from .download import check_layout, download
+
+    if a.action == "download":
+        download(a.dest, a.url)
+    root = a.dest if a.action == "download" else a.data
+    print(check_layout(root))
+    return 0
+
+
+def _bench(a: argparse.Namespace) -> int:
+    from .bench import run_bench
+
+    run_bench(agents=a.agents, batches=a.batches, repeats=a.repeats, threads=a.threads)
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="sattn", description=__doc__)
+    sub = p.add_subparsers(dest="cmd", required=True)
+
+    t = sub.add_parser("train", help="train Social Attention on one leave-one-out fold")
+    t.add_argument("--fold", choices=FOLDS, required=True)
+    t.add_argument("--out", help="checkpoint path (default runs/FOLD.pt)")
+    t.add_argument("--epochs", type=int, default=100)
+    t.add_argument("--stride", type=int, default=1, help="steps between training windows")
+    t.add_argument("--batch", type=int, default=8)
+    t.add_argument("--lr", type=float, default=1e-3)
+    t.add_argument("--lr-schedule", choices=("constant", "cosine"), default="constant")
+    t.add_argument("--clip", type=float, default=10.0, help="gradient norm clip")
+    t.add_argument("--seed", type=int, default=0)
+    t.add_argument("--bf16", action="store_true", help="bf16 autocast")
+    t.add_argument("--no-augment", action="store_true", help="no rotation/flip augmentation")
+    t.add_argument("--teacher-forcing", action="store_true",
+                   help="feed ground truth on the predicted steps too (the paper's training)")
+    t.add_argument("--ade-weight", type=float, default=0.0,
+                   help="add this times the mean's displacement error (m) to the NLL")
+    t.add_argument("--paper", action="store_true",
+                   help="the paper's variant: absolute node positions, m/sqrt(d) scores")
+    t.add_argument("--model-config", help='JSON of ModelConfig fields, e.g. {"input_scale": 2}')
+    t.add_argument("--val-stride", type=int, default=1)
+    t.add_argument("--max-windows", type=int, default=0, help="first N training windows only")
+    t.add_argument("--threads", type=int, default=0, help="torch threads (0: default)")
+    t.add_argument("--data", help="ETH/UCY root (default $SATTN_DATA)")
+    t.add_argument("--resume", action="store_true", help="continue from OUT.resume.pt")
+    t.set_defaults(fn=_train)
+
+    e = sub.add_parser("evaluate", help="ADE/FDE on test splits, with constant velocity")
+    e.add_argument("--fold", choices=(*FOLDS, "all"), default="all")
+    e.add_argument("--model", help="checkpoint (default: each fold's shipped checkpoint)")
+    e.add_argument("--protocol", choices=("sgan", "paper"), default="sgan")
+    e.add_argument("--samples", type=int, default=20, help="K for best-of-K (0: none)")
+    e.add_argument("--seed", type=int, default=0)
+    e.add_argument("--bf16", action="store_true")
+    e.add_argument("--device", default="cpu")
+    e.add_argument("--data", help="ETH/UCY root (default $SATTN_DATA)")
+    e.add_argument("--json", help="also write the results as JSON here")
+    e.set_defaults(fn=_evaluate)
+
+    d = sub.add_parser("data", help="download the public ETH/UCY files (needs internet), or check a copy")
+    d.add_argument("action", choices=("download", "check"))
+    d.add_argument("--dest", default="data/eth_ucy", help="where download puts the data")
+    d.add_argument("--url", default=None, help="zip of the Social-GAN datasets/ folder")
+    d.add_argument("--data", help="root to check (default $SATTN_DATA)")
+    d.set_defaults(fn=_data)
+
+    b = sub.add_parser("bench", help="benchmarks")
+    bsub = b.add_subparsers(dest="what", required=True)
+    bm = bsub.add_parser("model", help="model step/rollout/window speed and GFLOP/s")
+    bm.add_argument("--agents", type=int, nargs="+", default=[5, 10, 20, 50])
+    bm.add_argument("--batches", type=int, nargs="+", default=[1, 32])
+    bm.add_argument("--repeats", type=int, default=5)
+    bm.add_argument("--threads", type=int, default=0)
+    bm.set_defaults(fn=_bench)
+    return p
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        return int(args.fn(args))
+    except (FileNotFoundError, ValueError) as err:
+        print(f"sattn: error: {err}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

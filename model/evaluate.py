@@ -1,0 +1,154 @@
+"""Evaluation on ETH/UCY windows: most-likely and best-of-K ADE/FDE, and constant velocity."""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import os
+import sys
+from collections.abc import Iterator, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from .checkpoint import default_checkpoint, load_model
+from .data import FOLDS, OBS_LEN, PRED_LEN, Protocol, Window, collate, split_windows
+from .metrics import ade_fde, best_of_k, constant_velocity
+from .network import SocialAttention
+
+__all__ = ["evaluate_folds", "evaluate_windows", "format_table", "size_batches"]
+
+
+def size_batches(windows: Sequence[Window], max_edges: int) -> Iterator[list[Window]]:
+    """Windows sorted by agent count, grouped so that batch * N^2 stays under max_edges."""
+    order = sorted(windows, key=lambda w: w.positions.shape[1])
+    batch: list[Window] = []
+    for w in order:
+        n = w.positions.shape[1]
+        if batch and (len(batch) + 1) * n * n > max_edges:
+            yield batch
+            batch = []
+        batch.append(w)
+    if batch:
+        yield batch
+
+
+def autocast(bf16: bool, device: torch.device) -> contextlib.AbstractContextManager[Any]:
+    """bf16 autocast on the device's type, or nothing."""
+    if not bf16:
+        return contextlib.nullcontext()
+    return torch.autocast(device.type, dtype=torch.bfloat16)
+
+
+@torch.no_grad()
+def evaluate_windows(
+    model: SocialAttention,
+    windows: Sequence[Window],
+    samples: int = 20,
+    seed: int = 0,
+    bf16: bool = False,
+    max_edges: int = 40_000,
+    progress: bool = False,
+) -> dict[str, dict[str, float]]:
+    """Mean metrics in metres over the scored agents of the windows."""
+    if not windows:
+        raise ValueError("no windows to evaluate")
+    device = next(model.parameters()).device
+    gen = torch.Generator(device=device).manual_seed(seed)
+    cols: dict[str, list[np.ndarray]] = {k: [] for k in ("ade", "fde", "min_ade", "min_fde")}
+    cv_cols: dict[str, list[np.ndarray]] = {"ade": [], "fde": []}
+    per_window = max(samples, 1)
+    batches = list(size_batches(windows, max(max_edges // per_window, 1)))
+    for group in tqdm(batches, desc="evaluate", disable=not progress, file=sys.stderr,
+                      mininterval=2.0):
+        b = collate(group)
+        pos, present = b.positions.to(device), b.present.to(device)
+        with autocast(bf16, device):
+            state, out = model.observe(pos[:, :OBS_LEN], present[:, :OBS_LEN])
+            ml = model.rollout(state, out, PRED_LEN)
+            smp = model.rollout(state, out, PRED_LEN, samples, gen) if samples else None
+        scored = b.scored.numpy()  # (B, N)
+        truth = b.positions[:, OBS_LEN:].numpy().transpose(0, 2, 1, 3)[scored]  # (A, S, 2)
+        valid = b.present[:, OBS_LEN:].numpy().transpose(0, 2, 1)[scored]  # (A, S)
+        pred = ml.positions.float().cpu().numpy().transpose(0, 2, 1, 3)[scored]  # (A, S, 2)
+        ade, fde = ade_fde(pred, truth, valid)
+        cols["ade"].append(ade)
+        cols["fde"].append(fde)
+        if smp is not None:
+            s = smp.positions.float().cpu().numpy().transpose(0, 3, 1, 2, 4)[scored]  # (A, K, S, 2)
+            made, mfde = best_of_k(s, truth, valid)
+            cols["min_ade"].append(made)
+            cols["min_fde"].append(mfde)
+        obs = b.positions[:, :OBS_LEN].numpy().transpose(0, 2, 1, 3)[scored]  # (A, T, 2)
+        obs_valid = b.present[:, :OBS_LEN].numpy().transpose(0, 2, 1)[scored]
+        cv_ade, cv_fde = ade_fde(constant_velocity(obs, obs_valid, PRED_LEN), truth, valid)
+        cv_cols["ade"].append(cv_ade)
+        cv_cols["fde"].append(cv_fde)
+    n = int(sum(len(a) for a in cols["ade"]))
+    res = {k: float(np.concatenate(v).mean()) for k, v in cols.items() if v}
+    cv = {k: float(np.concatenate(v).mean()) for k, v in cv_cols.items()}
+    return {"model": {**res, "n_peds": n}, "cv": {**cv, "n_peds": n}}
+
+
+def fold_mean(folds: dict[str, dict[str, dict[str, float]]]) -> dict[str, dict[str, float]]:
+    """Unweighted mean over folds of every metric except counts."""
+    out: dict[str, dict[str, float]] = {}
+    for who in next(iter(folds.values())):
+        keys = [k for k in next(iter(folds.values()))[who] if k != "n_peds"]
+        out[who] = {k: float(np.mean([f[who][k] for f in folds.values()])) for k in keys}
+    return out
+
+
+def format_table(result: dict[str, Any]) -> str:
+    """A Markdown table: one row per fold and model, and the fold mean."""
+    k = result["samples"]
+    head = f"| fold | model | ADE | FDE | best-of-{k} ADE | best-of-{k} FDE | scored |"
+    lines = [head, "|---|---|---:|---:|---:|---:|---:|"]
+    rows = [*result["folds"].items(), ("mean", result["mean"])]
+    for fold, r in rows:
+        for who, m in r.items():
+            f = lambda key: f"{m[key]:.3f}" if key in m else "-"  # noqa: E731
+            n = str(m.get("n_peds", "")) or "-"
+            lines.append(f"| {fold} | {who} | {f('ade')} | {f('fde')} | {f('min_ade')} "
+                         f"| {f('min_fde')} | {n} |")
+    return "\n".join(lines)
+
+
+def evaluate_folds(
+    folds: Sequence[str],
+    protocol: Protocol = "sgan",
+    samples: int = 20,
+    model_path: str | os.PathLike[str] | None = None,
+    data: str | os.PathLike[str] | None = None,
+    seed: int = 0,
+    bf16: bool = False,
+    device: str = "cpu",
+    json_path: str | os.PathLike[str] | None = None,
+) -> dict[str, Any]:
+    """Evaluate each fold's test split with its own (or the given) checkpoint."""
+    result: dict[str, Any] = {"protocol": protocol, "samples": samples, "folds": {}}
+    for fold in folds:
+        path = Path(model_path) if model_path else default_checkpoint(fold)
+        model = load_model(path, device)
+        windows = split_windows(fold, "test", protocol, 1, data)
+        print(f"[{fold}] {len(windows)} windows, checkpoint {path.name}", file=sys.stderr)
+        result["folds"][fold] = evaluate_windows(
+            model, windows, samples, seed, bf16, progress=True
+        )
+    result["mean"] = fold_mean(result["folds"])
+    print(format_table(result))
+    if json_path:
+        Path(json_path).write_text(json.dumps(result, indent=2) + "\n")
+    return result
+
+
+def parse_folds(fold: str) -> list[str]:
+    """'all' or one fold name."""
+    if fold == "all":
+        return list(FOLDS)
+    if fold not in FOLDS:
+        raise ValueError(f"unknown fold {fold!r}")
+    return [fold]

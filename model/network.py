@@ -1,0 +1,327 @@
+"""Social Attention (Vemula, Muelling, Oh, ICRA 2018), vectorised over (batch, agents, agents).
+
+Shapes: B batch, N agents (padded; `present` masks who is there), E embedding (64),
+H edge hidden (256), Hn node hidden (128), D attention dim (64). Positions in metres,
+one step = 0.4 s. Edge tensors are indexed [b, v, u]: the edge from node v to its
+neighbour u, feature pos_u - pos_v.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass, fields
+from typing import Any, Literal
+
+import torch
+import torch.nn.functional as F
+from torch import Tensor, nn
+
+__all__ = [
+    "CrowdState",
+    "ModelConfig",
+    "Rollout",
+    "SocialAttention",
+    "StepOutput",
+    "gaussian_nll",
+    "sample_gaussian",
+]
+
+NEG = -1e4  # masked score; finite so a row with no neighbour stays finite
+
+
+def _full(x: Tensor) -> Tensor:
+    """Half-precision results (under autocast) back to fp32; fp32/fp64 unchanged."""
+    return x.float() if x.dtype in (torch.bfloat16, torch.float16) else x
+
+
+@dataclass(frozen=True)
+class ModelConfig:
+    """Sizes follow the paper; the flags below select our variant or the paper's."""
+
+    node_input: Literal["velocity", "position"] = "velocity"  # paper: absolute position
+    attention_scale: Literal["sqrt", "paper"] = "sqrt"  # 1/sqrt(D) or paper's m/sqrt(D)
+    residual: bool = True  # mean = constant-velocity step + learned correction
+    embed: int = 64
+    edge_hidden: int = 256
+    node_hidden: int = 128
+    attn_dim: int = 64
+    input_scale: float = 1.0  # metres -> network units
+    sigma_min: float = 0.005  # metres
+
+    @classmethod
+    def paper(cls) -> ModelConfig:
+        """The authors' variant: absolute node positions, m/sqrt(D) score factor."""
+        return cls(node_input="position", attention_scale="paper", residual=False)
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> ModelConfig:
+        names = {f.name for f in fields(cls)}
+        return cls(**{k: v for k, v in d.items() if k in names})
+
+
+@dataclass
+class CrowdState:
+    """Recurrent state of a crowd after some steps; an immutable value in practice."""
+
+    node_h: Tensor  # (B, N, Hn)
+    node_c: Tensor  # (B, N, Hn)
+    temporal_h: Tensor  # (B, N, H)
+    temporal_c: Tensor  # (B, N, H)
+    edge_h: Tensor  # (B, N, N, H)
+    edge_c: Tensor  # (B, N, N, H)
+    pos: Tensor  # (B, N, 2) last position, metres
+    vel: Tensor  # (B, N, 2) last displacement, metres per step
+    present: Tensor  # (B, N) bool, present at the last step
+
+    @classmethod
+    def empty(
+        cls, cfg: ModelConfig, batch: int, agents: int, device: torch.device | str = "cpu"
+    ) -> CrowdState:
+        z = lambda *s: torch.zeros(*s, device=device)  # noqa: E731
+        b, n, h, hn = batch, agents, cfg.edge_hidden, cfg.node_hidden
+        return cls(
+            z(b, n, hn), z(b, n, hn), z(b, n, h), z(b, n, h), z(b, n, n, h), z(b, n, n, h),
+            z(b, n, 2), z(b, n, 2), torch.zeros(b, n, dtype=torch.bool, device=device),
+        )
+
+    def _map(self, fn: Any) -> CrowdState:
+        return CrowdState(**{f.name: fn(getattr(self, f.name)) for f in fields(self)})
+
+    def clone(self) -> CrowdState:
+        return self._map(lambda t: t.clone())
+
+    def detach(self) -> CrowdState:
+        return self._map(lambda t: t.detach())
+
+    def to(self, *args: Any, **kwargs: Any) -> CrowdState:
+        """Move or cast the floating-point tensors (presence stays bool)."""
+        return self._map(lambda t: t.to(*args, **kwargs) if t.is_floating_point() else t)
+
+    def repeat(self, k: int) -> CrowdState:
+        """(B, ...) -> (B*K, ...), row b*K + j is copy j of crowd b."""
+        return self._map(lambda t: t.repeat_interleave(k, dim=0))
+
+
+@dataclass
+class StepOutput:
+    """Bivariate Gaussian over each agent's next position, and the attention used."""
+
+    mean: Tensor  # (B, N, 2) metres, absolute
+    sigma: Tensor  # (B, N, 2) metres
+    rho: Tensor  # (B, N)
+    attention: Tensor  # (B, N, N) weights of v over u; rows sum to 1 over present neighbours
+    present: Tensor  # (B, N) bool: agents this output is valid for
+
+
+class LSTMCell(nn.Module):
+    """A plain LSTM cell as one matmul; the cell state c is kept in fp32 under bf16 autocast."""
+
+    def __init__(self, inp: int, hidden: int) -> None:
+        super().__init__()
+        self.linear = nn.Linear(inp + hidden, 4 * hidden)
+
+    def forward(self, x: Tensor, h: Tensor, c: Tensor) -> tuple[Tensor, Tensor]:
+        gates = self.linear(torch.cat([x, h.to(x.dtype)], -1))  # (..., 4H), bf16 under autocast
+        i, f, g, o = gates.chunk(4, -1)
+        c = torch.sigmoid(f) * c + torch.sigmoid(i) * torch.tanh(g)  # c stays fp32
+        return (torch.sigmoid(o) * torch.tanh(c)).to(gates.dtype), c
+
+
+class EdgeRNN(nn.Module):
+    """e = ReLU(Linear 2->E)(x); h = LSTM(H)(e). Shared by all edges of one kind."""
+
+    def __init__(self, cfg: ModelConfig) -> None:
+        super().__init__()
+        self.embed = nn.Linear(2, cfg.embed)
+        self.cell = LSTMCell(cfg.embed, cfg.edge_hidden)
+
+    def forward(self, x: Tensor, h: Tensor, c: Tensor) -> tuple[Tensor, Tensor]:
+        return self.cell(F.relu(self.embed(x)), h, c)
+
+
+class Attention(nn.Module):
+    """score(v, u) = scale * <W1 h_vv, W2 h_vu>, softmax over v's present neighbours."""
+
+    def __init__(self, cfg: ModelConfig) -> None:
+        super().__init__()
+        self.w1 = nn.Linear(cfg.edge_hidden, cfg.attn_dim, bias=False)
+        self.w2 = nn.Linear(cfg.edge_hidden, cfg.attn_dim, bias=False)
+        self.paper_scale = cfg.attention_scale == "paper"
+        self.inv_sqrt_d = 1.0 / math.sqrt(cfg.attn_dim)
+
+    def forward(self, h_vv: Tensor, h_vu: Tensor, pair: Tensor) -> tuple[Tensor, Tensor]:
+        """h_vv (B, N, H), h_vu (B, N, N, H), pair (B, N, N) -> H_v (B, N, H), w (B, N, N)."""
+        q = self.w1(h_vv)  # (B, N, D)
+        k = self.w2(h_vu)  # (B, N, N, D)
+        score = _full(torch.einsum("bvd,bvud->bvu", q, k)) * self.inv_sqrt_d  # (B, N, N)
+        if self.paper_scale:
+            score = score * pair.sum(-1, keepdim=True)  # m = number of v's spatial edges
+        score = score.masked_fill(~pair, NEG)
+        w = torch.softmax(score, dim=-1) * pair  # (B, N, N); all zero for a lone agent
+        agg = torch.einsum("bvu,bvuh->bvh", w.to(h_vu.dtype), h_vu)  # (B, N, H)
+        return agg, w
+
+
+class NodeRNN(nn.Module):
+    """e_v = ReLU(Linear 2->E)(x_v), a_v = ReLU(Linear 2H->E)([h_vv; H_v]), h_v = LSTM(Hn)."""
+
+    def __init__(self, cfg: ModelConfig) -> None:
+        super().__init__()
+        self.embed = nn.Linear(2, cfg.embed)
+        self.embed_edges = nn.Linear(2 * cfg.edge_hidden, cfg.embed)
+        self.cell = LSTMCell(2 * cfg.embed, cfg.node_hidden)
+        self.head = nn.Linear(cfg.node_hidden, 5)
+
+    def forward(
+        self, x: Tensor, h_vv: Tensor, agg: Tensor, h: Tensor, c: Tensor
+    ) -> tuple[Tensor, Tensor, Tensor]:
+        e = F.relu(self.embed(x))  # (B, N, E)
+        a = F.relu(self.embed_edges(torch.cat([h_vv, agg.to(h_vv.dtype)], -1)))  # (B, N, E)
+        h, c = self.cell(torch.cat([e, a], -1), h, c)  # (B, N, Hn)
+        return _full(self.head(h)), h, c  # (B, N, 5)
+
+
+class SocialAttention(nn.Module):
+    """The whole model: one `step` advances a crowd by one 0.4 s observation."""
+
+    def __init__(self, cfg: ModelConfig | None = None) -> None:
+        super().__init__()
+        self.cfg = cfg = cfg or ModelConfig()
+        self.spatial = EdgeRNN(cfg)
+        self.temporal = EdgeRNN(cfg)
+        self.attention = Attention(cfg)
+        self.node = NodeRNN(cfg)
+        if cfg.residual:  # start exactly at constant velocity
+            with torch.no_grad():
+                self.node.head.weight[:2].zero_()
+                self.node.head.bias[:2].zero_()
+
+    def initial_state(
+        self, batch: int, agents: int, device: torch.device | str | None = None
+    ) -> CrowdState:
+        dev = device if device is not None else next(self.parameters()).device
+        return CrowdState.empty(self.cfg, batch, agents, dev)
+
+    def step(self, state: CrowdState, pos: Tensor, present: Tensor) -> tuple[CrowdState, StepOutput]:
+        """Observe positions (B, N, 2) metres of the agents `present` (B, N)."""
+        cfg, s = self.cfg, self.cfg.input_scale
+        b, n, _ = pos.shape
+        pos = torch.where(present[..., None], pos, torch.zeros_like(pos))
+        keep = present & state.present  # (B, N) continuing agents keep their state
+        vel = torch.where(keep[..., None], pos - state.pos, torch.zeros_like(pos))  # (B, N, 2)
+        eye = torch.eye(n, dtype=torch.bool, device=pos.device)
+        pair = present[:, :, None] & present[:, None, :] & ~eye  # (B, N, N)
+
+        # spatial edgeRNN over all (v, u); pairs that were not both present restart from zero.
+        # Non-pair entries carry values that no attention weight ever reads.
+        rel = (pos[:, None, :, :] - pos[:, :, None, :]) * s  # (B, N, N, 2) pos_u - pos_v
+        kp = (keep[:, :, None] & keep[:, None, :] & ~eye)[..., None]  # (B, N, N, 1)
+        edge_h, edge_c = self.spatial(rel, state.edge_h * kp, state.edge_c * kp)  # (B, N, N, H)
+
+        # temporal edgeRNN
+        m = present[..., None].float()  # (B, N, 1)
+        km = keep[..., None].float()
+        th, tc = self.temporal(vel * s, state.temporal_h * km, state.temporal_c * km)  # (B, N, H)
+        th, tc = th * m, tc * m
+
+        # attention and nodeRNN
+        agg, w = self.attention(th, edge_h, pair)  # (B, N, H), (B, N, N)
+        x_v = vel if cfg.node_input == "velocity" else pos
+        out, nh, nc = self.node(x_v * s, th, agg, state.node_h * km, state.node_c * km)
+        nh, nc = nh * m, nc * m
+
+        if cfg.residual:  # predict the change from the last velocity
+            base = pos + vel
+        elif cfg.node_input == "velocity":  # predict the displacement
+            base = pos
+        else:  # the paper: predict the absolute position
+            base = torch.zeros_like(pos)
+        mean = base + out[..., :2] / s  # (B, N, 2)
+        sigma = torch.exp(out[..., 2:4].clamp(-12, 6)) / s + cfg.sigma_min
+        rho = 0.99 * torch.tanh(out[..., 4])
+        mean = mean * m
+        new = CrowdState(nh, nc, th, tc, edge_h, edge_c, pos, vel, present)
+        return new, StepOutput(mean, sigma, rho, w, present)
+
+    def observe(self, positions: Tensor, present: Tensor) -> tuple[CrowdState, StepOutput]:
+        """Step through (B, T, N, 2) observations from an empty state; the last output."""
+        b, t, n, _ = positions.shape
+        state = self.initial_state(b, n, positions.device).to(positions.dtype)
+        out: StepOutput | None = None
+        for i in range(t):
+            state, out = self.step(state, positions[:, i], present[:, i])
+        assert out is not None
+        return state, out
+
+    def rollout(
+        self,
+        state: CrowdState,
+        out: StepOutput,
+        steps: int = 12,
+        samples: int = 0,
+        generator: torch.Generator | None = None,
+    ) -> Rollout:
+        """Roll `steps` steps ahead from the last observation's output.
+
+        samples=0: most-likely (feed back the mean), tensors (B, S, N, ...).
+        samples=K: K futures per crowd (feed back a sample), tensors (B, K, S, N, ...).
+        """
+        b, n = out.present.shape
+        k = max(samples, 1)
+        if samples:
+            state = state.repeat(k)
+            out = StepOutput(*(t.repeat_interleave(k, 0) for t in (
+                out.mean, out.sigma, out.rho, out.attention, out.present)))
+        present = out.present
+        pts, means, sigmas, rhos, attn = [], [], [], [], []
+        for i in range(steps):
+            p = sample_gaussian(out, generator) if samples else out.mean
+            p = p * present[..., None]
+            pts.append(p)
+            means.append(out.mean)
+            sigmas.append(out.sigma)
+            rhos.append(out.rho)
+            attn.append(out.attention)
+            if i + 1 < steps:
+                state, out = self.step(state, p, present)
+        shape = (b, k, steps, n) if samples else (b, steps, n)
+
+        def stack(xs: list[Tensor]) -> Tensor:
+            t = torch.stack(xs, 1)  # (B*K, S, N, ...)
+            return t.reshape(*shape, *t.shape[3:])
+
+        return Rollout(stack(pts), stack(means), stack(sigmas), stack(rhos), stack(attn))
+
+
+@dataclass
+class Rollout:
+    """Future positions and the Gaussians they came from, per step."""
+
+    positions: Tensor  # (B, [K,] S, N, 2) metres: means, or samples
+    mean: Tensor  # (B, [K,] S, N, 2)
+    sigma: Tensor  # (B, [K,] S, N, 2)
+    rho: Tensor  # (B, [K,] S, N)
+    attention: Tensor  # (B, [K,] S, N, N)
+
+
+def sample_gaussian(out: StepOutput, generator: torch.Generator | None = None) -> Tensor:
+    """One draw (B, N, 2) metres from each agent's bivariate Gaussian."""
+    z = torch.randn(out.mean.shape, generator=generator, device=out.mean.device)
+    sx, sy = out.sigma.unbind(-1)
+    x = out.mean[..., 0] + sx * z[..., 0]
+    y = out.mean[..., 1] + sy * (out.rho * z[..., 0] + torch.sqrt(1 - out.rho**2) * z[..., 1])
+    return torch.stack([x, y], -1)
+
+
+def gaussian_nll(target: Tensor, mean: Tensor, sigma: Tensor, rho: Tensor) -> Tensor:
+    """Negative log-likelihood (nats) of target (..., 2) under the bivariate Gaussian."""
+    target, mean, sigma, rho = target.float(), mean.float(), sigma.float(), rho.float()
+    d = (target - mean) / sigma  # (..., 2)
+    one_m = 1 - rho**2
+    z = d[..., 0] ** 2 + d[..., 1] ** 2 - 2 * rho * d[..., 0] * d[..., 1]
+    return z / (2 * one_m) + torch.log(2 * math.pi * sigma[..., 0] * sigma[..., 1]) + 0.5 * torch.log(
+        one_m
+    )

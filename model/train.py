@@ -1,0 +1,196 @@
+"""Training: NLL on teacher-forced observed steps and on the model's own 12-step rollout."""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import sys
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import torch
+from tqdm import tqdm
+
+from .checkpoint import load_checkpoint, save_checkpoint
+from .data import OBS_LEN, Batch, Window, collate, split_windows
+from .evaluate import autocast, evaluate_windows
+from .network import ModelConfig, SocialAttention, gaussian_nll
+
+__all__ = ["TrainArgs", "augment", "train", "window_loss"]
+
+
+@dataclass
+class TrainArgs:
+    """Training flags; defaults are the paper's (Adam 1e-3, clip 10, batch 8, 100 epochs)."""
+
+    fold: str
+    out: str
+    epochs: int = 100
+    stride: int = 1  # steps between training windows; an epoch is one pass over them
+    batch: int = 8
+    lr: float = 1e-3
+    lr_schedule: str = "constant"  # or "cosine" (to lr / 20 at the last epoch)
+    clip: float = 10.0
+    seed: int = 0
+    bf16: bool = False
+    augment: bool = True  # random rotation and flip of each window
+    rollout: bool = True  # predicted steps are fed the model's own mean (as at test time)
+    ade_weight: float = 0.0  # add this times the displacement error (metres) of each mean
+    paper: bool = False  # the paper's variant: absolute node positions, m/sqrt(d) scores
+    val_stride: int = 1
+    max_windows: int = 0  # use only the first N training windows (0: all); for tests
+    data: str | None = None
+    threads: int = 0
+    model: dict[str, Any] = field(default_factory=dict)  # extra ModelConfig fields
+
+
+def augment(b: Batch, gen: torch.Generator) -> Batch:
+    """Rotate each window by a random angle about its mean position, and flip half of them."""
+    pos, present = b.positions, b.present  # (B, T, N, 2), (B, T, N)
+    n = pos.shape[0]
+    theta = torch.rand(n, generator=gen) * 2 * math.pi
+    flip = torch.where(torch.rand(n, generator=gen) < 0.5, -1.0, 1.0)
+    c, s = torch.cos(theta), torch.sin(theta)
+    rot = torch.stack([torch.stack([c, -s], -1), torch.stack([s * flip, c * flip], -1)], -2)
+    w = present[..., None].float()
+    centre = (pos * w).sum((1, 2)) / w.sum((1, 2)).clamp(min=1)  # (B, 2)
+    rel = pos - centre[:, None, None]
+    out = torch.einsum("bij,btnj->btni", rot, rel) + centre[:, None, None]
+    return Batch(out * w, present, b.scored)
+
+
+def window_loss(
+    model: SocialAttention, b: Batch, rollout: bool = True, ade_weight: float = 0.0
+) -> torch.Tensor:
+    """Mean Gaussian NLL (+ ade_weight x displacement error) of every next position. After OBS_LEN
+    steps the input is the model's own mean when `rollout`, so the 12 predicted steps are trained
+    as they are used."""
+    pos, present = b.positions, b.present  # (B, T, N, 2), (B, T, N)
+    t_len = pos.shape[1]
+    state = model.initial_state(pos.shape[0], pos.shape[2], pos.device)
+    total = pos.new_zeros(())
+    count = pos.new_zeros(())
+    fed = pos[:, 0]
+    for t in range(t_len - 1):
+        inp = pos[:, t]
+        if rollout and t >= OBS_LEN:
+            inp = torch.where((present[:, t] & present[:, t - 1])[..., None], fed, pos[:, t])
+        state, out = model.step(state, inp, present[:, t])
+        valid = present[:, t] & present[:, t + 1]  # (B, N)
+        nll = gaussian_nll(pos[:, t + 1], out.mean, out.sigma, out.rho)  # (B, N)
+        if ade_weight:
+            nll = nll + ade_weight * (pos[:, t + 1] - out.mean.float()).norm(dim=-1)
+        total = total + (nll * valid).sum()
+        count = count + valid.sum()
+        fed = out.mean
+    return total / count.clamp(min=1)
+
+
+def bucket_batches(
+    windows: list[Window], batch: int, gen: torch.Generator, chunk: int = 32
+) -> list[list[int]]:
+    """Shuffled batches of window indices; within chunks of `chunk` batches, windows of similar
+    agent count go together, so that little compute is spent on padding."""
+    order = torch.randperm(len(windows), generator=gen).tolist()
+    out: list[list[int]] = []
+    for i in range(0, len(order), batch * chunk):
+        part = sorted(order[i : i + batch * chunk], key=lambda j: windows[j].positions.shape[1])
+        out += [part[k : k + batch] for k in range(0, len(part), batch)]
+    return [out[p] for p in torch.randperm(len(out), generator=gen).tolist()]
+
+
+def _lr(args: TrainArgs, epoch: int) -> float:
+    if args.lr_schedule == "constant":
+        return args.lr
+    if args.lr_schedule == "cosine":
+        frac = (epoch - 1) / max(args.epochs - 1, 1)
+        return args.lr / 20 + (args.lr - args.lr / 20) * 0.5 * (1 + math.cos(math.pi * frac))
+    raise ValueError(f"unknown lr schedule {args.lr_schedule!r}")
+
+
+def _resume_path(out: str) -> Path:
+    return Path(f"{out}.resume.pt")
+
+
+def train(args: TrainArgs, resume: bool = False) -> dict[str, Any]:
+    """Train on the fold's train split, keep the epoch with the best val ADE; returns its metrics."""
+    if args.threads:
+        torch.set_num_threads(args.threads)
+    cfg = ModelConfig.paper() if args.paper else ModelConfig()
+    cfg = ModelConfig.from_dict({**cfg.to_dict(), **args.model})
+    torch.manual_seed(args.seed)
+    model = SocialAttention(cfg)
+    opt = torch.optim.Adam(model.parameters(), lr=args.lr)
+    windows: list[Window] = split_windows(args.fold, "train", "sgan", args.stride, args.data)
+    if args.max_windows:
+        windows = windows[: args.max_windows]
+    val = split_windows(args.fold, "val", "sgan", args.val_stride, args.data)
+    log: list[dict[str, Any]] = []
+    best: dict[str, Any] = {"ade": float("inf")}
+    best_state: dict[str, torch.Tensor] | None = None
+    start, wall0 = 1, 0.0
+    rpath = _resume_path(args.out)
+    if resume and rpath.is_file():
+        r = torch.load(rpath, map_location="cpu", weights_only=False)
+        model.load_state_dict(r["model"])
+        opt.load_state_dict(r["optimizer"])
+        log, best, best_state, start, wall0 = (
+            r["log"], r["best"], r["best_state"], r["epoch"] + 1, r["wall_s"])
+        print(f"resumed {args.fold} after epoch {r['epoch']}", file=sys.stderr)
+    t0 = time.perf_counter() - wall0
+    for epoch in range(start, args.epochs + 1):
+        gen = torch.Generator().manual_seed(args.seed * 100_003 + epoch)
+        for g in opt.param_groups:
+            g["lr"] = _lr(args, epoch)
+        batches = bucket_batches(windows, args.batch, gen)
+        model.train()
+        losses: list[float] = []
+        bar = tqdm(batches, desc=f"{args.fold} epoch {epoch}", file=sys.stderr,
+                   mininterval=5.0, unit="batch")
+        for idx in bar:
+            b = collate([windows[j] for j in idx])
+            if args.augment:
+                b = augment(b, gen)
+            with autocast(args.bf16, torch.device("cpu")):
+                loss = window_loss(model, b, args.rollout, args.ade_weight)
+            opt.zero_grad(set_to_none=True)
+            loss.backward()
+            torch.nn.utils.clip_grad_norm_(model.parameters(), args.clip)
+            opt.step()
+            losses.append(float(loss))
+            bar.set_postfix(loss=f"{sum(losses[-50:]) / len(losses[-50:]):.3f}", refresh=False)
+        model.eval()
+        v = evaluate_windows(model, val, samples=0, bf16=args.bf16)
+        row = {"epoch": epoch, "loss": sum(losses) / max(len(losses), 1), "lr": _lr(args, epoch),
+               "val_ade": v["model"]["ade"], "val_fde": v["model"]["fde"],
+               "val_cv_ade": v["cv"]["ade"], "wall_s": round(time.perf_counter() - t0, 1)}
+        log.append(row)
+        print(json.dumps(row), file=sys.stderr, flush=True)
+        if row["val_ade"] < best["ade"]:
+            best = {"ade": row["val_ade"], "fde": row["val_fde"], "epoch": epoch,
+                    "cv_ade": v["cv"]["ade"], "cv_fde": v["cv"]["fde"]}
+            best_state = {k: t.detach().clone() for k, t in model.state_dict().items()}
+        _save(args, model, best_state, best, log, cfg)
+        tmp = Path(f"{rpath}.tmp")
+        torch.save({"model": model.state_dict(), "optimizer": opt.state_dict(), "log": log,
+                    "best": best, "best_state": best_state, "epoch": epoch,
+                    "wall_s": row["wall_s"]}, tmp)
+        os.replace(tmp, rpath)
+    return best
+
+
+def _save(args: TrainArgs, model: SocialAttention, best_state: dict[str, torch.Tensor] | None,
+          best: dict[str, Any], log: list[dict[str, Any]], cfg: ModelConfig) -> None:
+    """Write the best epoch so far as the checkpoint at args.out."""
+    snap = SocialAttention(cfg)
+    snap.load_state_dict(best_state if best_state is not None else model.state_dict())
+    meta = {k: v for k, v in asdict(args).items() if k not in ("out", "data")}
+    save_checkpoint(args.out, snap, fold=args.fold, val=best, log=log, train_args=meta)
+
+
+def read_log(path: str | os.PathLike[str]) -> list[dict[str, Any]]:
+    """The per-epoch training log stored in a checkpoint."""
+    return list(load_checkpoint(path).get("log", []))

@@ -1,0 +1,245 @@
+"""The vectorised network against the paper's equations, masking, padding and permutation."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+import torch
+
+from model.network import ModelConfig, SocialAttention, gaussian_nll
+
+torch.set_default_dtype(torch.float32)
+SMALL = dict(embed=8, edge_hidden=12, node_hidden=10, attn_dim=6)
+
+
+def make(cfg: ModelConfig, seed: int = 0) -> SocialAttention:
+    torch.manual_seed(seed)
+    m = SocialAttention(cfg).double().eval()
+    with torch.no_grad():  # non-zero head so that the residual path is exercised
+        m.node.head.weight.normal_(0, 0.3)
+    return m
+
+
+def scene(b: int = 2, t: int = 6, n: int = 5, seed: int = 1) -> tuple[torch.Tensor, torch.Tensor]:
+    g = torch.Generator().manual_seed(seed)
+    pos = torch.cumsum(torch.randn(b, t, n, 2, generator=g, dtype=torch.double) * 0.4, 1) + 3 * (
+        torch.randn(b, 1, n, 2, generator=g, dtype=torch.double))
+    present = torch.ones(b, t, n, dtype=torch.bool)
+    present[0, :2, 1] = False  # enters at step 2
+    present[0, 4:, 3] = False  # leaves at step 4
+    present[1, :, 4] = False  # never there (padding)
+    present[1, 3, 2] = False  # a gap: leaves and comes back fresh
+    return pos, present
+
+
+def cell(lin: torch.nn.Linear, x: torch.Tensor, h: torch.Tensor, c: torch.Tensor):
+    """LSTM equations on one vector: gates i, f, g, o from W [x; h] + b."""
+    z = lin.weight @ torch.cat([x, h]) + lin.bias
+    i, f, g, o = z.chunk(4)
+    c = torch.sigmoid(f) * c + torch.sigmoid(i) * torch.tanh(g)
+    return torch.sigmoid(o) * torch.tanh(c), c
+
+
+def reference(m: SocialAttention, pos: torch.Tensor, present: torch.Tensor):
+    """Per-agent, per-edge loops over the paper's equations: means, sigmas, rhos, weights."""
+    cfg = m.cfg
+    b_n, t_n, n_n, _ = pos.shape
+    relu = torch.relu
+    outs = []
+    for b in range(b_n):
+        hv: dict[int, tuple] = {}
+        hvv: dict[int, tuple] = {}
+        huv: dict[tuple, tuple] = {}
+        last: dict[int, torch.Tensor] = {}
+        per_t = []
+        for t in range(t_n):
+            here = [v for v in range(n_n) if present[b, t, v]]
+            new_hv, new_hvv, new_huv, res = {}, {}, {}, {}
+            for v in here:
+                cont = v in last
+                vel = pos[b, t, v] - last[v] if cont else torch.zeros(2, dtype=pos.dtype)
+                z = torch.zeros(cfg.edge_hidden, dtype=pos.dtype)
+                h0, c0 = hvv[v] if cont else (z, z)
+                e = relu(m.temporal.embed(vel))
+                new_hvv[v] = cell(m.temporal.cell.linear, e, h0, c0)
+                for u in here:
+                    if u == v:
+                        continue
+                    h0, c0 = huv[(v, u)] if (cont and u in last) else (z, z)
+                    e = relu(m.spatial.embed(pos[b, t, u] - pos[b, t, v]))
+                    new_huv[(v, u)] = cell(m.spatial.cell.linear, e, h0, c0)
+            for v in here:
+                nbrs = [u for u in here if u != v]
+                q = m.attention.w1.weight @ new_hvv[v][0]
+                w = torch.zeros(n_n, dtype=pos.dtype)
+                agg = torch.zeros(cfg.edge_hidden, dtype=pos.dtype)
+                if nbrs:
+                    scale = 1 / math.sqrt(cfg.attn_dim)
+                    if cfg.attention_scale == "paper":
+                        scale *= len(nbrs)
+                    s = torch.stack([scale * q @ (m.attention.w2.weight @ new_huv[(v, u)][0])
+                                     for u in nbrs])
+                    a = torch.softmax(s, 0)
+                    for k, u in enumerate(nbrs):
+                        w[u] = a[k]
+                        agg = agg + a[k] * new_huv[(v, u)][0]
+                cont = v in last
+                vel = pos[b, t, v] - last[v] if cont else torch.zeros(2, dtype=pos.dtype)
+                x = vel if cfg.node_input == "velocity" else pos[b, t, v]
+                e = relu(m.node.embed(x))
+                a_v = relu(m.node.embed_edges(torch.cat([new_hvv[v][0], agg])))
+                z = torch.zeros(cfg.node_hidden, dtype=pos.dtype)
+                h0, c0 = hv[v] if cont else (z, z)
+                new_hv[v] = cell(m.node.cell.linear, torch.cat([e, a_v]), h0, c0)
+                o = m.node.head(new_hv[v][0])
+                base = {True: pos[b, t, v] + vel, False: pos[b, t, v]}[cfg.residual]
+                if not cfg.residual and cfg.node_input == "position":
+                    base = torch.zeros(2, dtype=pos.dtype)
+                res[v] = (base + o[:2], torch.exp(o[2:4]) + cfg.sigma_min,
+                          0.99 * torch.tanh(o[4]), w)
+            hv, hvv, huv = new_hv, new_hvv, new_huv
+            last = {v: pos[b, t, v] for v in here}
+            per_t.append(res)
+        outs.append(per_t)
+    return outs
+
+
+@pytest.mark.parametrize("cfg", [ModelConfig(**SMALL), ModelConfig(**{**SMALL, **{
+    "node_input": "position", "attention_scale": "paper", "residual": False}})],
+    ids=["ours", "paper"])
+def test_step_matches_per_edge_reference(cfg: ModelConfig) -> None:
+    m = make(cfg)
+    pos, present = scene()
+    ref = reference(m, pos, present)
+    state = m.initial_state(pos.shape[0], pos.shape[2]).to(torch.double)
+    with torch.no_grad():
+        for t in range(pos.shape[1]):
+            state, out = m.step(state, pos[:, t], present[:, t])
+            for b in range(pos.shape[0]):
+                for v in range(pos.shape[2]):
+                    if not present[b, t, v]:
+                        assert (out.attention[b, v] == 0).all()
+                        continue
+                    mu, sig, rho, w = ref[b][t][v]
+                    torch.testing.assert_close(out.mean[b, v], mu, atol=1e-5, rtol=1e-5)
+                    torch.testing.assert_close(out.sigma[b, v], sig, atol=1e-5, rtol=1e-5)
+                    torch.testing.assert_close(out.rho[b, v], rho, atol=1e-5, rtol=1e-5)
+                    torch.testing.assert_close(out.attention[b, v], w, atol=1e-5, rtol=1e-5)
+
+
+def run(m: SocialAttention, pos: torch.Tensor, present: torch.Tensor, samples: int = 0):
+    with torch.no_grad():
+        st, out = m.observe(pos, present)
+        return m.rollout(st, out, 12, samples, torch.Generator().manual_seed(3))
+
+
+@pytest.mark.parametrize("paper", [False, True])
+def test_permuting_agents_permutes_outputs(paper: bool) -> None:
+    cfg = ModelConfig(**SMALL) if not paper else ModelConfig(**{**SMALL, "node_input": "position",
+                                                               "attention_scale": "paper",
+                                                               "residual": False})
+    m = make(cfg)
+    pos, present = scene()
+    perm = torch.tensor([3, 0, 4, 1, 2])
+    a = run(m, pos, present)
+    b = run(m, pos[:, :, perm], present[:, :, perm])
+    torch.testing.assert_close(a.positions[:, :, perm], b.positions)
+    torch.testing.assert_close(a.sigma[:, :, perm], b.sigma)
+    torch.testing.assert_close(a.attention[:, :, perm][..., perm], b.attention)
+
+
+def test_padding_with_absent_agents_changes_nothing() -> None:
+    m = make(ModelConfig(**SMALL))
+    pos, present = scene()
+    extra = torch.randn(2, pos.shape[1], 3, 2, dtype=torch.double) * 50
+    pos2 = torch.cat([pos[:, :, :2], extra, pos[:, :, 2:]], 2)
+    pres2 = torch.cat([present[:, :, :2], torch.zeros(2, pos.shape[1], 3, dtype=torch.bool),
+                       present[:, :, 2:]], 2)
+    keep = torch.tensor([0, 1, 5, 6, 7])
+    a = run(m, pos, present, samples=0)
+    b = run(m, pos2, pres2, samples=0)
+    torch.testing.assert_close(a.positions, b.positions[:, :, keep])
+    torch.testing.assert_close(a.attention, b.attention[:, :, keep][..., keep])
+    assert (b.attention[..., 2:5] == 0).all()
+
+
+def test_attention_weights_sum_to_one_over_present_neighbours() -> None:
+    m = make(ModelConfig(**SMALL))
+    pos, present = scene()
+    with torch.no_grad():
+        state = m.initial_state(2, 5).to(torch.double)
+        for t in range(pos.shape[1]):
+            state, out = m.step(state, pos[:, t], present[:, t])
+            p = present[:, t]
+            pair = p[:, :, None] & p[:, None, :] & ~torch.eye(5, dtype=torch.bool)
+            sums = out.attention.sum(-1)
+            has = pair.any(-1)
+            torch.testing.assert_close(sums[has], torch.ones_like(sums[has]).double())
+            assert (out.attention[~pair] == 0).all()
+            assert (sums[~has] == 0).all()  # lone or absent agents: no weights
+
+
+def test_lone_agent_has_no_attention_and_finite_output() -> None:
+    m = make(ModelConfig(**SMALL))
+    pos = torch.randn(1, 8, 1, 2, dtype=torch.double)
+    r = run(m, pos, torch.ones(1, 8, 1, dtype=torch.bool))
+    assert (r.attention == 0).all()
+    assert torch.isfinite(r.positions).all()
+
+
+def test_residual_model_starts_at_constant_velocity() -> None:
+    torch.manual_seed(0)
+    m = SocialAttention(ModelConfig(**SMALL)).double().eval()
+    pos, present = scene()
+    present[:] = True
+    r = run(m, pos, present)
+    vel = pos[:, -1] - pos[:, -2]
+    cv = pos[:, -1][:, None] + torch.arange(1, 13, dtype=torch.double)[None, :, None, None] * vel[
+        :, None]
+    torch.testing.assert_close(r.positions, cv)
+
+
+def test_samples_are_k_rollouts_and_reproducible() -> None:
+    m = make(ModelConfig(**SMALL))
+    pos, present = scene()
+    a = run(m, pos, present, samples=4)
+    b = run(m, pos, present, samples=4)
+    assert a.positions.shape == (2, 4, 12, 5, 2)
+    torch.testing.assert_close(a.positions, b.positions)
+    assert (a.positions[:, 0] - a.positions[:, 1]).abs().max() > 0  # samples differ
+
+
+def test_clone_is_independent() -> None:
+    m = make(ModelConfig(**SMALL))
+    pos, present = scene()
+    with torch.no_grad():
+        st, out = m.observe(pos, present)
+        copy = st.clone()
+        st.edge_h.add_(1.0)
+        st2, _ = m.observe(pos, present)
+    torch.testing.assert_close(copy.edge_h, st2.edge_h)
+
+
+def test_gaussian_nll_matches_torch_distributions() -> None:
+    g = torch.Generator().manual_seed(0)
+    mean = torch.randn(50, 2, generator=g)
+    sigma = torch.rand(50, 2, generator=g) + 0.1
+    rho = torch.rand(50, generator=g) * 1.8 - 0.9
+    x = torch.randn(50, 2, generator=g)
+    cov = torch.stack([torch.stack([sigma[:, 0] ** 2, rho * sigma[:, 0] * sigma[:, 1]], -1),
+                       torch.stack([rho * sigma[:, 0] * sigma[:, 1], sigma[:, 1] ** 2], -1)], -2)
+    want = -torch.distributions.MultivariateNormal(mean, covariance_matrix=cov).log_prob(x)
+    torch.testing.assert_close(gaussian_nll(x, mean, sigma, rho), want, atol=1e-5, rtol=1e-5)
+
+
+def test_bf16_autocast_step_is_close_to_fp32() -> None:
+    torch.manual_seed(0)
+    m = SocialAttention(ModelConfig()).eval()
+    pos, present = scene()
+    pos = pos.float()
+    a = run(m, pos, present)
+    with torch.autocast("cpu", dtype=torch.bfloat16):
+        b = run(m, pos, present)
+    assert torch.isfinite(b.positions).all()
+    assert (a.positions - b.positions.float()).abs().max() < 0.05
