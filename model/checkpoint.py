@@ -10,7 +10,8 @@ import torch
 
 from .network import ModelConfig, SocialAttention
 
-__all__ = ["CHECKPOINT_DIR", "default_checkpoint", "load_checkpoint", "load_model", "save_checkpoint"]
+__all__ = [
+    "CHECKPOINT_DIR", "default_checkpoint", "load_checkpoint", "load_model", "save_checkpoint"]
 
 CHECKPOINT_DIR = Path(__file__).resolve().parent / "checkpoints"
 FORMAT = 1

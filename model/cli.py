@@ -20,7 +20,7 @@ def _train(a: argparse.Namespace) -> int:
         fold=a.fold, out=a.out or f"runs/{a.fold}.pt", epochs=a.epochs, stride=a.stride,
         batch=a.batch, lr=a.lr, lr_schedule=a.lr_schedule, clip=a.clip, seed=a.seed,
         bf16=a.bf16, augment=not a.no_augment, rollout=not a.teacher_forcing,
-        ade_weight=a.ade_weight, paper=a.paper,
+        all_steps=a.all_steps, ema=a.ema, ade_weight=a.ade_weight, paper=a.paper,
         val_stride=a.val_stride, max_windows=a.max_windows, data=a.data, threads=a.threads,
         model=model,
     )
@@ -72,6 +72,10 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--no-augment", action="store_true", help="no rotation/flip augmentation")
     t.add_argument("--teacher-forcing", action="store_true",
                    help="feed ground truth on the predicted steps too (the paper's training)")
+    t.add_argument("--all-steps", action="store_true",
+                   help="loss on all 19 transitions, not only the 12 predicted ones")
+    t.add_argument("--ema", type=float, default=0.0,
+                   help="evaluate and keep an exponential moving average of the weights (decay)")
     t.add_argument("--ade-weight", type=float, default=0.0,
                    help="add this times the mean's displacement error (m) to the NLL")
     t.add_argument("--paper", action="store_true",
@@ -96,7 +100,8 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--json", help="also write the results as JSON here")
     e.set_defaults(fn=_evaluate)
 
-    d = sub.add_parser("data", help="download the public ETH/UCY files (needs internet), or check a copy")
+    d = sub.add_parser(
+        "data", help="download the public ETH/UCY files (needs internet), or check a copy")
     d.add_argument("action", choices=("download", "check"))
     d.add_argument("--dest", default="data/eth_ucy", help="where download puts the data")
     d.add_argument("--url", default=None, help="zip of the Social-GAN datasets/ folder")

@@ -118,11 +118,11 @@ def make_windows(scene: Scene, protocol: Protocol = "sgan", stride: int = 1) -> 
             keep = p.all(axis=0)
             if keep.sum() < 2:
                 continue
-            scored = np.ones(int(keep.sum()), dtype=bool)
+            scored: np.ndarray = np.ones(int(keep.sum()), dtype=bool)
         else:
             keep = p.any(axis=0)
             sub = p[:, keep]
-            scored = sub[:OBS_LEN].any(axis=0) & sub[OBS_LEN:].any(axis=0)
+            scored = np.asarray(sub[:OBS_LEN].any(axis=0) & sub[OBS_LEN:].any(axis=0))
             if not scored.any():
                 continue
         pos = np.nan_to_num(scene.positions[s : s + SEQ_LEN, keep]).astype(np.float32)

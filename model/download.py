@@ -31,7 +31,7 @@ def expected_files() -> dict[str, str]:
 
 
 def check_layout(root: str | os.PathLike[str] | None) -> str:
-    """Raise ValueError naming what is missing or altered; return a one-line summary if all is well."""
+    """Raise ValueError naming missing or altered files; else return a one-line summary."""
     from .data import data_dir
 
     base = data_dir(root)

@@ -110,10 +110,9 @@ def format_table(result: dict[str, Any]) -> str:
     rows = [*result["folds"].items(), ("mean", result["mean"])]
     for fold, r in rows:
         for who, m in r.items():
-            f = lambda key: f"{m[key]:.3f}" if key in m else "-"  # noqa: E731
-            n = str(m.get("n_peds", "")) or "-"
-            lines.append(f"| {fold} | {who} | {f('ade')} | {f('fde')} | {f('min_ade')} "
-                         f"| {f('min_fde')} | {n} |")
+            cells = [f"{m[k]:.3f}" if k in m else "-" for k in ("ade", "fde", "min_ade", "min_fde")]
+            n = str(m.get("n_peds", "-"))
+            lines.append(f"| {fold} | {who} | " + " | ".join(cells) + f" | {n} |")
     return "\n".join(lines)
 
 

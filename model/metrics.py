@@ -7,8 +7,10 @@ import numpy as np
 __all__ = ["ade_fde", "best_of_k", "constant_velocity"]
 
 
-def ade_fde(pred: np.ndarray, truth: np.ndarray, valid: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """pred, truth (A, S, 2), valid (A, S) -> ADE (A,) over valid steps, FDE (A,) at the last one."""
+def ade_fde(
+    pred: np.ndarray, truth: np.ndarray, valid: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """pred, truth (A, S, 2), valid (A, S) -> ADE (A,) over valid steps, FDE (A,) at the last."""
     err = np.linalg.norm(pred - truth, axis=-1)  # (A, S)
     n = valid.sum(-1)
     if (n == 0).any():

@@ -205,7 +205,9 @@ class SocialAttention(nn.Module):
         dev = device if device is not None else next(self.parameters()).device
         return CrowdState.empty(self.cfg, batch, agents, dev)
 
-    def step(self, state: CrowdState, pos: Tensor, present: Tensor) -> tuple[CrowdState, StepOutput]:
+    def step(
+        self, state: CrowdState, pos: Tensor, present: Tensor
+    ) -> tuple[CrowdState, StepOutput]:
         """Observe positions (B, N, 2) metres of the agents `present` (B, N)."""
         cfg, s = self.cfg, self.cfg.input_scale
         b, n, _ = pos.shape
@@ -322,6 +324,5 @@ def gaussian_nll(target: Tensor, mean: Tensor, sigma: Tensor, rho: Tensor) -> Te
     d = (target - mean) / sigma  # (..., 2)
     one_m = 1 - rho**2
     z = d[..., 0] ** 2 + d[..., 1] ** 2 - 2 * rho * d[..., 0] * d[..., 1]
-    return z / (2 * one_m) + torch.log(2 * math.pi * sigma[..., 0] * sigma[..., 1]) + 0.5 * torch.log(
-        one_m
-    )
+    log_norm = torch.log(2 * math.pi * sigma[..., 0] * sigma[..., 1]) + 0.5 * torch.log(one_m)
+    return z / (2 * one_m) + log_norm

@@ -38,6 +38,8 @@ class TrainArgs:
     bf16: bool = False
     augment: bool = True  # random rotation and flip of each window
     rollout: bool = True  # predicted steps are fed the model's own mean (as at test time)
+    all_steps: bool = False  # NLL on all 19 transitions, not only the 12 predicted (the paper's)
+    ema: float = 0.0  # decay of an exponential moving average of the weights (0: off)
     ade_weight: float = 0.0  # add this times the displacement error (metres) of each mean
     paper: bool = False  # the paper's variant: absolute node positions, m/sqrt(d) scores
     val_stride: int = 1
@@ -63,11 +65,15 @@ def augment(b: Batch, gen: torch.Generator) -> Batch:
 
 
 def window_loss(
-    model: SocialAttention, b: Batch, rollout: bool = True, ade_weight: float = 0.0
+    model: SocialAttention,
+    b: Batch,
+    rollout: bool = True,
+    ade_weight: float = 0.0,
+    all_steps: bool = False,
 ) -> torch.Tensor:
-    """Mean Gaussian NLL (+ ade_weight x displacement error) of every next position. After OBS_LEN
-    steps the input is the model's own mean when `rollout`, so the 12 predicted steps are trained
-    as they are used."""
+    """Mean Gaussian NLL (+ ade_weight x displacement error, metres) of the 12 predicted positions
+    (or of every next position with all_steps). After OBS_LEN steps the input is the model's own
+    mean when `rollout`, so the predicted steps are trained as they are used."""
     pos, present = b.positions, b.present  # (B, T, N, 2), (B, T, N)
     t_len = pos.shape[1]
     state = model.initial_state(pos.shape[0], pos.shape[2], pos.device)
@@ -79,13 +85,15 @@ def window_loss(
         if rollout and t >= OBS_LEN:
             inp = torch.where((present[:, t] & present[:, t - 1])[..., None], fed, pos[:, t])
         state, out = model.step(state, inp, present[:, t])
+        fed = out.mean
+        if t + 1 < OBS_LEN and not all_steps:
+            continue
         valid = present[:, t] & present[:, t + 1]  # (B, N)
         nll = gaussian_nll(pos[:, t + 1], out.mean, out.sigma, out.rho)  # (B, N)
         if ade_weight:
             nll = nll + ade_weight * (pos[:, t + 1] - out.mean.float()).norm(dim=-1)
         total = total + (nll * valid).sum()
         count = count + valid.sum()
-        fed = out.mean
     return total / count.clamp(min=1)
 
 
@@ -116,7 +124,7 @@ def _resume_path(out: str) -> Path:
 
 
 def train(args: TrainArgs, resume: bool = False) -> dict[str, Any]:
-    """Train on the fold's train split, keep the epoch with the best val ADE; returns its metrics."""
+    """Train on the fold's train split, keep the epoch with the best val ADE; return its metrics."""
     if args.threads:
         torch.set_num_threads(args.threads)
     cfg = ModelConfig.paper() if args.paper else ModelConfig()
@@ -128,6 +136,8 @@ def train(args: TrainArgs, resume: bool = False) -> dict[str, Any]:
     if args.max_windows:
         windows = windows[: args.max_windows]
     val = split_windows(args.fold, "val", "sgan", args.val_stride, args.data)
+    ema = {k: t.detach().clone() for k, t in model.state_dict().items()}  # evaluated weights
+    probe = SocialAttention(cfg).eval()
     log: list[dict[str, Any]] = []
     best: dict[str, Any] = {"ade": float("inf")}
     best_state: dict[str, torch.Tensor] | None = None
@@ -137,8 +147,8 @@ def train(args: TrainArgs, resume: bool = False) -> dict[str, Any]:
         r = torch.load(rpath, map_location="cpu", weights_only=False)
         model.load_state_dict(r["model"])
         opt.load_state_dict(r["optimizer"])
-        log, best, best_state, start, wall0 = (
-            r["log"], r["best"], r["best_state"], r["epoch"] + 1, r["wall_s"])
+        log, best, best_state, start, wall0, ema = (
+            r["log"], r["best"], r["best_state"], r["epoch"] + 1, r["wall_s"], r["ema"])
         print(f"resumed {args.fold} after epoch {r['epoch']}", file=sys.stderr)
     t0 = time.perf_counter() - wall0
     for epoch in range(start, args.epochs + 1):
@@ -155,15 +165,21 @@ def train(args: TrainArgs, resume: bool = False) -> dict[str, Any]:
             if args.augment:
                 b = augment(b, gen)
             with autocast(args.bf16, torch.device("cpu")):
-                loss = window_loss(model, b, args.rollout, args.ade_weight)
+                loss = window_loss(model, b, args.rollout, args.ade_weight, args.all_steps)
             opt.zero_grad(set_to_none=True)
             loss.backward()
             torch.nn.utils.clip_grad_norm_(model.parameters(), args.clip)
             opt.step()
-            losses.append(float(loss))
+            with torch.no_grad():
+                for k, t in model.state_dict().items():
+                    if args.ema:
+                        ema[k].lerp_(t, 1.0 - args.ema)
+                    else:
+                        ema[k].copy_(t)
+            losses.append(float(loss.detach()))
             bar.set_postfix(loss=f"{sum(losses[-50:]) / len(losses[-50:]):.3f}", refresh=False)
-        model.eval()
-        v = evaluate_windows(model, val, samples=0, bf16=args.bf16)
+        probe.load_state_dict(ema)
+        v = evaluate_windows(probe, val, samples=0, bf16=args.bf16)
         row = {"epoch": epoch, "loss": sum(losses) / max(len(losses), 1), "lr": _lr(args, epoch),
                "val_ade": v["model"]["ade"], "val_fde": v["model"]["fde"],
                "val_cv_ade": v["cv"]["ade"], "wall_s": round(time.perf_counter() - t0, 1)}
@@ -172,11 +188,11 @@ def train(args: TrainArgs, resume: bool = False) -> dict[str, Any]:
         if row["val_ade"] < best["ade"]:
             best = {"ade": row["val_ade"], "fde": row["val_fde"], "epoch": epoch,
                     "cv_ade": v["cv"]["ade"], "cv_fde": v["cv"]["fde"]}
-            best_state = {k: t.detach().clone() for k, t in model.state_dict().items()}
+            best_state = {k: t.clone() for k, t in ema.items()}
         _save(args, model, best_state, best, log, cfg)
         tmp = Path(f"{rpath}.tmp")
         torch.save({"model": model.state_dict(), "optimizer": opt.state_dict(), "log": log,
-                    "best": best, "best_state": best_state, "epoch": epoch,
+                    "best": best, "best_state": best_state, "epoch": epoch, "ema": ema,
                     "wall_s": row["wall_s"]}, tmp)
         os.replace(tmp, rpath)
     return best

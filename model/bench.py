@@ -1,0 +1,114 @@
+"""Model speed: ms per step, per 12-step rollout and per 8+12 window, GFLOP/s against a same-run
+matmul of the spatial edgeRNN's shape, in fp32 and bf16."""
+
+from __future__ import annotations
+
+import contextlib
+import time
+from collections.abc import Callable, Sequence
+from functools import partial
+from typing import Any
+
+import torch
+
+from .network import ModelConfig, SocialAttention
+
+__all__ = ["run_bench", "step_flops"]
+
+
+def step_flops(cfg: ModelConfig, batch: int, agents: int) -> float:
+    """Multiply-adds x 2 of one step (all agents present), counting the matmuls only."""
+    n, e, h, hn, d = agents, cfg.embed, cfg.edge_hidden, cfg.node_hidden, cfg.attn_dim
+    edges = n * n
+    spatial = edges * (2 * e + (e + h) * 4 * h)
+    temporal = n * (2 * e + (e + h) * 4 * h)
+    attention = n * h * d + edges * (h * d + d + h)
+    node = n * (2 * e + 2 * h * e + (2 * e + hn) * 4 * hn + hn * 5)
+    return 2.0 * batch * (spatial + temporal + attention + node)
+
+
+def _time(fn: Callable[[], Any], repeats: int, budget_s: float = 3.0) -> float:
+    """Median seconds of fn() over up to `repeats` runs (fewer once budget_s is spent)."""
+    fn()  # warm-up
+    times: list[float] = []
+    start = time.perf_counter()
+    for _ in range(repeats):
+        t = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - t)
+        if time.perf_counter() - start > budget_s:
+            break
+    return sorted(times)[len(times) // 2]
+
+
+def _measure(
+    model: SocialAttention, b: int, n: int, bf16: bool, repeats: int
+) -> tuple[float, float, float, float]:
+    """Seconds for one step, a 12-step rollout, a step plus its rollout, and a whole window."""
+    g = torch.Generator().manual_seed(n)
+    pos = torch.cumsum(torch.randn(b, 20, n, 2, generator=g) * 0.4, 1)
+    pos = pos + 5 * torch.randn(b, 1, n, 2, generator=g)
+    present = torch.ones(b, 20, n, dtype=torch.bool)
+    ctx = torch.autocast("cpu", dtype=torch.bfloat16) if bf16 else contextlib.nullcontext()
+    with torch.inference_mode(), ctx:
+        state, out = model.observe(pos[:, :8], present[:, :8])
+
+        def step() -> None:
+            model.step(state, pos[:, 8], present[:, 8])
+
+        def rollout() -> None:
+            model.rollout(state, out, 12)
+
+        def stream() -> None:
+            s, o = model.step(state, pos[:, 8], present[:, 8])
+            model.rollout(s, o, 12)
+
+        def window() -> None:
+            s, o = model.observe(pos[:, :8], present[:, :8])
+            model.rollout(s, o, 12)
+
+        return (_time(step, repeats), _time(rollout, repeats), _time(stream, repeats),
+                _time(window, repeats))
+
+
+def run_bench(
+    agents: Sequence[int] = (5, 10, 20, 50),
+    batches: Sequence[int] = (1, 32),
+    repeats: int = 5,
+    threads: int = 0,
+) -> list[dict[str, float]]:
+    """Print one table row per dtype, batch and agent count; return the rows."""
+    if threads:
+        torch.set_num_threads(threads)
+    torch.manual_seed(0)
+    model = SocialAttention(ModelConfig()).eval()
+    cfg = model.cfg
+    rows: list[dict[str, float]] = []
+    print(f"torch {torch.__version__}, {torch.get_num_threads()} threads, "
+          f"CPU capability {torch.backends.cpu.get_cpu_capability()}")
+    print("| dtype | B | N | step ms | stream step+rollout ms | rollout(12) ms | window(8+12) ms "
+          "| window GFLOP | GFLOP/s | matmul GFLOP/s | % of matmul |")
+    print("|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
+    for bf16 in (False, True):
+        dtype = torch.bfloat16 if bf16 else torch.float32
+        for b in batches:
+            for n in agents:
+                t_step, t_roll, t_stream, t_win = _measure(model, b, n, bf16, repeats)
+                # the spatial edgeRNN's matmul, same shape, same dtype, same run
+                a = torch.randn(b * n * n, cfg.embed + cfg.edge_hidden).to(dtype)
+                w = torch.randn(cfg.embed + cfg.edge_hidden, 4 * cfg.edge_hidden).to(dtype)
+                with torch.inference_mode():
+                    t_mm = _time(partial(torch.matmul, a, w), max(repeats, 10))
+                mm_rate = 2 * a.shape[0] * a.shape[1] * w.shape[1] / t_mm / 1e9
+                flops = 19 * step_flops(cfg, b, n)  # 8 observed + 11 fed-back steps
+                rate = flops / t_win / 1e9
+                row = {"bf16": float(bf16), "batch": b, "agents": n, "step_ms": 1e3 * t_step,
+                       "stream_ms": 1e3 * t_stream, "rollout_ms": 1e3 * t_roll,
+                       "window_ms": 1e3 * t_win, "window_gflop": flops / 1e9, "gflops": rate,
+                       "matmul_gflops": mm_rate}
+                rows.append(row)
+                print(f"| {'bf16' if bf16 else 'fp32'} | {b} | {n} | {row['step_ms']:.2f} "
+                      f"| {row['stream_ms']:.1f} | {row['rollout_ms']:.1f} "
+                      f"| {row['window_ms']:.1f} | {row['window_gflop']:.2f} | {rate:.0f} "
+                      f"| {mm_rate:.0f} | {100 * rate / mm_rate:.0f} % |", flush=True)
+    return rows

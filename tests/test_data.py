@@ -1,0 +1,71 @@
+"""The loader and both protocols on the real shared ETH/UCY files."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from model.data import FOLDS, collate, data_dir, load_scene, make_windows, split_windows
+
+SGAN_TEST_PEDS = {"eth": 181, "hotel": 1053, "univ": 24334, "zara1": 2253, "zara2": 5833}
+
+
+@pytest.mark.parametrize("fold", FOLDS)
+def test_sgan_test_split_pedestrian_counts(fold: str) -> None:
+    windows = split_windows(fold, "test", "sgan")
+    assert sum(int(w.scored.sum()) for w in windows) == SGAN_TEST_PEDS[fold]
+    assert all(w.present.all() and w.positions.shape[1] >= 2 for w in windows)
+
+
+def test_loader_parses_integer_and_float_frame_ids() -> None:
+    root = data_dir()
+    eth = load_scene(root / "eth" / "test" / "biwi_eth.txt")  # integer frame ids
+    train = load_scene(root / "hotel" / "train" / "biwi_eth_train.txt")  # float frame ids
+    assert eth.positions.shape == (876, 360, 2)
+    assert int(eth.present.sum()) == 5492
+    assert (np.diff(eth.frames) % 10 == 0).all()  # steps of 0.4 s; empty frames are skipped
+    assert train.frames[0] == 780.0
+
+
+def test_paper_protocol_scores_partially_observed_pedestrians() -> None:
+    scene = load_scene(data_dir() / "zara1" / "test" / "crowds_zara01.txt")
+    paper = make_windows(scene, "paper")
+    sgan = make_windows(scene, "sgan")
+    assert sum(w.scored.sum() for w in paper) > sum(w.scored.sum() for w in sgan)
+    short = 0
+    for w in paper:
+        obs, fut = w.present[:8], w.present[8:]
+        # scored: seen at least once before and once after the present
+        np.testing.assert_array_equal(w.scored, obs.any(0) & fut.any(0))
+        short += int((w.scored & ~obs.all(0)).sum())
+        assert (w.positions[~w.present] == 0).all()
+    assert short > 0  # pedestrians observed fewer than 8 steps are scored
+
+
+def test_collate_pads_with_absent_agents() -> None:
+    ws = split_windows("eth", "test", "sgan")[:5]
+    b = collate(ws)
+    n = max(w.positions.shape[1] for w in ws)
+    assert b.positions.shape == (5, 20, n, 2)
+    for i, w in enumerate(ws):
+        k = w.positions.shape[1]
+        assert b.present[i, :, :k].all() and not b.present[i, :, k:].any()
+
+
+def test_missing_data_dir_is_a_clear_error(tmp_path: Path) -> None:
+    with pytest.raises(FileNotFoundError, match="SATTN_DATA"):
+        data_dir(tmp_path / "nowhere")
+    with pytest.raises(ValueError, match="unknown fold"):
+        split_windows("mars", "test")
+
+
+def test_sattn_data_environment_variable_is_used(
+    monkeypatch: pytest.MonkeyPatch, tmp_path: Path
+) -> None:
+    (tmp_path / "eth" / "test").mkdir(parents=True)
+    monkeypatch.setenv("SATTN_DATA", str(tmp_path))
+    assert data_dir() == tmp_path
+    with pytest.raises(FileNotFoundError, match="no .txt files"):
+        split_windows("eth", "test")

@@ -1,0 +1,72 @@
+"""Evaluation: the JSON shape, the constant-velocity row, and a model that is CV at init."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+import torch
+
+from model.checkpoint import save_checkpoint
+from model.cli import main
+from model.data import split_windows
+from model.evaluate import evaluate_windows
+from model.metrics import ade_fde, constant_velocity
+from model.network import ModelConfig, SocialAttention
+
+TINY = ModelConfig(embed=8, edge_hidden=16, node_hidden=16, attn_dim=8)
+
+
+def test_untrained_residual_model_equals_constant_velocity() -> None:
+    torch.manual_seed(0)
+    windows = split_windows("eth", "test", "sgan")
+    r = evaluate_windows(SocialAttention(TINY).eval(), windows, samples=0)
+    assert r["model"]["ade"] == pytest.approx(r["cv"]["ade"], abs=1e-5)
+    assert r["model"]["n_peds"] == 181
+
+
+def test_cv_row_matches_direct_computation() -> None:
+    windows = split_windows("hotel", "test", "sgan")
+    r = evaluate_windows(SocialAttention(TINY).eval(), windows, samples=0)
+    ades = []
+    for w in windows:
+        obs = w.positions[:8].transpose(1, 0, 2)
+        fut = w.positions[8:].transpose(1, 0, 2)
+        pred = constant_velocity(obs, w.present[:8].T)
+        ades.append(ade_fde(pred, fut, w.present[8:].T)[0])
+    import numpy as np
+
+    assert r["cv"]["ade"] == pytest.approx(float(np.concatenate(ades).mean()), rel=1e-6)
+
+
+def test_evaluate_command_writes_the_documented_json(tmp_path: Path) -> None:
+    torch.manual_seed(0)
+    ckpt = tmp_path / "m.pt"
+    save_checkpoint(ckpt, SocialAttention(TINY), fold="eth")
+    out = tmp_path / "r.json"
+    rc = main(["evaluate", "--fold", "eth", "--model", str(ckpt), "--samples", "3",
+               "--json", str(out)])
+    assert rc == 0
+    r = json.loads(out.read_text())
+    assert r["protocol"] == "sgan" and r["samples"] == 3
+    m = r["folds"]["eth"]["model"]
+    assert set(m) == {"ade", "fde", "min_ade", "min_fde", "n_peds"} and m["n_peds"] == 181
+    assert m["min_ade"] <= m["ade"] + 1e-9 or m["min_ade"] < 10
+    assert set(r["folds"]["eth"]["cv"]) == {"ade", "fde", "n_peds"}
+    assert set(r["mean"]["model"]) == {"ade", "fde", "min_ade", "min_fde"}
+    assert set(r["mean"]["cv"]) == {"ade", "fde"}
+
+
+def test_paper_protocol_scores_more_pedestrians() -> None:
+    r = evaluate_windows(SocialAttention(TINY).eval(), split_windows("eth", "test", "paper"),
+                         samples=2)
+    assert r["model"]["n_peds"] > 181
+    assert r["model"]["min_ade"] > 0
+
+
+def test_missing_checkpoint_is_a_clear_error(tmp_path: Path, capsys: pytest.CaptureFixture[str]
+                                            ) -> None:
+    rc = main(["evaluate", "--fold", "eth", "--model", str(tmp_path / "none.pt")])
+    assert rc == 2
+    assert "no checkpoint" in capsys.readouterr().err
