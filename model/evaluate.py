@@ -43,6 +43,23 @@ def autocast(bf16: bool, device: torch.device) -> contextlib.AbstractContextMana
     return torch.autocast(device.type, dtype=torch.bfloat16)
 
 
+def observable(w: Window) -> Window:
+    """The window without agents that appear only after the present (nobody can observe them)."""
+    keep = w.present[:OBS_LEN].any(0)
+    if keep.all():
+        return w
+    return Window(w.scene, w.start, w.ped_ids[keep], w.positions[:, keep], w.present[:, keep],
+                  w.scored[keep])
+
+
+def present_first(present: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """Indices (B, M) of the present agents of each row first, M the most present; and validity."""
+    order = torch.argsort((~present).to(torch.int8), dim=1, stable=True)  # (B, N)
+    m = max(int(present.sum(1).max()), 1)
+    index = order[:, :m]
+    return index, present.gather(1, index)
+
+
 @torch.no_grad()
 def evaluate_windows(
     model: SocialAttention,
@@ -61,18 +78,29 @@ def evaluate_windows(
     cols: dict[str, list[np.ndarray]] = {k: [] for k in ("ade", "fde", "min_ade", "min_fde")}
     cv_cols: dict[str, list[np.ndarray]] = {"ade": [], "fde": []}
     per_window = max(samples, 1)
-    batches = list(size_batches(windows, max(max_edges // per_window, 1)))
+    batches = list(size_batches([observable(w) for w in windows],
+                                max(max_edges // per_window, 1)))
     for group in tqdm(batches, desc="evaluate", disable=not progress, file=sys.stderr,
                       mininterval=2.0):
         b = collate(group)
         pos, present = b.positions.to(device), b.present.to(device)
         with autocast(bf16, device):
             state, out = model.observe(pos[:, :OBS_LEN], present[:, :OBS_LEN])
+            # roll out only the agents present now (scored agents always are)
+            index, keep = present_first(out.present)
+            state, out = state.take(index, keep), out.take(index, keep)
             ml = model.rollout(state, out, PRED_LEN)
             smp = model.rollout(state, out, PRED_LEN, samples, gen) if samples else None
-        scored = b.scored.numpy()  # (B, N)
-        truth = b.positions[:, OBS_LEN:].numpy().transpose(0, 2, 1, 3)[scored]  # (A, S, 2)
-        valid = b.present[:, OBS_LEN:].numpy().transpose(0, 2, 1)[scored]  # (A, S)
+        index = index.cpu()
+        fut_pos = b.positions[:, OBS_LEN:].gather(
+            2, index[:, None, :, None].expand(-1, PRED_LEN, -1, 2))  # (B, S, M, 2)
+        fut_present = b.present[:, OBS_LEN:].gather(2, index[:, None].expand(-1, PRED_LEN, -1))
+        scored_all = b.scored.numpy()  # (B, N)
+        scored = (b.scored.gather(1, index) & keep.cpu()).numpy()  # (B, M)
+        if scored.sum() != scored_all.sum():
+            raise AssertionError("a scored agent is not present at the last observed step")
+        truth = fut_pos.numpy().transpose(0, 2, 1, 3)[scored]  # (A, S, 2)
+        valid = fut_present.numpy().transpose(0, 2, 1)[scored]  # (A, S)
         pred = ml.positions.float().cpu().numpy().transpose(0, 2, 1, 3)[scored]  # (A, S, 2)
         ade, fde = ade_fde(pred, truth, valid)
         cols["ade"].append(ade)
@@ -82,8 +110,11 @@ def evaluate_windows(
             made, mfde = best_of_k(s, truth, valid)
             cols["min_ade"].append(made)
             cols["min_fde"].append(mfde)
-        obs = b.positions[:, :OBS_LEN].numpy().transpose(0, 2, 1, 3)[scored]  # (A, T, 2)
-        obs_valid = b.present[:, :OBS_LEN].numpy().transpose(0, 2, 1)[scored]
+        obs_pos = b.positions[:, :OBS_LEN].gather(
+            2, index[:, None, :, None].expand(-1, OBS_LEN, -1, 2))  # (B, T, M, 2)
+        obs_present = b.present[:, :OBS_LEN].gather(2, index[:, None].expand(-1, OBS_LEN, -1))
+        obs = obs_pos.numpy().transpose(0, 2, 1, 3)[scored]  # (A, T, 2)
+        obs_valid = obs_present.numpy().transpose(0, 2, 1)[scored]
         cv_ade, cv_fde = ade_fde(constant_velocity(obs, obs_valid, PRED_LEN), truth, valid)
         cv_cols["ade"].append(cv_ade)
         cv_cols["fde"].append(cv_fde)

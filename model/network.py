@@ -100,9 +100,34 @@ class CrowdState:
         """Move or cast the floating-point tensors (presence stays bool)."""
         return self._map(lambda t: t.to(*args, **kwargs) if t.is_floating_point() else t)
 
+    def take(self, index: Tensor, valid: Tensor) -> CrowdState:
+        """Keep agents index (B, M) of each crowd, in that order; entries not `valid` (B, M) are
+        absent in the result."""
+        a = lambda t: _take_agents(t, index)  # noqa: E731
+        return CrowdState(
+            a(self.node_h), a(self.node_c), a(self.temporal_h), a(self.temporal_c),
+            _take_pairs(self.edge_h, index), _take_pairs(self.edge_c, index),
+            a(self.pos), a(self.vel), a(self.present) & valid,
+        )
+
     def repeat(self, k: int) -> CrowdState:
         """(B, ...) -> (B*K, ...), row b*K + j is copy j of crowd b."""
         return self._map(lambda t: t.repeat_interleave(k, dim=0))
+
+
+def _take_agents(t: Tensor, index: Tensor) -> Tensor:
+    """(B, N, ...) -> (B, M, ...) along the agent axis."""
+    b, m = index.shape
+    idx = index.view(b, m, *([1] * (t.dim() - 2))).expand(b, m, *t.shape[2:])
+    return t.gather(1, idx)
+
+
+def _take_pairs(t: Tensor, index: Tensor) -> Tensor:
+    """(B, N, N, ...) -> (B, M, M, ...) along both agent axes."""
+    b, m = index.shape
+    rows = _take_agents(t, index)  # (B, M, N, ...)
+    idx = index.view(b, 1, m, *([1] * (t.dim() - 3))).expand(b, m, m, *t.shape[3:])
+    return rows.gather(2, idx)
 
 
 @dataclass
@@ -114,6 +139,14 @@ class StepOutput:
     rho: Tensor  # (B, N)
     attention: Tensor  # (B, N, N) weights of v over u; rows sum to 1 over present neighbours
     present: Tensor  # (B, N) bool: agents this output is valid for
+
+    def take(self, index: Tensor, valid: Tensor) -> StepOutput:
+        """Keep agents index (B, M), as CrowdState.take."""
+        return StepOutput(
+            _take_agents(self.mean, index), _take_agents(self.sigma, index),
+            _take_agents(self.rho, index), _take_pairs(self.attention, index),
+            _take_agents(self.present, index) & valid,
+        )
 
 
 class LSTMCell(nn.Module):

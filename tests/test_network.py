@@ -243,3 +243,38 @@ def test_bf16_autocast_step_is_close_to_fp32() -> None:
         b = run(m, pos, present)
     assert torch.isfinite(b.positions).all()
     assert (a.positions - b.positions.float()).abs().max() < 0.05
+
+
+def test_take_keeps_the_chosen_agents_state() -> None:
+    m = make(ModelConfig(**SMALL))
+    pos, present = scene()
+    with torch.no_grad():
+        st, out = m.observe(pos, present)
+        index = torch.tensor([[2, 0], [3, 1]])
+        valid = torch.ones(2, 2, dtype=torch.bool)
+        small = m.rollout(st.take(index, valid), out.take(index, valid), 12)
+        full = m.rollout(st, out, 12)
+    # agents 2, 0 of crowd 0 and 3, 1 of crowd 1, rolled out without the others
+    alone = m.rollout(*_only(m, pos, present, index), 12)
+    torch.testing.assert_close(small.positions, alone.positions)
+    assert (small.positions - torch.stack([full.positions[0][:, [2, 0]],
+                                           full.positions[1][:, [3, 1]]])).abs().max() > 0
+
+
+def _only(m: SocialAttention, pos: torch.Tensor, present: torch.Tensor, index: torch.Tensor):
+    """Observe everyone, keep the indexed agents: the same as take() on the state."""
+    with torch.no_grad():
+        st, out = m.observe(pos, present)
+        b = torch.arange(2)[:, None]
+        st.node_h, st.node_c = st.node_h[b, index], st.node_c[b, index]
+        st.temporal_h, st.temporal_c = st.temporal_h[b, index], st.temporal_c[b, index]
+        st.edge_h = st.edge_h[b, index][b[:, :, None], torch.arange(2)[None, :, None],
+                                        index[:, None, :]]
+        st.edge_c = st.edge_c[b, index][b[:, :, None], torch.arange(2)[None, :, None],
+                                        index[:, None, :]]
+        st.pos, st.vel, st.present = st.pos[b, index], st.vel[b, index], st.present[b, index]
+        out.mean, out.sigma, out.rho = out.mean[b, index], out.sigma[b, index], out.rho[b, index]
+        out.attention = out.attention[b, index][b[:, :, None], torch.arange(2)[None, :, None],
+                                                index[:, None, :]]
+        out.present = out.present[b, index]
+        return st, out
