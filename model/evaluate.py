@@ -157,13 +157,15 @@ def evaluate_folds(
     bf16: bool = False,
     device: str = "cpu",
     json_path: str | os.PathLike[str] | None = None,
+    stride: int = 1,
 ) -> dict[str, Any]:
     """Evaluate each fold's test split with its own (or the given) checkpoint."""
-    result: dict[str, Any] = {"protocol": protocol, "samples": samples, "folds": {}}
+    result: dict[str, Any] = {"protocol": protocol, "samples": samples, "stride": stride,
+                              "folds": {}}
     for fold in folds:
         path = Path(model_path) if model_path else default_checkpoint(fold)
         model = load_model(path, device)
-        windows = split_windows(fold, "test", protocol, 1, data)
+        windows = split_windows(fold, "test", protocol, stride, data)
         print(f"[{fold}] {len(windows)} windows, checkpoint {path.name}", file=sys.stderr)
         result["folds"][fold] = evaluate_windows(
             model, windows, samples, seed, bf16, progress=True

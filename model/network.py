@@ -253,8 +253,11 @@ class SocialAttention(nn.Module):
         # spatial edgeRNN over all (v, u); pairs that were not both present restart from zero.
         # Non-pair entries carry values that no attention weight ever reads.
         rel = (pos[:, None, :, :] - pos[:, :, None, :]) * s  # (B, N, N, 2) pos_u - pos_v
-        kp = (keep[:, :, None] & keep[:, None, :] & ~eye)[..., None]  # (B, N, N, 1)
-        edge_h, edge_c = self.spatial(rel, state.edge_h * kp, state.edge_c * kp)  # (B, N, N, H)
+        eh, ec = state.edge_h, state.edge_c  # (B, N, N, H)
+        if not (torch.equal(keep, present) and torch.equal(keep, state.present)):
+            kp = (keep[:, :, None] & keep[:, None, :] & ~eye)[..., None]  # (B, N, N, 1)
+            eh, ec = eh * kp, ec * kp  # (when nobody came or went, every read pair continues)
+        edge_h, edge_c = self.spatial(rel, eh, ec)  # (B, N, N, H)
 
         # temporal edgeRNN
         m = present[..., None].float()  # (B, N, 1)
