@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+import numpy as np
 import pytest
 import torch
 
@@ -35,8 +36,6 @@ def test_cv_row_matches_direct_computation() -> None:
         fut = w.positions[8:].transpose(1, 0, 2)
         pred = constant_velocity(obs, w.present[:8].T)
         ades.append(ade_fde(pred, fut, w.present[8:].T)[0])
-    import numpy as np
-
     assert r["cv"]["ade"] == pytest.approx(float(np.concatenate(ades).mean()), rel=1e-6)
 
 
@@ -52,7 +51,8 @@ def test_evaluate_command_writes_the_documented_json(tmp_path: Path) -> None:
     assert r["protocol"] == "sgan" and r["samples"] == 3
     m = r["folds"]["eth"]["model"]
     assert set(m) == {"ade", "fde", "min_ade", "min_fde", "n_peds"} and m["n_peds"] == 181
-    assert m["min_ade"] <= m["ade"] + 1e-9 or m["min_ade"] < 10
+    assert m["min_ade"] > 0 and m["min_fde"] > 0
+    assert r["mean"]["model"]["ade"] == m["ade"]  # one fold: its mean is itself
     assert set(r["folds"]["eth"]["cv"]) == {"ade", "fde", "n_peds"}
     assert set(r["mean"]["model"]) == {"ade", "fde", "min_ade", "min_fde"}
     assert set(r["mean"]["cv"]) == {"ade", "fde"}
