@@ -59,7 +59,8 @@ def build_parser() -> argparse.ArgumentParser:
     sub = p.add_subparsers(dest="cmd", required=True)
 
     t = sub.add_parser("train", help="train Social Attention on one leave-one-out fold")
-    t.add_argument("--fold", choices=FOLDS, required=True)
+    t.add_argument("--fold", choices=(*FOLDS, "all"), required=True,
+                   help="a leave-one-out fold, or all: every scene's train split (serving)")
     t.add_argument("--out", help="checkpoint path (default runs/FOLD.pt)")
     t.add_argument("--epochs", type=int, default=100)
     t.add_argument("--stride", type=int, default=1, help="steps between training windows")

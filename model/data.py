@@ -81,14 +81,16 @@ def load_scene(path: str | os.PathLike[str]) -> Scene:
 
 
 def load_split(fold: str, split: Split, root: str | os.PathLike[str] | None = None) -> list[Scene]:
-    """All scenes of one fold's split, sorted by file name."""
-    if fold not in FOLDS:
-        raise ValueError(f"unknown fold {fold!r}; choose from {', '.join(FOLDS)}")
-    folder = data_dir(root) / fold / split
-    files = sorted(folder.glob("*.txt"))
-    if not files:
-        raise FileNotFoundError(f"no .txt files in {folder}")
-    return [load_scene(f) for f in files]
+    """All scenes of one fold's split, sorted by file name. Fold "all": every scene's file of
+    that split once (the union over the five folds), for the model that serves."""
+    if fold not in (*FOLDS, "all"):
+        raise ValueError(f"unknown fold {fold!r}; choose from {', '.join(FOLDS)} or all")
+    base = data_dir(root)
+    folders = [base / f / split for f in (FOLDS if fold == "all" else (fold,))]
+    by_name = {f.name: f for folder in folders for f in sorted(folder.glob("*.txt"))}
+    if not by_name:
+        raise FileNotFoundError(f"no .txt files in {', '.join(map(str, folders))}")
+    return [load_scene(by_name[n]) for n in sorted(by_name)]
 
 
 @dataclass(frozen=True)

@@ -7,7 +7,15 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from model.data import FOLDS, collate, data_dir, load_scene, make_windows, split_windows
+from model.data import (
+    FOLDS,
+    collate,
+    data_dir,
+    load_scene,
+    load_split,
+    make_windows,
+    split_windows,
+)
 
 SGAN_TEST_PEDS = {"eth": 181, "hotel": 1053, "univ": 24334, "zara1": 2253, "zara2": 5833}
 
@@ -69,3 +77,11 @@ def test_sattn_data_environment_variable_is_used(
     assert data_dir() == tmp_path
     with pytest.raises(FileNotFoundError, match="no .txt files"):
         split_windows("eth", "test")
+
+
+def test_fold_all_is_every_scene_once() -> None:
+    train = load_split("all", "train")
+    names = [s.name for s in train]
+    assert names == sorted(set(names))
+    assert len(names) == 8  # eth, hotel, zara01-03, students001/003, uni_examples
+    assert {s.name for s in load_split("eth", "train")} < set(names)
