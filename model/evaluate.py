@@ -8,7 +8,7 @@ import os
 import sys
 from collections.abc import Iterator, Sequence
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 import torch
@@ -69,6 +69,7 @@ def evaluate_windows(
     bf16: bool = False,
     max_edges: int = 40_000,
     progress: bool = False,
+    sampling: Literal["marginal", "feedback"] = "marginal",
 ) -> dict[str, dict[str, float]]:
     """Mean metrics in metres over the scored agents of the windows."""
     if not windows:
@@ -77,7 +78,7 @@ def evaluate_windows(
     gen = torch.Generator(device=device).manual_seed(seed)
     cols: dict[str, list[np.ndarray]] = {k: [] for k in ("ade", "fde", "min_ade", "min_fde")}
     cv_cols: dict[str, list[np.ndarray]] = {"ade": [], "fde": []}
-    per_window = max(samples, 1)
+    per_window = max(samples, 1) if sampling == "feedback" else 1
     batches = list(size_batches([observable(w) for w in windows],
                                 max(max_edges // per_window, 1)))
     for group in tqdm(batches, desc="evaluate", disable=not progress, file=sys.stderr,
@@ -90,7 +91,10 @@ def evaluate_windows(
             index, keep = present_first(out.present)
             state, out = state.take(index, keep), out.take(index, keep)
             ml = model.rollout(state, out, PRED_LEN)
-            smp = model.rollout(state, out, PRED_LEN, samples, gen) if samples else None
+            smp = None
+            if samples:
+                smp = (ml.sample(samples, gen) if sampling == "marginal"
+                       else model.rollout(state, out, PRED_LEN, samples, gen, "feedback"))
         index = index.cpu()
         fut_pos = b.positions[:, OBS_LEN:].gather(
             2, index[:, None, :, None].expand(-1, PRED_LEN, -1, 2))  # (B, S, M, 2)
@@ -158,17 +162,18 @@ def evaluate_folds(
     device: str = "cpu",
     json_path: str | os.PathLike[str] | None = None,
     stride: int = 1,
+    sampling: Literal["marginal", "feedback"] = "marginal",
 ) -> dict[str, Any]:
     """Evaluate each fold's test split with its own (or the given) checkpoint."""
     result: dict[str, Any] = {"protocol": protocol, "samples": samples, "stride": stride,
-                              "folds": {}}
+                              "sampling": sampling, "folds": {}}
     for fold in folds:
         path = Path(model_path) if model_path else default_checkpoint(fold)
         model = load_model(path, device)
         windows = split_windows(fold, "test", protocol, stride, data)
         print(f"[{fold}] {len(windows)} windows, checkpoint {path.name}", file=sys.stderr)
         result["folds"][fold] = evaluate_windows(
-            model, windows, samples, seed, bf16, progress=True
+            model, windows, samples, seed, bf16, progress=True, sampling=sampling
         )
     result["mean"] = fold_mean(result["folds"])
     print(format_table(result))

@@ -301,12 +301,18 @@ class SocialAttention(nn.Module):
         steps: int = 12,
         samples: int = 0,
         generator: torch.Generator | None = None,
+        sampling: Literal["marginal", "feedback"] = "marginal",
     ) -> Rollout:
         """Roll `steps` steps ahead from the last observation's output.
 
         samples=0: most-likely (feed back the mean), tensors (B, S, N, ...).
-        samples=K: K futures per crowd (feed back a sample), tensors (B, K, S, N, ...).
+        samples=K: K futures per crowd, tensors (B, K, S, N, ...). "marginal" draws them from
+        each step's Gaussian along the most-likely rollout, one standard-normal draw per future
+        shared by its steps (the model is trained to predict those per-horizon Gaussians);
+        "feedback" feeds each sample back as the next input (the paper's inference).
         """
+        if samples and sampling == "marginal":
+            return self.rollout(state, out, steps).sample(samples, generator)
         b, n = out.present.shape
         k = max(samples, 1)
         if samples:
@@ -344,14 +350,30 @@ class Rollout:
     rho: Tensor  # (B, [K,] S, N)
     attention: Tensor  # (B, [K,] S, N, N)
 
+    def sample(self, k: int, generator: torch.Generator | None = None) -> Rollout:
+        """K futures (B, K, S, N, 2) from this most-likely rollout's per-step Gaussians, one
+        standard-normal draw per future and agent shared by all its steps."""
+        b, s, n, _ = self.mean.shape
+        z = torch.randn(b, k, 1, n, 2, generator=generator, device=self.mean.device,
+                        dtype=_full(self.mean).dtype)
+        e = lambda t: t[:, None].expand(b, k, *t.shape[1:])  # noqa: E731
+        mean, sigma, rho = e(_full(self.mean)), e(_full(self.sigma)), e(_full(self.rho))
+        pts = _draw(mean, sigma, rho, z.expand(b, k, s, n, 2))
+        return Rollout(pts, mean, sigma, rho, e(self.attention))
+
+
+def _draw(mean: Tensor, sigma: Tensor, rho: Tensor, z: Tensor) -> Tensor:
+    """Bivariate Gaussian draws (..., 2) from standard-normal z (..., 2)."""
+    sx, sy = sigma.unbind(-1)
+    x = mean[..., 0] + sx * z[..., 0]
+    y = mean[..., 1] + sy * (rho * z[..., 0] + torch.sqrt(1 - rho**2) * z[..., 1])
+    return torch.stack([x, y], -1)
+
 
 def sample_gaussian(out: StepOutput, generator: torch.Generator | None = None) -> Tensor:
     """One draw (B, N, 2) metres from each agent's bivariate Gaussian."""
     z = torch.randn(out.mean.shape, generator=generator, device=out.mean.device)
-    sx, sy = out.sigma.unbind(-1)
-    x = out.mean[..., 0] + sx * z[..., 0]
-    y = out.mean[..., 1] + sy * (out.rho * z[..., 0] + torch.sqrt(1 - out.rho**2) * z[..., 1])
-    return torch.stack([x, y], -1)
+    return _draw(out.mean, out.sigma, out.rho, z)
 
 
 def gaussian_nll(target: Tensor, mean: Tensor, sigma: Tensor, rho: Tensor) -> Tensor:

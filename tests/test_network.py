@@ -278,3 +278,33 @@ def _only(m: SocialAttention, pos: torch.Tensor, present: torch.Tensor, index: t
                                                 index[:, None, :]]
         out.present = out.present[b, index]
         return st, out
+
+
+def test_marginal_samples_follow_each_steps_gaussian() -> None:
+    m = make(ModelConfig(**SMALL))
+    pos, present = scene()
+    r = run(m, pos, present)
+    s = r.sample(4000, torch.Generator().manual_seed(0))
+    assert s.positions.shape == (2, 4000, 12, 5, 2)
+    ok = present[:, -1]  # agents present now
+    emp_mean = s.positions.mean(1)
+    emp_std = s.positions.std(1)
+    for b in range(2):
+        a = ok[b]
+        torch.testing.assert_close(emp_mean[b][:, a], r.mean[b][:, a], atol=0.1, rtol=0.05)
+        torch.testing.assert_close(emp_std[b][:, a], r.sigma[b][:, a], atol=0.02,
+                                   rtol=0.06)
+    # one draw per future: its standardised offset is the same at every step
+    z = (s.positions[..., 0] - s.mean[..., 0]) / s.sigma[..., 0]  # (B, K, S, N)
+    torch.testing.assert_close(z[:, :, 0], z[:, :, -1], atol=1e-4, rtol=1e-4)
+
+
+def test_feedback_samples_feed_each_draw_back() -> None:
+    m = make(ModelConfig(**SMALL))
+    pos, present = scene()
+    with torch.no_grad():
+        st, out = m.observe(pos, present)
+        r = m.rollout(st, out, 12, 3, torch.Generator().manual_seed(0), "feedback")
+    assert r.positions.shape == (2, 3, 12, 5, 2)
+    # the second step's mean depends on the first step's draw
+    assert (r.mean[:, 0, 1] - r.mean[:, 1, 1]).abs().max() > 0
