@@ -33,7 +33,7 @@ def _evaluate(a: argparse.Namespace) -> int:
     from .evaluate import evaluate_folds, parse_folds
 
     evaluate_folds(parse_folds(a.fold), a.protocol, a.samples, a.model, a.data, a.seed,
-                   a.bf16, a.device, a.json, a.stride, a.sampling)
+                   a.bf16, a.device, a.json, a.stride, a.sampling, a.split)
     return 0
 
 
@@ -96,6 +96,7 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--samples", type=int, default=20, help="K for best-of-K (0: none)")
     e.add_argument("--seed", type=int, default=0, help="seed of the sampled futures")
     e.add_argument("--stride", type=int, default=1, help="steps between test windows")
+    e.add_argument("--split", choices=("test", "val"), default="test")
     e.add_argument("--sampling", choices=("marginal", "feedback"), default="marginal",
                    help="futures from the per-step Gaussians of the most-likely rollout, or "
                    "by feeding each sample back (the paper's inference)")

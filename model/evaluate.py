@@ -163,14 +163,15 @@ def evaluate_folds(
     json_path: str | os.PathLike[str] | None = None,
     stride: int = 1,
     sampling: Literal["marginal", "feedback"] = "marginal",
+    split: Literal["test", "val"] = "test",
 ) -> dict[str, Any]:
-    """Evaluate each fold's test split with its own (or the given) checkpoint."""
+    """Evaluate each fold's test (or val) split with its own (or the given) checkpoint."""
     result: dict[str, Any] = {"protocol": protocol, "samples": samples, "stride": stride,
-                              "sampling": sampling, "folds": {}}
+                              "sampling": sampling, "split": split, "folds": {}}
     for fold in folds:
         path = Path(model_path) if model_path else default_checkpoint(fold)
         model = load_model(path, device)
-        windows = split_windows(fold, "test", protocol, stride, data)
+        windows = split_windows(fold, split, protocol, stride, data)
         print(f"[{fold}] {len(windows)} windows, checkpoint {path.name}", file=sys.stderr)
         result["folds"][fold] = evaluate_windows(
             model, windows, samples, seed, bf16, progress=True, sampling=sampling
