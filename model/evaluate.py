@@ -139,7 +139,7 @@ def fold_mean(folds: dict[str, dict[str, dict[str, float]]]) -> dict[str, dict[s
 
 def format_table(result: dict[str, Any]) -> str:
     """A Markdown table: one row per fold and model, and the fold mean."""
-    k = result["samples"]
+    k = result["samples"] or "K"
     head = f"| fold | model | ADE | FDE | best-of-{k} ADE | best-of-{k} FDE | scored |"
     lines = [head, "|---|---|---:|---:|---:|---:|---:|"]
     rows = [*result["folds"].items(), ("mean", result["mean"])]
