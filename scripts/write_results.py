@@ -133,6 +133,30 @@ def main() -> None:
                 "Best-of-20: Social-GAN 0.58/1.18, Social-STGCNN 0.44/0.75, Trajectron++ (fixed) "
                 "0.32/0.55, SingularTrajectory 0.21/0.32. Social Attention as re-evaluated by "
                 "others: 1.41/2.35.", ""]
+    if sgan:
+        m, cv = sgan["mean"]["model"], sgan["mean"]["cv"]
+        verdict = ("below" if m["ade"] < cv["ade"] and m["fde"] < cv["fde"] else "not below")
+        folds_better = [NAMES[f] for f, x in sgan["folds"].items()
+                        if x["model"]["ade"] < x["cv"]["ade"]]
+        out += [f"Most-likely fold mean {m['ade']:.3f}/{m['fde']:.3f} against constant velocity "
+                f"{cv['ade']:.3f}/{cv['fde']:.3f}: {verdict} constant velocity on both. The model "
+                f"has the lower ADE on {len(folds_better)} of {len(sgan['folds'])} folds "
+                f"({', '.join(folds_better) or 'none'}).", ""]
+    val_m, val_f = load("val_marginal"), load("val_feedback")
+    if val_m and val_f:
+        vm, vf = val_m["mean"]["model"], val_f["mean"]["model"]
+        folds = ", ".join(val_m["folds"])
+        out += ["### How the 20 futures are drawn", "",
+                "The model is trained on its own most-likely rollout, so the Gaussian it "
+                "predicts at each step is the distribution of the position at that horizon. The "
+                "shipped sampler (`--sampling marginal`) draws each future from those per-step "
+                "Gaussians along the most-likely rollout, with one standard-normal draw per "
+                "future shared by its steps. The paper's sampler (`--sampling feedback`) feeds "
+                "each draw back as the next input, which adds the noise again at every step. "
+                f"Chosen on the val split of fold {folds} (`sattn evaluate --fold {folds} "
+                "--split val --samples 20 --bf16 --sampling marginal|feedback`): best-of-20 "
+                f"{vm['min_ade']:.3f}/{vm['min_fde']:.3f} (marginal) against "
+                f"{vf['min_ade']:.3f}/{vf['min_fde']:.3f} (feedback).", ""]
     if paper:
         out += ["## Protocol paper", "",
                 "`sattn evaluate --fold all --protocol paper --samples 20 --bf16 "
