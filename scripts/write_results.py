@@ -64,6 +64,16 @@ def fold_table(r: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
+def verdict_line(r: dict[str, Any]) -> str:
+    m, cv = r["mean"]["model"], r["mean"]["cv"]
+    both = m["ade"] < cv["ade"] and m["fde"] < cv["fde"]
+    better = [NAMES[f] for f, x in r["folds"].items() if x["model"]["ade"] < x["cv"]["ade"]]
+    return (f"Most-likely fold mean {m['ade']:.3f}/{m['fde']:.3f} against constant velocity "
+            f"{cv['ade']:.3f}/{cv['fde']:.3f}: {'below' if both else 'not below'} constant "
+            f"velocity on both. The model has the lower ADE on {len(better)} of "
+            f"{len(r['folds'])} folds ({', '.join(better) or 'none'}).")
+
+
 def paper_table(sgan: dict[str, Any]) -> str:
     lines = ["| metric | set | paper's Social Attention (normalised px) | ours, sgan protocol (m) "
              "| constant velocity (m) |", "|---|---|---:|---:|---:|"]
@@ -112,6 +122,32 @@ def variant_table(ours: dict[str, Any], paper: dict[str, Any], fold: str) -> str
     return "\n".join(lines)
 
 
+def speed_summary(text: str) -> str:
+    """The issue's speed targets against the bench table."""
+    rows = {}
+    for line in text.splitlines():
+        c = [x.strip() for x in line.strip().strip("|").split("|")]
+        if len(c) == 11 and c[0] in ("fp32", "bf16"):
+            rows[(c[0], int(c[1]), int(c[2]))] = c
+    if not rows:
+        return ""
+    w32, w16 = float(rows[("fp32", 1, 20)][6]), float(rows[("bf16", 1, 20)][6])
+    s16 = float(rows[("bf16", 1, 20)][4])
+    pct = {k: int(v[10].rstrip(" %")) for k, v in rows.items() if k[2] >= 20}
+    lo32 = min(v for k, v in pct.items() if k[0] == "fp32")
+    lo16 = min(v for k, v in pct.items() if k[0] == "bf16")
+    return (f"Against the targets: a full 8+12 window at N = 20 takes {w32:.0f} ms in fp32 "
+            f"(target 60) and {w16:.0f} ms in bf16 (target 25); a streaming step plus its "
+            f"12-step rollout at N = 20 takes {s16:.0f} ms in bf16 (target 15); at N >= 20 the "
+            f"achieved rate is at least {lo32} % of the same-run matmul in fp32 and {lo16} % in "
+            "bf16 (target 60 %). The targets are not met: the arithmetic is the spatial "
+            "edgeRNN's matmul, and in eager PyTorch the LSTM gate arithmetic over the (N, N, "
+            "1024) gates costs about as much again, most of all in bf16, where the matmul is "
+            "4x faster but the elementwise work is not. The authors' code cannot run here; "
+            "the issue gives about 210 ms for its N = 20 window and 1.25 s at N = 50 on this "
+            "machine, against the fp32 and bf16 rows above.")
+
+
 def main() -> None:
     sgan, paper = load("sgan"), load("paper")
     fp32 = load("sgan_fp32")
@@ -123,7 +159,9 @@ def main() -> None:
     if sgan:
         out += ["## Protocol sgan (the community standard)", "",
                 "`sattn evaluate --fold all --protocol sgan --samples 20 --bf16 "
-                "--json results/sgan.json`", "",
+                "--json results/sgan.json` (run here one fold at a time, as training finished, "
+                "by `scripts/evaluate_fold.sh FOLD`, which writes results/sgan-FOLD.json with the "
+                "same command per fold; this script merges them).", "",
                 "Only pedestrians present in all 20 steps; windows with at least 2 of them; "
                 "stride 1. Most-likely = the mean rollout; best-of-20 = per pedestrian the "
                 "sample with the least ADE, and that sample's FDE.", "", fold_table(sgan), "",
@@ -134,14 +172,7 @@ def main() -> None:
                 "0.32/0.55, SingularTrajectory 0.21/0.32. Social Attention as re-evaluated by "
                 "others: 1.41/2.35.", ""]
     if sgan:
-        m, cv = sgan["mean"]["model"], sgan["mean"]["cv"]
-        verdict = ("below" if m["ade"] < cv["ade"] and m["fde"] < cv["fde"] else "not below")
-        folds_better = [NAMES[f] for f, x in sgan["folds"].items()
-                        if x["model"]["ade"] < x["cv"]["ade"]]
-        out += [f"Most-likely fold mean {m['ade']:.3f}/{m['fde']:.3f} against constant velocity "
-                f"{cv['ade']:.3f}/{cv['fde']:.3f}: {verdict} constant velocity on both. The model "
-                f"has the lower ADE on {len(folds_better)} of {len(sgan['folds'])} folds "
-                f"({', '.join(folds_better) or 'none'}).", ""]
+        out += [verdict_line(sgan), ""]
     val_m, val_f = load("val_marginal"), load("val_feedback")
     if val_m and val_f:
         vm, vf = val_m["mean"]["model"], val_f["mean"]["model"]
@@ -160,11 +191,13 @@ def main() -> None:
     if paper:
         out += ["## Protocol paper", "",
                 "`sattn evaluate --fold all --protocol paper --samples 20 --bf16 "
-                "--json results/paper.json`", "",
+                "--json results/paper.json` (per fold, as above), stride 1.", "",
                 "Every pedestrian observed in the window is an input; those seen at least once "
                 "in the 8 observed and once in the 12 future steps are scored (over the future "
                 "steps they are present), including those observed fewer than 8 steps. Constant "
-                "velocity lets a pedestrian seen once stand still.", "", fold_table(paper), ""]
+                "velocity lets a pedestrian seen once stand still. Pedestrians first seen after "
+                "the present cannot be observed, so they are not inputs.", "", fold_table(paper),
+                "", verdict_line(paper), ""]
     if sgan:
         out += ["## The paper's Table I beside ours", "", paper_table(sgan), "",
                 "The paper's numbers are not comparable with ours: its coordinates are "
@@ -195,17 +228,23 @@ def main() -> None:
             "`scripts/train_folds.sh FOLD...` (flags in the table; `--resume` continues a run). "
             "An epoch here is one pass over all training windows at the given stride (stride 2: "
             "every other start step), so 12 epochs at stride 2 see about as many windows as 6 "
-            "passes over the stride-1 windows, or about the authors' 100 epochs of randomly "
-            "spaced sequences (DESIGN.md). The loss is the Gaussian NLL of the 12 predicted "
+            "passes over the stride-1 windows, or a little more than the authors' 100 epochs of "
+            "randomly spaced sequences (DESIGN.md); hotel and zara2 got 6 epochs (half of that) "
+            "to fit this session's CPU time. The loss is the Gaussian NLL of the 12 predicted "
             "positions, which are produced by the model's own rollout (the mean is fed back, as "
             "at test time), plus the displacement error of the mean; the checkpoint is the "
             "epoch with the least val ADE, of an exponential moving average of the weights. "
-            "Trained on 2 CPU cores, two folds at a time with one thread each.", "",
+            "Trained on 2 CPU cores, two folds at a time with one thread each (wall times "
+            "include that sharing and the evaluations that ran beside them).", "",
             training_table(), ""]
+    if (ROOT / "docs" / "figures" / "training.png").is_file():
+        out += ["Val ADE per epoch (`python scripts/plot_training.py`):", "",
+                "![val ADE per epoch](docs/figures/training.png)", ""]
     bench = RES / "bench.md"
     if bench.is_file():
-        out += ["## Speed", "", "`sattn bench model` (2 CPU cores; one run, so the matmul "
-                "column is measured beside each row):", "", bench.read_text().strip(), ""]
+        out += ["## Speed", "", "`sattn bench model > results/bench.md` (2 CPU cores; one run, "
+                "so the matmul column is measured beside each row):", "",
+                bench.read_text().strip(), "", speed_summary(bench.read_text()), ""]
     (ROOT / "RESULTS.md").write_text("\n".join(out) + "\n")
     print("wrote RESULTS.md")
 
