@@ -14,7 +14,7 @@ from typing import Any
 import torch
 from tqdm import tqdm
 
-from .checkpoint import load_checkpoint, save_checkpoint
+from .checkpoint import save_checkpoint
 from .data import OBS_LEN, Batch, Window, collate, split_windows
 from .evaluate import autocast, evaluate_windows
 from .network import ModelConfig, SocialAttention, gaussian_nll
@@ -206,7 +206,3 @@ def _save(args: TrainArgs, model: SocialAttention, best_state: dict[str, torch.T
     meta = {k: v for k, v in asdict(args).items() if k not in ("out", "data")}
     save_checkpoint(args.out, snap, fold=args.fold, val=best, log=log, train_args=meta)
 
-
-def read_log(path: str | os.PathLike[str]) -> list[dict[str, Any]]:
-    """The per-epoch training log stored in a checkpoint."""
-    return list(load_checkpoint(path).get("log", []))
