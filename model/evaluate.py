@@ -7,6 +7,7 @@ import json
 import os
 import sys
 from collections.abc import Iterator, Sequence
+from functools import partial
 from pathlib import Path
 from typing import Any, Literal
 
@@ -60,6 +61,11 @@ def present_first(present: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     return index, present.gather(1, index)
 
 
+def _scored_agents(x: torch.Tensor, scored: np.ndarray) -> np.ndarray:
+    """(B, T, M, ...) -> (A, T, ...) for the scored agents (B, M)."""
+    return x.float().cpu().numpy().swapaxes(1, 2)[scored]
+
+
 @torch.no_grad()
 def evaluate_windows(
     model: SocialAttention,
@@ -95,18 +101,17 @@ def evaluate_windows(
             if samples:
                 smp = (ml.sample(samples, gen) if sampling == "marginal"
                        else model.rollout(state, out, PRED_LEN, samples, gen, "feedback"))
+        # the same agents, in the same order, from the ground truth
         index = index.cpu()
-        fut_pos = b.positions[:, OBS_LEN:].gather(
-            2, index[:, None, :, None].expand(-1, PRED_LEN, -1, 2))  # (B, S, M, 2)
-        fut_present = b.present[:, OBS_LEN:].gather(2, index[:, None].expand(-1, PRED_LEN, -1))
-        scored_all = b.scored.numpy()  # (B, N)
+        t_len = b.positions.shape[1]
+        gt = b.positions.gather(2, index[:, None, :, None].expand(-1, t_len, -1, 2))  # (B, T, M, 2)
+        seen = b.present.gather(2, index[:, None].expand(-1, t_len, -1))  # (B, T, M)
         scored = (b.scored.gather(1, index) & keep.cpu()).numpy()  # (B, M)
-        if scored.sum() != scored_all.sum():
+        if scored.sum() != b.scored.sum():
             raise AssertionError("a scored agent is not present at the last observed step")
-        truth = fut_pos.numpy().transpose(0, 2, 1, 3)[scored]  # (A, S, 2)
-        valid = fut_present.numpy().transpose(0, 2, 1)[scored]  # (A, S)
-        pred = ml.positions.float().cpu().numpy().transpose(0, 2, 1, 3)[scored]  # (A, S, 2)
-        ade, fde = ade_fde(pred, truth, valid)
+        agents = partial(_scored_agents, scored=scored)
+        truth, valid = agents(gt[:, OBS_LEN:]), agents(seen[:, OBS_LEN:]) > 0  # (A, S, 2), (A, S)
+        ade, fde = ade_fde(agents(ml.positions), truth, valid)
         cols["ade"].append(ade)
         cols["fde"].append(fde)
         if smp is not None:
@@ -114,11 +119,7 @@ def evaluate_windows(
             made, mfde = best_of_k(s, truth, valid)
             cols["min_ade"].append(made)
             cols["min_fde"].append(mfde)
-        obs_pos = b.positions[:, :OBS_LEN].gather(
-            2, index[:, None, :, None].expand(-1, OBS_LEN, -1, 2))  # (B, T, M, 2)
-        obs_present = b.present[:, :OBS_LEN].gather(2, index[:, None].expand(-1, OBS_LEN, -1))
-        obs = obs_pos.numpy().transpose(0, 2, 1, 3)[scored]  # (A, T, 2)
-        obs_valid = obs_present.numpy().transpose(0, 2, 1)[scored]
+        obs, obs_valid = agents(gt[:, :OBS_LEN]), agents(seen[:, :OBS_LEN]) > 0
         cv_ade, cv_fde = ade_fde(constant_velocity(obs, obs_valid, PRED_LEN), truth, valid)
         cv_cols["ade"].append(cv_ade)
         cv_cols["fde"].append(cv_fde)
