@@ -235,7 +235,10 @@ def main() -> None:
             "at test time), plus the displacement error of the mean; the checkpoint is the "
             "epoch with the least val ADE, of an exponential moving average of the weights. "
             "Trained on 2 CPU cores, two folds at a time with one thread each (wall times "
-            "include that sharing and the evaluations that ran beside them).", "",
+            "include that sharing and the evaluations that ran beside them). all.pt is trained "
+            "on every scene's train split and selected on all val splits: it is the model the "
+            "service will serve, and it has no test numbers, since every test scene's "
+            "train part is in its training data.", "",
             training_table(), ""]
     if (ROOT / "docs" / "figures" / "training.png").is_file():
         out += ["Val ADE per epoch (`python scripts/plot_training.py`):", "",
