@@ -6,7 +6,7 @@ PY ?= python
 test: lint typecheck unit
 
 lint:
-	ruff check model tests
+	ruff check model tests scripts
 
 typecheck:
 	mypy
@@ -14,9 +14,11 @@ typecheck:
 unit:
 	$(PY) -m pytest
 
-evaluate:
-	sattn evaluate --fold all --protocol sgan --samples 20 --json results/sgan.json
-	sattn evaluate --fold all --protocol paper --samples 20 --json results/paper.json
+evaluate:  # what RESULTS.md is written from
+	sattn evaluate --fold all --protocol sgan --samples 20 --bf16 --json results/sgan.json
+	sattn evaluate --fold all --protocol sgan --samples 0 --json results/sgan_fp32.json
+	sattn evaluate --fold all --protocol paper --samples 20 --bf16 --json results/paper.json
+	$(PY) scripts/write_results.py
 
 bench:
 	sattn bench model

@@ -38,7 +38,7 @@ class TrainArgs:
     bf16: bool = False
     augment: bool = True  # random rotation and flip of each window
     rollout: bool = True  # predicted steps are fed the model's own mean (as at test time)
-    all_steps: bool = False  # NLL on all 19 transitions, not only the 12 predicted (the paper's)
+    all_steps: bool = False  # loss on all 19 transitions (the paper's loss: the 12 predicted)
     ema: float = 0.0  # decay of an exponential moving average of the weights (0: off)
     ade_weight: float = 0.0  # add this times the displacement error (metres) of each mean
     paper: bool = False  # the paper's variant: absolute node positions, m/sqrt(d) scores
@@ -136,7 +136,7 @@ def train(args: TrainArgs, resume: bool = False) -> dict[str, Any]:
     if args.max_windows:
         windows = windows[: args.max_windows]
     val = split_windows(args.fold, "val", "sgan", args.val_stride, args.data)
-    ema = {k: t.detach().clone() for k, t in model.state_dict().items()}  # evaluated weights
+    ema = {k: t.detach().clone() for k, t in model.state_dict().items()}  # with --ema
     probe = SocialAttention(cfg).eval()
     log: list[dict[str, Any]] = []
     best: dict[str, Any] = {"ade": float("inf")}
@@ -170,15 +170,13 @@ def train(args: TrainArgs, resume: bool = False) -> dict[str, Any]:
             loss.backward()
             torch.nn.utils.clip_grad_norm_(model.parameters(), args.clip)
             opt.step()
-            with torch.no_grad():
-                for k, t in model.state_dict().items():
-                    if args.ema:
+            if args.ema:
+                with torch.no_grad():
+                    for k, t in model.state_dict().items():
                         ema[k].lerp_(t, 1.0 - args.ema)
-                    else:
-                        ema[k].copy_(t)
             losses.append(float(loss.detach()))
             bar.set_postfix(loss=f"{sum(losses[-50:]) / len(losses[-50:]):.3f}", refresh=False)
-        probe.load_state_dict(ema)
+        probe.load_state_dict(ema if args.ema else model.state_dict())
         v = evaluate_windows(probe, val, samples=0, bf16=args.bf16)
         row = {"epoch": epoch, "loss": sum(losses) / max(len(losses), 1), "lr": _lr(args, epoch),
                "val_ade": v["model"]["ade"], "val_fde": v["model"]["fde"],
@@ -188,7 +186,7 @@ def train(args: TrainArgs, resume: bool = False) -> dict[str, Any]:
         if row["val_ade"] < best["ade"]:
             best = {"ade": row["val_ade"], "fde": row["val_fde"], "epoch": epoch,
                     "cv_ade": v["cv"]["ade"], "cv_fde": v["cv"]["fde"]}
-            best_state = {k: t.clone() for k, t in ema.items()}
+            best_state = {k: t.detach().clone() for k, t in probe.state_dict().items()}
         _save(args, model, best_state, best, log, cfg)
         tmp = Path(f"{rpath}.tmp")
         torch.save({"model": model.state_dict(), "optimizer": opt.state_dict(), "log": log,

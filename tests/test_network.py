@@ -245,39 +245,26 @@ def test_bf16_autocast_step_is_close_to_fp32() -> None:
     assert (a.positions - b.positions.float()).abs().max() < 0.05
 
 
-def test_take_keeps_the_chosen_agents_state() -> None:
+def test_take_reorders_agents_and_drops_the_absent_without_changing_the_rest() -> None:
     m = make(ModelConfig(**SMALL))
     pos, present = scene()
     with torch.no_grad():
         st, out = m.observe(pos, present)
-        index = torch.tensor([[2, 0], [3, 1]])
-        valid = torch.ones(2, 2, dtype=torch.bool)
-        small = m.rollout(st.take(index, valid), out.take(index, valid), 12)
         full = m.rollout(st, out, 12)
-    # agents 2, 0 of crowd 0 and 3, 1 of crowd 1, rolled out without the others
-    alone = m.rollout(*_only(m, pos, present, index), 12)
-    torch.testing.assert_close(small.positions, alone.positions)
-    assert (small.positions - torch.stack([full.positions[0][:, [2, 0]],
-                                           full.positions[1][:, [3, 1]]])).abs().max() > 0
-
-
-def _only(m: SocialAttention, pos: torch.Tensor, present: torch.Tensor, index: torch.Tensor):
-    """Observe everyone, keep the indexed agents: the same as take() on the state."""
-    with torch.no_grad():
-        st, out = m.observe(pos, present)
-        b = torch.arange(2)[:, None]
-        st.node_h, st.node_c = st.node_h[b, index], st.node_c[b, index]
-        st.temporal_h, st.temporal_c = st.temporal_h[b, index], st.temporal_c[b, index]
-        st.edge_h = st.edge_h[b, index][b[:, :, None], torch.arange(2)[None, :, None],
-                                        index[:, None, :]]
-        st.edge_c = st.edge_c[b, index][b[:, :, None], torch.arange(2)[None, :, None],
-                                        index[:, None, :]]
-        st.pos, st.vel, st.present = st.pos[b, index], st.vel[b, index], st.present[b, index]
-        out.mean, out.sigma, out.rho = out.mean[b, index], out.sigma[b, index], out.rho[b, index]
-        out.attention = out.attention[b, index][b[:, :, None], torch.arange(2)[None, :, None],
-                                                index[:, None, :]]
-        out.present = out.present[b, index]
-        return st, out
+        perm = torch.tensor([[3, 0, 4, 1, 2], [1, 4, 0, 2, 3]])
+        every = torch.ones(2, 5, dtype=torch.bool)
+        permuted = m.rollout(st.take(perm, every), out.take(perm, every), 12)
+        # agents present now, the absent ones (crowd 0: 3, crowd 1: 4) left out
+        here = torch.tensor([[0, 1, 2, 4], [0, 1, 2, 3]])
+        valid = torch.ones(2, 4, dtype=torch.bool)
+        kept = m.rollout(st.take(here, valid), out.take(here, valid), 12)
+    rows = torch.arange(2)[:, None]
+    torch.testing.assert_close(permuted.positions, full.positions.transpose(1, 2)[rows, perm]
+                               .transpose(1, 2))
+    torch.testing.assert_close(kept.positions, full.positions.transpose(1, 2)[rows, here]
+                               .transpose(1, 2))
+    torch.testing.assert_close(kept.attention.sum(-1), full.attention.sum(-1)
+                               .transpose(1, 2)[rows, here].transpose(1, 2))
 
 
 def test_marginal_samples_follow_each_steps_gaussian() -> None:

@@ -51,11 +51,11 @@ def test_checkpoint_round_trips_config_weights_and_log(tmp_path: Path) -> None:
 
 
 def test_resume_continues_where_it_stopped(tmp_path: Path) -> None:
-    full = args(tmp_path / "full", epochs=2)
+    full = args(tmp_path / "full", epochs=2, ema=0.9)
     train(full)
-    part = args(tmp_path / "part", epochs=1)
+    part = args(tmp_path / "part", epochs=1, ema=0.9)
     train(part)
-    resumed = args(tmp_path / "part", epochs=2)
+    resumed = args(tmp_path / "part", epochs=2, ema=0.9)
     train(resumed, resume=True)
     a, b = load_checkpoint(full.out), load_checkpoint(resumed.out)
     assert [r["epoch"] for r in b["log"]] == [1, 2]
