@@ -54,6 +54,22 @@ def _bench(a: argparse.Namespace) -> int:
     return 0
 
 
+def _serve(a: argparse.Namespace) -> int:
+    from service.server import serve
+    from service.settings import settings_from_flags
+
+    serve(settings_from_flags(a))
+    return 0
+
+
+def _bench_load(a: argparse.Namespace) -> int:
+    from service.load import run_load
+
+    run_load(sessions=a.sessions, agents=a.agents, seconds=a.seconds, rate_hz=a.rate,
+             batching=a.batching, device=a.device, threads=a.threads)
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="sattn", description=__doc__)
     sub = p.add_subparsers(dest="cmd", required=True)
@@ -122,6 +138,22 @@ def build_parser() -> argparse.ArgumentParser:
     bm.add_argument("--repeats", type=int, default=5)
     bm.add_argument("--threads", type=int, default=0)
     bm.set_defaults(fn=_bench)
+    bl = bsub.add_parser("load", help="a server under S gRPC streams at 10 Hz, batching on and off")
+    bl.add_argument("--sessions", type=int, nargs="+", default=[32, 64])
+    bl.add_argument("--agents", type=int, nargs="+", default=[10, 5],
+                    help="pedestrians per session, one per --sessions entry")
+    bl.add_argument("--seconds", type=float, default=10.0, help="duration of each run")
+    bl.add_argument("--rate", type=float, default=10.0, help="frames per second per session")
+    bl.add_argument("--batching", choices=("both", "on", "off"), default="both")
+    bl.add_argument("--device", default="cpu")
+    bl.add_argument("--threads", type=int, default=0)
+    bl.set_defaults(fn=_bench_load)
+
+    from service.settings import add_settings_flags
+
+    sv = sub.add_parser("serve", help="serve predictions over REST and gRPC (settings: SATTN_*)")
+    add_settings_flags(sv)
+    sv.set_defaults(fn=_serve)
     return p
 
 

@@ -110,6 +110,18 @@ class CrowdState:
             a(self.pos), a(self.vel), a(self.present) & valid,
         )
 
+    def crowd(self, b: int, n: int) -> CrowdState:
+        """Crowd b alone (1, n, ...), its first n agents."""
+        return CrowdState(**{
+            f.name: (t[b:b + 1, :n, :n] if f.name.startswith("edge") else t[b:b + 1, :n])
+            for f in fields(self) for t in (getattr(self, f.name),)})
+
+    @classmethod
+    def cat(cls, states: list[CrowdState]) -> CrowdState:
+        """Crowds of the same agent count side by side along the batch axis."""
+        return cls(**{f.name: torch.cat([getattr(s, f.name) for s in states])
+                      for f in fields(cls)})
+
     def repeat(self, k: int) -> CrowdState:
         """(B, ...) -> (B*K, ...), row b*K + j is copy j of crowd b."""
         return self._map(lambda t: t.repeat_interleave(k, dim=0))

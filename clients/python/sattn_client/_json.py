@@ -1,0 +1,84 @@
+"""Domain types to and from the REST API's JSON (the one place of these conversions)."""
+
+from __future__ import annotations
+
+from typing import Any
+
+from .types import (
+    AgentPrediction, AgentWindow, Detection, Frame, Point, Prediction, SessionInfo, SessionUpdate,
+    Track, Window,
+)
+
+__all__ = [
+    "frame_to_json", "prediction_from_json", "prediction_to_json", "session_from_json",
+    "session_to_json", "update_from_json", "update_to_json", "window_from_agents",
+    "window_to_json", "detections_from_json",
+]
+
+
+def _pt(p: Any) -> Point:
+    return (float(p[0]), float(p[1]))
+
+
+def window_to_json(w: Window) -> dict[str, Any]:
+    return {"agents": [{"id": a.id, "positions": [list(p) if p is not None else None
+                                                  for p in a.positions]} for a in w.agents],
+            "samples": w.samples}
+
+
+def frame_to_json(f: Frame) -> dict[str, Any]:
+    return {"t": f.t, "detections": [{"id": d.id, "x": d.x, "y": d.y} for d in f.detections],
+            "samples": f.samples}
+
+
+def prediction_to_json(p: Prediction) -> dict[str, Any]:
+    return {"t0": p.t0, "dt": p.dt, "agents": [
+        {"id": a.id, "t": list(a.t), "mean": [list(q) for q in a.mean],
+         "sigma": [list(q) for q in a.sigma], "rho": list(a.rho),
+         "samples": [[list(q) for q in s] for s in a.samples], "attention": dict(a.attention)}
+        for a in p.agents]}
+
+
+def prediction_from_json(d: dict[str, Any]) -> Prediction:
+    return Prediction(float(d["t0"]), float(d["dt"]), tuple(
+        AgentPrediction(
+            str(a["id"]), tuple(float(x) for x in a["t"]), tuple(_pt(q) for q in a["mean"]),
+            tuple(_pt(q) for q in a["sigma"]), tuple(float(r) for r in a["rho"]),
+            tuple(tuple(_pt(q) for q in s) for s in a.get("samples", ())),
+            {str(k): float(v) for k, v in a.get("attention", {}).items()})
+        for a in d["agents"]))
+
+
+def session_to_json(s: SessionInfo) -> dict[str, Any]:
+    return {"session_id": s.session_id, "t0": s.t0, "steps": s.steps,
+            "tracks": [{"id": t.id, "position": list(t.position), "last_seen": t.last_seen,
+                        "coasting": t.coasting} for t in s.tracks],
+            "prediction": prediction_to_json(s.prediction) if s.prediction else None}
+
+
+def session_from_json(d: dict[str, Any]) -> SessionInfo:
+    tracks = tuple(Track(str(t["id"]), _pt(t["position"]), float(t["last_seen"]),
+                         bool(t["coasting"])) for t in d["tracks"])
+    p = d.get("prediction")
+    return SessionInfo(str(d["session_id"]), float(d["t0"]), int(d["steps"]), tracks,
+                       prediction_from_json(p) if p else None)
+
+
+def update_to_json(u: SessionUpdate) -> dict[str, Any]:
+    """The latest prediction's JSON, with the session id, the frame's t and the steps taken."""
+    return {"session_id": u.session_id, "t": u.t, "steps": u.steps,
+            **prediction_to_json(u.prediction)}
+
+
+def update_from_json(d: dict[str, Any]) -> SessionUpdate:
+    return SessionUpdate(str(d["session_id"]), float(d["t"]), int(d["steps"]),
+                         prediction_from_json(d))
+
+
+def detections_from_json(items: list[dict[str, Any]]) -> tuple[Detection, ...]:
+    return tuple(Detection(str(i["id"]), float(i["x"]), float(i["y"])) for i in items)
+
+
+def window_from_agents(agents: list[dict[str, Any]], samples: int) -> Window:
+    return Window(tuple(AgentWindow(str(a["id"]), tuple(
+        None if p is None else _pt(p) for p in a["positions"])) for a in agents), samples)

@@ -1,0 +1,173 @@
+# Generated from proto/sattn/v1/predictor.proto by scripts/gen_proto.py. Do not edit.
+from google.protobuf.internal import containers as _containers
+from google.protobuf import descriptor as _descriptor
+from google.protobuf import message as _message
+from collections.abc import Iterable as _Iterable, Mapping as _Mapping
+from typing import ClassVar as _ClassVar, Optional as _Optional, Union as _Union
+
+DESCRIPTOR: _descriptor.FileDescriptor
+
+class Point(_message.Message):
+    __slots__ = ("x", "y")
+    X_FIELD_NUMBER: _ClassVar[int]
+    Y_FIELD_NUMBER: _ClassVar[int]
+    x: float
+    y: float
+    def __init__(self, x: _Optional[float] = ..., y: _Optional[float] = ...) -> None: ...
+
+class Observation(_message.Message):
+    __slots__ = ("x", "y", "missing")
+    X_FIELD_NUMBER: _ClassVar[int]
+    Y_FIELD_NUMBER: _ClassVar[int]
+    MISSING_FIELD_NUMBER: _ClassVar[int]
+    x: float
+    y: float
+    missing: bool
+    def __init__(self, x: _Optional[float] = ..., y: _Optional[float] = ..., missing: _Optional[bool] = ...) -> None: ...
+
+class AgentWindow(_message.Message):
+    __slots__ = ("id", "positions")
+    ID_FIELD_NUMBER: _ClassVar[int]
+    POSITIONS_FIELD_NUMBER: _ClassVar[int]
+    id: str
+    positions: _containers.RepeatedCompositeFieldContainer[Observation]
+    def __init__(self, id: _Optional[str] = ..., positions: _Optional[_Iterable[_Union[Observation, _Mapping]]] = ...) -> None: ...
+
+class PredictRequest(_message.Message):
+    __slots__ = ("agents", "samples")
+    AGENTS_FIELD_NUMBER: _ClassVar[int]
+    SAMPLES_FIELD_NUMBER: _ClassVar[int]
+    agents: _containers.RepeatedCompositeFieldContainer[AgentWindow]
+    samples: int
+    def __init__(self, agents: _Optional[_Iterable[_Union[AgentWindow, _Mapping]]] = ..., samples: _Optional[int] = ...) -> None: ...
+
+class Trajectory(_message.Message):
+    __slots__ = ("points",)
+    POINTS_FIELD_NUMBER: _ClassVar[int]
+    points: _containers.RepeatedCompositeFieldContainer[Point]
+    def __init__(self, points: _Optional[_Iterable[_Union[Point, _Mapping]]] = ...) -> None: ...
+
+class AgentPrediction(_message.Message):
+    __slots__ = ("id", "t", "mean", "sigma", "rho", "samples", "attention")
+    class AttentionEntry(_message.Message):
+        __slots__ = ("key", "value")
+        KEY_FIELD_NUMBER: _ClassVar[int]
+        VALUE_FIELD_NUMBER: _ClassVar[int]
+        key: str
+        value: float
+        def __init__(self, key: _Optional[str] = ..., value: _Optional[float] = ...) -> None: ...
+    ID_FIELD_NUMBER: _ClassVar[int]
+    T_FIELD_NUMBER: _ClassVar[int]
+    MEAN_FIELD_NUMBER: _ClassVar[int]
+    SIGMA_FIELD_NUMBER: _ClassVar[int]
+    RHO_FIELD_NUMBER: _ClassVar[int]
+    SAMPLES_FIELD_NUMBER: _ClassVar[int]
+    ATTENTION_FIELD_NUMBER: _ClassVar[int]
+    id: str
+    t: _containers.RepeatedScalarFieldContainer[float]
+    mean: _containers.RepeatedCompositeFieldContainer[Point]
+    sigma: _containers.RepeatedCompositeFieldContainer[Point]
+    rho: _containers.RepeatedScalarFieldContainer[float]
+    samples: _containers.RepeatedCompositeFieldContainer[Trajectory]
+    attention: _containers.ScalarMap[str, float]
+    def __init__(self, id: _Optional[str] = ..., t: _Optional[_Iterable[float]] = ..., mean: _Optional[_Iterable[_Union[Point, _Mapping]]] = ..., sigma: _Optional[_Iterable[_Union[Point, _Mapping]]] = ..., rho: _Optional[_Iterable[float]] = ..., samples: _Optional[_Iterable[_Union[Trajectory, _Mapping]]] = ..., attention: _Optional[_Mapping[str, float]] = ...) -> None: ...
+
+class Prediction(_message.Message):
+    __slots__ = ("t0", "dt", "agents")
+    T0_FIELD_NUMBER: _ClassVar[int]
+    DT_FIELD_NUMBER: _ClassVar[int]
+    AGENTS_FIELD_NUMBER: _ClassVar[int]
+    t0: float
+    dt: float
+    agents: _containers.RepeatedCompositeFieldContainer[AgentPrediction]
+    def __init__(self, t0: _Optional[float] = ..., dt: _Optional[float] = ..., agents: _Optional[_Iterable[_Union[AgentPrediction, _Mapping]]] = ...) -> None: ...
+
+class Detection(_message.Message):
+    __slots__ = ("id", "x", "y")
+    ID_FIELD_NUMBER: _ClassVar[int]
+    X_FIELD_NUMBER: _ClassVar[int]
+    Y_FIELD_NUMBER: _ClassVar[int]
+    id: str
+    x: float
+    y: float
+    def __init__(self, id: _Optional[str] = ..., x: _Optional[float] = ..., y: _Optional[float] = ...) -> None: ...
+
+class Frame(_message.Message):
+    __slots__ = ("session_id", "t", "detections", "samples")
+    SESSION_ID_FIELD_NUMBER: _ClassVar[int]
+    T_FIELD_NUMBER: _ClassVar[int]
+    DETECTIONS_FIELD_NUMBER: _ClassVar[int]
+    SAMPLES_FIELD_NUMBER: _ClassVar[int]
+    session_id: str
+    t: float
+    detections: _containers.RepeatedCompositeFieldContainer[Detection]
+    samples: int
+    def __init__(self, session_id: _Optional[str] = ..., t: _Optional[float] = ..., detections: _Optional[_Iterable[_Union[Detection, _Mapping]]] = ..., samples: _Optional[int] = ...) -> None: ...
+
+class Track(_message.Message):
+    __slots__ = ("id", "position", "last_seen", "coasting")
+    ID_FIELD_NUMBER: _ClassVar[int]
+    POSITION_FIELD_NUMBER: _ClassVar[int]
+    LAST_SEEN_FIELD_NUMBER: _ClassVar[int]
+    COASTING_FIELD_NUMBER: _ClassVar[int]
+    id: str
+    position: Point
+    last_seen: float
+    coasting: bool
+    def __init__(self, id: _Optional[str] = ..., position: _Optional[_Union[Point, _Mapping]] = ..., last_seen: _Optional[float] = ..., coasting: _Optional[bool] = ...) -> None: ...
+
+class Error(_message.Message):
+    __slots__ = ("code", "message")
+    CODE_FIELD_NUMBER: _ClassVar[int]
+    MESSAGE_FIELD_NUMBER: _ClassVar[int]
+    code: str
+    message: str
+    def __init__(self, code: _Optional[str] = ..., message: _Optional[str] = ...) -> None: ...
+
+class SessionUpdate(_message.Message):
+    __slots__ = ("session_id", "t", "steps", "prediction", "error")
+    SESSION_ID_FIELD_NUMBER: _ClassVar[int]
+    T_FIELD_NUMBER: _ClassVar[int]
+    STEPS_FIELD_NUMBER: _ClassVar[int]
+    PREDICTION_FIELD_NUMBER: _ClassVar[int]
+    ERROR_FIELD_NUMBER: _ClassVar[int]
+    session_id: str
+    t: float
+    steps: int
+    prediction: Prediction
+    error: Error
+    def __init__(self, session_id: _Optional[str] = ..., t: _Optional[float] = ..., steps: _Optional[int] = ..., prediction: _Optional[_Union[Prediction, _Mapping]] = ..., error: _Optional[_Union[Error, _Mapping]] = ...) -> None: ...
+
+class Session(_message.Message):
+    __slots__ = ("session_id", "t0", "steps", "tracks", "prediction")
+    SESSION_ID_FIELD_NUMBER: _ClassVar[int]
+    T0_FIELD_NUMBER: _ClassVar[int]
+    STEPS_FIELD_NUMBER: _ClassVar[int]
+    TRACKS_FIELD_NUMBER: _ClassVar[int]
+    PREDICTION_FIELD_NUMBER: _ClassVar[int]
+    session_id: str
+    t0: float
+    steps: int
+    tracks: _containers.RepeatedCompositeFieldContainer[Track]
+    prediction: Prediction
+    def __init__(self, session_id: _Optional[str] = ..., t0: _Optional[float] = ..., steps: _Optional[int] = ..., tracks: _Optional[_Iterable[_Union[Track, _Mapping]]] = ..., prediction: _Optional[_Union[Prediction, _Mapping]] = ...) -> None: ...
+
+class CreateSessionRequest(_message.Message):
+    __slots__ = ()
+    def __init__(self) -> None: ...
+
+class GetSessionRequest(_message.Message):
+    __slots__ = ("session_id",)
+    SESSION_ID_FIELD_NUMBER: _ClassVar[int]
+    session_id: str
+    def __init__(self, session_id: _Optional[str] = ...) -> None: ...
+
+class DeleteSessionRequest(_message.Message):
+    __slots__ = ("session_id",)
+    SESSION_ID_FIELD_NUMBER: _ClassVar[int]
+    session_id: str
+    def __init__(self, session_id: _Optional[str] = ...) -> None: ...
+
+class DeleteSessionResponse(_message.Message):
+    __slots__ = ()
+    def __init__(self) -> None: ...

@@ -1,0 +1,63 @@
+"""The errors of the service, as the server raises them and the SDK re-raises them."""
+
+from __future__ import annotations
+
+from typing import ClassVar
+
+__all__ = [
+    "FailedPrecondition", "InvalidArgument", "NotFound", "ResourceExhausted", "SattnError",
+    "Unavailable", "error_for_code",
+]
+
+
+class SattnError(Exception):
+    """Base class: `code` is the gRPC status name, `http_status` the REST status."""
+
+    code: ClassVar[str] = "INTERNAL"
+    http_status: ClassVar[int] = 500
+
+    def __init__(self, message: str, field: str | None = None) -> None:
+        super().__init__(message)
+        self.message = message
+        self.field = field  # the request field at fault, dotted (e.g. "agents[2].positions")
+
+
+class InvalidArgument(SattnError):
+    """The request is malformed: a value, a shape or a field is wrong."""
+
+    code, http_status = "INVALID_ARGUMENT", 422
+
+
+class NotFound(SattnError):
+    """The session does not exist (never did, was deleted, or expired)."""
+
+    code, http_status = "NOT_FOUND", 404
+
+
+class FailedPrecondition(SattnError):
+    """The request does not fit the session's state (e.g. time going backwards)."""
+
+    code, http_status = "FAILED_PRECONDITION", 409
+
+
+class ResourceExhausted(SattnError):
+    """A limit is reached: too many sessions, too many tracks, a body too large."""
+
+    code, http_status = "RESOURCE_EXHAUSTED", 429
+
+
+class Unavailable(SattnError):
+    """The server is overloaded or draining; retry later."""
+
+    code, http_status = "UNAVAILABLE", 503
+
+
+_BY_CODE: dict[str, type[SattnError]] = {
+    c.code: c for c in (InvalidArgument, NotFound, FailedPrecondition, ResourceExhausted,
+                        Unavailable)
+}
+
+
+def error_for_code(code: str, message: str, field: str | None = None) -> SattnError:
+    """The typed error of a status name (SattnError itself for any other)."""
+    return _BY_CODE.get(code, SattnError)(message, field)

@@ -1,0 +1,137 @@
+"""The domain types of sattn, shared by the server's REST and gRPC layers and the SDK.
+
+Positions and standard deviations are metres in the client's ground-plane frame; times are
+seconds. No fastapi, grpc or torch here.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:
+    import numpy as np
+
+__all__ = [
+    "DT", "HORIZON", "OBS_LEN", "AgentPrediction", "AgentWindow", "Detection", "Frame", "Point",
+    "Prediction", "SessionInfo", "SessionUpdate", "Track", "Window",
+]
+
+DT = 0.4  # seconds between model steps
+OBS_LEN = 8  # steps of an observation window
+HORIZON = 12  # predicted steps (4.8 s)
+
+Point = tuple[float, float]  # (x, y) metres
+
+
+@dataclass(frozen=True)
+class Detection:
+    """One pedestrian seen in one frame at (x, y) metres."""
+
+    id: str
+    x: float
+    y: float
+
+
+@dataclass(frozen=True)
+class Frame:
+    """The detections of one instant t (seconds); `samples` sampled futures wanted."""
+
+    t: float
+    detections: tuple[Detection, ...]
+    samples: int = 0
+
+
+@dataclass(frozen=True)
+class AgentWindow:
+    """Up to 8 positions 0.4 s apart, oldest first, the last at the present; None: not seen."""
+
+    id: str
+    positions: tuple[Point | None, ...]
+
+
+@dataclass(frozen=True)
+class Window:
+    """An observation window of a crowd, for the stateless predict call."""
+
+    agents: tuple[AgentWindow, ...]
+    samples: int = 0
+
+
+@dataclass(frozen=True)
+class AgentPrediction:
+    """One pedestrian's next 12 steps: times (s), mean, sigma (m), rho, samples, attention."""
+
+    id: str
+    t: tuple[float, ...]
+    mean: tuple[Point, ...]
+    sigma: tuple[Point, ...]  # standard deviations along x and y
+    rho: tuple[float, ...]  # correlation of x and y
+    samples: tuple[tuple[Point, ...], ...] = ()  # K futures of 12 points
+    attention: Mapping[str, float] = field(default_factory=dict)  # neighbour id -> weight
+
+    def as_numpy(self) -> dict[str, np.ndarray]:
+        """Arrays: t (12,), mean and sigma (12, 2), rho (12,), samples (K, 12, 2)."""
+        import numpy as np
+
+        return {"t": np.asarray(self.t, dtype=float),
+                "mean": np.asarray(self.mean, dtype=float).reshape(-1, 2),
+                "sigma": np.asarray(self.sigma, dtype=float).reshape(-1, 2),
+                "rho": np.asarray(self.rho, dtype=float),
+                "samples": np.asarray(self.samples, dtype=float).reshape(-1, len(self.t), 2)}
+
+
+@dataclass(frozen=True)
+class Prediction:
+    """Predictions of a crowd made at t0 (s) for points dt (s) apart."""
+
+    t0: float
+    dt: float
+    agents: tuple[AgentPrediction, ...]
+
+    def agent(self, agent_id: str) -> AgentPrediction:
+        """The prediction of one agent by id; KeyError when it has none."""
+        for a in self.agents:
+            if a.id == agent_id:
+                return a
+        raise KeyError(agent_id)
+
+    @property
+    def ids(self) -> list[str]:
+        return [a.id for a in self.agents]
+
+    def as_numpy(self) -> dict[str, Any]:
+        """Per agent id, the arrays of AgentPrediction.as_numpy."""
+        return {a.id: a.as_numpy() for a in self.agents}
+
+
+@dataclass(frozen=True)
+class Track:
+    """A session's track at its latest step: position (m), last detection (s), coasting."""
+
+    id: str
+    position: Point
+    last_seen: float
+    coasting: bool
+
+
+@dataclass(frozen=True)
+class SessionInfo:
+    """A session: its latest step time t0 (s), steps taken, tracks and latest prediction."""
+
+    session_id: str
+    t0: float
+    steps: int
+    tracks: tuple[Track, ...]
+    prediction: Prediction | None
+
+
+@dataclass(frozen=True)
+class SessionUpdate:
+    """The answer to one frame: the latest prediction, valid for its step at prediction.t0."""
+
+    session_id: str
+    t: float
+    steps: int
+    prediction: Prediction

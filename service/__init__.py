@@ -1,0 +1,1 @@
+"""The sattn service: sessions, time resampling, cross-session batching, REST and gRPC."""

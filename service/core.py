@@ -1,0 +1,102 @@
+"""The core objects behind both APIs: windows, sessions and frames, over one batcher."""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+from collections.abc import Callable, Iterator
+
+from sattn_client.errors import SattnError, Unavailable
+from sattn_client.types import Frame, Prediction, SessionInfo, SessionUpdate, Window
+
+from .batcher import Batcher
+from .engine import Forecast, Job
+from .metrics import Metrics
+from .predictions import to_prediction, window_job
+from .session import Limits
+from .settings import Settings
+from .store import SessionStore
+
+__all__ = ["Predictor"]
+
+
+class Predictor:
+    """What REST and gRPC both call; they only translate."""
+
+    def __init__(
+        self, run: Callable[[list[Job]], list[Forecast]], settings: Settings,
+        warm_up: Callable[[], None] | None = None,
+    ) -> None:
+        self.settings = s = settings
+        self.metrics = Metrics()
+        self.limits = Limits(s.max_agents, s.samples_max, s.track_coast_s)
+        self.store = SessionStore(self.limits, s.max_sessions, s.session_ttl_s, self.metrics)
+        self.batcher = Batcher(run, s.batch_wait_ms / 1000, s.max_batch_agents, s.queue_max,
+                               self.metrics)
+        self._warm_up = warm_up
+        self._reaper: asyncio.Task[None] | None = None
+        self.ready = False  # loaded and warmed up
+        self.draining = False
+
+    async def start(self) -> None:
+        self.batcher.start()
+        self._reaper = asyncio.get_running_loop().create_task(self.store.run_reaper())
+        if self._warm_up is not None:
+            await self.batcher.on_model_thread(self._warm_up)
+        self.ready = True
+
+    async def stop(self) -> None:
+        self.draining = True
+        if self._reaper is not None:
+            self._reaper.cancel()
+            await asyncio.gather(self._reaper, return_exceptions=True)
+        await self.batcher.stop()
+
+    @contextlib.contextmanager
+    def _counted(self) -> Iterator[None]:
+        """Count rejected requests by kind; refuse new work while draining."""
+        try:
+            if self.draining:
+                raise Unavailable("the server is shutting down")
+            yield
+        except SattnError as err:
+            self.metrics.errors.labels(kind=err.code).inc()
+            raise
+
+    async def predict(self, window: Window, api: str = "rest") -> Prediction:
+        with self._counted():
+            job = window_job(window, self.limits.max_agents, self.limits.samples_max)
+            self.metrics.windows.labels(api=api).inc()
+            ids = [a.id for a in window.agents]
+            if not ids:
+                return Prediction(0.0, 0.4, ())
+            return to_prediction(ids, await self.batcher.submit(job), 0.0)
+
+    def create_session(self) -> SessionInfo:
+        with self._counted():
+            return self.store.create().info()
+
+    def get_session(self, session_id: str) -> SessionInfo:
+        with self._counted():
+            return self.store.get(session_id).info()
+
+    def delete_session(self, session_id: str) -> None:
+        with self._counted():
+            self.store.get(session_id)  # NotFound for an unknown one
+            self.store.release(session_id)
+
+    async def push(self, session_id: str, frame: Frame, api: str = "rest") -> SessionUpdate:
+        """Apply one frame: every grid step it completes, then the latest prediction."""
+        with self._counted():
+            s = self.store.get(session_id)
+            async with s.lock:
+                self.store.get(session_id)  # still there after waiting for the lock
+                draft = s.draft(frame)
+                while (job := draft.next_job()) is not None:
+                    draft.apply(await self.batcher.submit(job) if job.agents else None)
+                    self.metrics.steps.inc()
+                s.commit(draft)
+                s.last_used = self.store.clock()
+            self.metrics.frames.labels(api=api).inc()
+            self.store.refresh_gauges()
+            return s.update()

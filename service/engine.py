@@ -1,0 +1,162 @@
+"""The model side of the service: padded batches of window and step jobs on one device.
+
+The only service module that imports torch. Jobs and forecasts carry numpy arrays; a session's
+recurrent state is an opaque value (a CrowdState of one crowd, on the device) that the session
+keeps and hands back with its next step.
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import torch
+
+from model.checkpoint import load_model
+from model.network import CrowdState, Rollout, SocialAttention, StepOutput
+
+__all__ = ["Engine", "Forecast", "StepJob", "WindowJob", "pick_device"]
+
+HORIZON = 12
+
+
+@dataclass
+class WindowJob:
+    """A whole observation window, from an empty state."""
+
+    positions: np.ndarray  # (T, N, 2) metres, oldest first; the last step is the present
+    present: np.ndarray  # (T, N) bool
+    samples: int = 0
+
+    @property
+    def agents(self) -> int:
+        return int(self.positions.shape[1])
+
+
+@dataclass
+class StepJob:
+    """One 0.4 s step of a session's crowd, from the state its previous step left."""
+
+    state: Any  # the previous Forecast.state, or None for the first step
+    index: np.ndarray  # (N,) int: each agent's slot in that state, -1 for one that just joined
+    positions: np.ndarray  # (N, 2) metres at this step
+    samples: int = 0
+
+    @property
+    def agents(self) -> int:
+        return int(self.positions.shape[0])
+
+
+Job = WindowJob | StepJob
+
+
+@dataclass
+class Forecast:
+    """The next 12 steps of every agent of a job (all present at the job's last step)."""
+
+    state: Any  # the crowd state after the job's last step (for the session's next step)
+    mean: np.ndarray  # (12, N, 2) metres
+    sigma: np.ndarray  # (12, N, 2) metres
+    rho: np.ndarray  # (12, N)
+    attention: np.ndarray  # (N, N) weights of agent v over neighbour u at the present
+    samples: np.ndarray  # (K, 12, N, 2) metres
+
+
+def pick_device(name: str) -> torch.device:
+    """'auto' is cuda when there is one, else cpu."""
+    if name == "auto":
+        name = "cuda" if torch.cuda.is_available() else "cpu"
+    if name == "cuda" and not torch.cuda.is_available():
+        raise ValueError("device cuda asked for, but torch sees no CUDA device")
+    return torch.device(name)
+
+
+class Engine:
+    """Runs lists of jobs as at most two padded batches (windows, steps); not thread-safe."""
+
+    def __init__(self, model: SocialAttention, device: torch.device, seed: int = 0) -> None:
+        self.model = model.to(device).eval()
+        self.device = device
+        self.generator = torch.Generator(device=device).manual_seed(seed)
+
+    @classmethod
+    def load(cls, path: str | os.PathLike[str], device: str = "auto", threads: int = 0) -> Engine:
+        if threads > 0:
+            torch.set_num_threads(threads)
+        dev = pick_device(device)
+        return cls(load_model(path, dev), dev)
+
+    @torch.no_grad()
+    def run(self, jobs: list[Job]) -> list[Forecast]:
+        """Forecasts in the order of the jobs."""
+        out: list[Forecast | None] = [None] * len(jobs)
+        windows = [i for i, j in enumerate(jobs) if isinstance(j, WindowJob)]
+        steps = [i for i, j in enumerate(jobs) if isinstance(j, StepJob)]
+        if windows:
+            for i, f in zip(windows, self._windows([jobs[i] for i in windows]), strict=True):
+                out[i] = f
+        if steps:
+            for i, f in zip(steps, self._steps([jobs[i] for i in steps]), strict=True):
+                out[i] = f
+        return [f for f in out if f is not None]
+
+    def warm_up(self) -> None:
+        """One window and one step, so that the first request does not pay for allocation."""
+        (f,) = self.run([WindowJob(np.zeros((8, 2, 2), np.float32), np.ones((8, 2), bool), 2)])
+        self.run([StepJob(f.state, np.array([0, 1, -1]), np.zeros((3, 2), np.float32), 2)])
+
+    def _windows(self, jobs: list[Any]) -> list[Forecast]:
+        t = max(j.positions.shape[0] for j in jobs)
+        n = max(j.agents for j in jobs)
+        pos = np.zeros((len(jobs), t, n, 2), np.float32)
+        present = np.zeros((len(jobs), t, n), bool)
+        for b, j in enumerate(jobs):  # right-aligned in time: the last step is the present
+            pos[b, t - j.positions.shape[0]:, :j.agents] = j.positions
+            present[b, t - j.positions.shape[0]:, :j.agents] = j.present
+        state, last = self.model.observe(self._tensor(pos), self._tensor(present))
+        return self._forecasts(jobs, state, last, keep_state=False)
+
+    def _steps(self, jobs: list[Any]) -> list[Forecast]:
+        n = max(j.agents for j in jobs)
+        cfg = self.model.cfg
+        states, pos = [], np.zeros((len(jobs), n, 2), np.float32)
+        present = np.zeros((len(jobs), n), bool)
+        for b, j in enumerate(jobs):
+            pos[b, :j.agents] = j.positions
+            present[b, :j.agents] = True
+            old = j.state
+            if old is None or old.pos.shape[1] == 0 or not (j.index >= 0).any():
+                states.append(CrowdState.empty(cfg, 1, n, self.device))
+                continue
+            index = np.zeros(n, np.int64)
+            valid = np.zeros(n, bool)
+            index[:j.agents] = np.maximum(j.index, 0)
+            valid[:j.agents] = j.index >= 0
+            states.append(old.take(self._tensor(index)[None], self._tensor(valid)[None]))
+        state, last = self.model.step(
+            CrowdState.cat(states), self._tensor(pos), self._tensor(present))
+        return self._forecasts(jobs, state, last, keep_state=True)
+
+    def _forecasts(
+        self, jobs: list[Any], state: CrowdState, last: StepOutput, keep_state: bool
+    ) -> list[Forecast]:
+        ml = self.model.rollout(state, last, HORIZON)  # (B, S, N, ...)
+        mean, sigma = ml.mean.float().cpu().numpy(), ml.sigma.float().cpu().numpy()
+        rho, attn = ml.rho.float().cpu().numpy(), last.attention.float().cpu().numpy()
+        result = []
+        for b, j in enumerate(jobs):
+            n = j.agents
+            samples = np.zeros((0, HORIZON, n, 2), np.float32)
+            if j.samples:
+                row = Rollout(*(x[b:b + 1, :, :n] for x in (ml.positions, ml.mean, ml.sigma,
+                                                             ml.rho)), ml.attention[b:b + 1])
+                samples = row.sample(j.samples, self.generator).positions[0].float().cpu().numpy()
+            result.append(Forecast(
+                state.crowd(b, n) if keep_state else None, mean[b, :, :n], sigma[b, :, :n],
+                rho[b, :, :n], attn[b, :n, :n], samples))
+        return result
+
+    def _tensor(self, a: np.ndarray) -> torch.Tensor:
+        return torch.from_numpy(a).to(self.device)

@@ -1,0 +1,106 @@
+"""The gRPC API (grpc.aio): a thin servicer over the core, plus health and reflection."""
+
+from __future__ import annotations
+
+from collections.abc import AsyncIterator
+
+import grpc
+from grpc_health.v1 import health, health_pb2, health_pb2_grpc
+from grpc_reflection.v1alpha import reflection
+from sattn_client._convert import (
+    frame_from_pb, prediction_to_pb, session_to_pb, update_to_pb, window_from_pb,
+)
+from sattn_client._proto import predictor_pb2 as pb
+from sattn_client._proto import predictor_pb2_grpc as pb_grpc
+from sattn_client.errors import SattnError
+
+from .core import Predictor
+
+__all__ = ["SERVICE", "add_services", "set_serving"]
+
+SERVICE = pb.DESCRIPTOR.services_by_name["Predictor"].full_name  # "sattn.v1.Predictor"
+
+
+async def _abort(context: grpc.aio.ServicerContext, err: SattnError) -> None:
+    await context.abort(grpc.StatusCode[err.code], err.message)
+
+
+class PredictorServicer(pb_grpc.PredictorServicer):
+    def __init__(self, core: Predictor) -> None:
+        self.core = core
+
+    async def Predict(self, request: pb.PredictRequest, context: grpc.aio.ServicerContext,
+                      ) -> pb.Prediction:
+        try:
+            return prediction_to_pb(await self.core.predict(window_from_pb(request), "grpc"))
+        except SattnError as err:
+            await _abort(context, err)
+            raise
+
+    async def CreateSession(self, request: pb.CreateSessionRequest,
+                            context: grpc.aio.ServicerContext) -> pb.Session:
+        try:
+            return session_to_pb(self.core.create_session())
+        except SattnError as err:
+            await _abort(context, err)
+            raise
+
+    async def GetSession(self, request: pb.GetSessionRequest,
+                         context: grpc.aio.ServicerContext) -> pb.Session:
+        try:
+            return session_to_pb(self.core.get_session(request.session_id))
+        except SattnError as err:
+            await _abort(context, err)
+            raise
+
+    async def DeleteSession(self, request: pb.DeleteSessionRequest,
+                            context: grpc.aio.ServicerContext) -> pb.DeleteSessionResponse:
+        try:
+            self.core.delete_session(request.session_id)
+            return pb.DeleteSessionResponse()
+        except SattnError as err:
+            await _abort(context, err)
+            raise
+
+    async def PushFrame(self, request: pb.Frame, context: grpc.aio.ServicerContext,
+                        ) -> pb.SessionUpdate:
+        try:
+            return update_to_pb(
+                await self.core.push(request.session_id, frame_from_pb(request), "grpc"))
+        except SattnError as err:
+            await _abort(context, err)
+            raise
+
+    async def StreamFrames(self, request_iterator: AsyncIterator[pb.Frame],
+                           context: grpc.aio.ServicerContext) -> AsyncIterator[pb.SessionUpdate]:
+        """One update per frame; a rejected frame's update carries the error instead."""
+        current = ""
+        async for frame in request_iterator:
+            sid = frame.session_id or current
+            try:
+                if not sid:  # the stream's first frame opens a session
+                    sid = current = self.core.create_session().session_id
+                update = await self.core.push(sid, frame_from_pb(frame), "grpc")
+                current = sid
+                yield update_to_pb(update)
+            except SattnError as err:
+                yield pb.SessionUpdate(session_id=sid, t=frame.t,
+                                       error=pb.Error(code=err.code, message=err.message))
+
+
+def add_services(server: grpc.aio.Server, core: Predictor) -> health.aio.HealthServicer:
+    """The predictor, grpc.health.v1 and reflection on one server; the health servicer."""
+    pb_grpc.add_PredictorServicer_to_server(PredictorServicer(core), server)
+    checks = health.aio.HealthServicer()
+    health_pb2_grpc.add_HealthServicer_to_server(checks, server)
+    names = (SERVICE, health_pb2.DESCRIPTOR.services_by_name["Health"].full_name,
+             reflection.SERVICE_NAME)
+    reflection.enable_server_reflection(names, server)
+    return checks
+
+
+async def set_serving(checks: health.aio.HealthServicer, serving: bool) -> None:
+    status = (health_pb2.HealthCheckResponse.SERVING if serving
+              else health_pb2.HealthCheckResponse.NOT_SERVING)
+    for name in ("", SERVICE):
+        await checks.set(name, status)

@@ -1,0 +1,67 @@
+"""Windows to engine jobs, and engine forecasts to predictions by agent id."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from sattn_client.errors import InvalidArgument
+from sattn_client.types import DT, OBS_LEN, AgentPrediction, Prediction, Window
+
+from .engine import Forecast, WindowJob
+
+__all__ = ["to_prediction", "window_job"]
+
+
+def window_job(w: Window, max_agents: int, samples_max: int) -> WindowJob:
+    """The window as arrays (8, N, 2), right-aligned in time; raises naming the field at fault."""
+    if len(w.agents) > max_agents:
+        raise InvalidArgument(
+            f"agents: {len(w.agents)} agents, more than MAX_AGENTS = {max_agents}", "agents")
+    if not 0 <= w.samples <= samples_max:
+        raise InvalidArgument(
+            f"samples: must be between 0 and {samples_max}, not {w.samples}", "samples")
+    n = len(w.agents)
+    pos = np.zeros((OBS_LEN, n, 2), np.float32)
+    present = np.zeros((OBS_LEN, n), bool)
+    ids: set[str] = set()
+    for a_i, a in enumerate(w.agents):
+        where = f"agents[{a_i}]"
+        if not a.id:
+            raise InvalidArgument(f"{where}.id: must not be empty", f"{where}.id")
+        if a.id in ids:
+            raise InvalidArgument(f"{where}.id: duplicate id {a.id!r}", f"{where}.id")
+        ids.add(a.id)
+        t = len(a.positions)
+        if not 1 <= t <= OBS_LEN:
+            raise InvalidArgument(f"{where}.positions: {t} positions, must be 1 to {OBS_LEN} "
+                                  "(0.4 s apart, the last at the present)", f"{where}.positions")
+        if a.positions[-1] is None:
+            raise InvalidArgument(f"{where}.positions: the last position (the present) must not "
+                                  "be null", f"{where}.positions")
+        for k, p in enumerate(a.positions):
+            if p is None:
+                continue
+            if len(p) != 2 or not all(isinstance(v, float | int) and math.isfinite(v) for v in p):
+                raise InvalidArgument(f"{where}.positions[{k}]: must be [x, y], finite metres, "
+                                      f"not {list(p)}", f"{where}.positions[{k}]")
+            row = OBS_LEN - t + k
+            pos[row, a_i] = p
+            present[row, a_i] = True
+    return WindowJob(pos, present, w.samples)
+
+
+def to_prediction(ids: list[str], f: Forecast, t0: float) -> Prediction:
+    """The forecast of agents `ids` (in the forecast's order), made at t0 seconds."""
+    times = tuple(t0 + DT * (k + 1) for k in range(f.mean.shape[0]))
+    mean, sigma, rho = f.mean.tolist(), f.sigma.tolist(), f.rho.tolist()  # (S, N, ...)
+    samples = f.samples.tolist()  # (K, S, N, 2)
+    attn = f.attention.tolist()  # (N, N)
+    agents = []
+    for v, i in enumerate(ids):
+        agents.append(AgentPrediction(
+            i, times, tuple((m[v][0], m[v][1]) for m in mean),
+            tuple((s[v][0], s[v][1]) for s in sigma), tuple(r[v] for r in rho),
+            tuple(tuple((p[v][0], p[v][1]) for p in smp) for smp in samples),
+            {u: attn[v][k] for k, u in enumerate(ids) if k != v}))
+    return Prediction(t0, DT, tuple(agents))

@@ -1,0 +1,179 @@
+"""The REST API (FastAPI): thin routes over the core; errors as application/problem+json."""
+
+from __future__ import annotations
+
+from collections.abc import MutableMapping
+from http import HTTPStatus
+from typing import Annotated, Any
+
+from fastapi import APIRouter, Depends, FastAPI, Request
+from fastapi.exceptions import RequestValidationError
+from fastapi.responses import JSONResponse, Response
+from sattn_client._json import (
+    detections_from_json, prediction_to_json, session_to_json, update_to_json,
+    window_from_agents,
+)
+from sattn_client.errors import SattnError
+from sattn_client.types import Frame
+
+from .core import Predictor
+from .schemas import CreatedOut, FrameIn, PredictionOut, SessionOut, UpdateOut, WindowIn
+
+__all__ = ["create_app"]
+
+PROBLEM = "application/problem+json"
+
+
+def problem(status: int, detail: str, code: str, field: str | None = None,
+            headers: dict[str, str] | None = None) -> JSONResponse:
+    body = {"type": "about:blank", "title": HTTPStatus(status).phrase, "status": status,
+            "detail": detail, "code": code, "field": field}
+    return JSONResponse(body, status, headers=headers, media_type=PROBLEM)
+
+
+def _predictor(request: Request) -> Predictor:
+    p: Predictor = request.app.state.predictor
+    return p
+
+
+Core = Annotated[Predictor, Depends(_predictor)]
+_ERRORS: dict[int | str, dict[str, Any]] = {
+    s: {"description": d, "content": {PROBLEM: {}}} for s, d in (
+        (404, "unknown or expired session"), (409, "time going backwards"),
+        (413, "body too large"), (422, "invalid input; `field` names it"),
+        (429, "too many sessions or tracks"), (503, "overloaded or draining; see Retry-After"))}
+
+predict = APIRouter(tags=["predict"])
+sessions = APIRouter(prefix="/v1/sessions", tags=["sessions"])
+health = APIRouter(tags=["health"])
+
+
+@predict.post("/v1/predict", response_model=PredictionOut, responses=_ERRORS)
+async def post_predict(body: WindowIn, core: Core) -> Response:
+    """Predict the next 4.8 s of every pedestrian of one observation window (no session)."""
+    window = window_from_agents([a.model_dump() for a in body.agents], body.samples)
+    return JSONResponse(prediction_to_json(await core.predict(window)))
+
+
+@sessions.post("", status_code=201, response_model=CreatedOut, responses=_ERRORS)
+async def create_session(core: Core) -> Response:
+    """Open a session; frames then go to /v1/sessions/{session_id}/frames."""
+    return JSONResponse({"session_id": core.create_session().session_id}, 201)
+
+
+@sessions.get("/{session_id}", response_model=SessionOut, responses=_ERRORS)
+async def get_session(session_id: str, core: Core) -> Response:
+    """The session's tracks and latest prediction."""
+    return JSONResponse(session_to_json(core.get_session(session_id)))
+
+
+@sessions.delete("/{session_id}", status_code=204, responses=_ERRORS)
+async def delete_session(session_id: str, core: Core) -> Response:
+    core.delete_session(session_id)
+    return Response(status_code=204)
+
+
+@sessions.post("/{session_id}/frames", response_model=UpdateOut, responses=_ERRORS)
+async def post_frame(session_id: str, body: FrameIn, core: Core) -> Response:
+    """One frame of detections; the latest prediction (a new one every completed 0.4 s step)."""
+    frame = Frame(body.t, detections_from_json([d.model_dump() for d in body.detections]),
+                  body.samples)
+    return JSONResponse(update_to_json(await core.push(session_id, frame)))
+
+
+@health.get("/livez")
+async def livez() -> dict[str, str]:
+    return {"status": "ok"}
+
+
+@health.get("/readyz", responses={503: {"description": "not ready or draining"}})
+async def readyz(core: Core) -> Response:
+    if core.ready and not core.draining:
+        return JSONResponse({"status": "ready"})
+    return JSONResponse({"status": "draining" if core.draining else "starting"}, 503)
+
+
+@health.get("/metrics")
+async def metrics(core: Core) -> Response:
+    return Response(core.metrics.render(), media_type="text/plain; version=0.0.4")
+
+
+def _field(loc: tuple[Any, ...]) -> str:
+    """('body', 'agents', 0, 'positions') -> 'agents[0].positions'."""
+    out = ""
+    for part in loc[1:] if loc and loc[0] == "body" else loc:
+        out += f"[{part}]" if isinstance(part, int) else (f".{part}" if out else str(part))
+    return out
+
+
+async def _sattn_error(request: Request, err: Exception) -> Response:
+    assert isinstance(err, SattnError)
+    headers = {"Retry-After": "1"} if err.http_status == 503 else None
+    return problem(err.http_status, err.message, err.code, err.field, headers)
+
+
+async def _validation_error(request: Request, err: Exception) -> Response:
+    assert isinstance(err, RequestValidationError)
+    core: Predictor = request.app.state.predictor
+    core.metrics.errors.labels(kind="INVALID_ARGUMENT").inc()
+    first = err.errors()[0] if err.errors() else {"loc": (), "msg": "invalid request"}
+    where = _field(tuple(first.get("loc", ())))
+    if not where:  # the body itself: not JSON, or not an object
+        return problem(422, "body: must be a JSON object, sent with Content-Type: "
+                       "application/json", "INVALID_ARGUMENT", "body")
+    return problem(422, f"{where}: {first['msg']}" if where else str(first["msg"]),
+                   "INVALID_ARGUMENT", where or None)
+
+
+class BodyLimit:
+    """ASGI middleware: 413 for a request body over max_bytes (declared or streamed)."""
+
+    def __init__(self, app: Any, max_bytes: int) -> None:
+        self.app, self.max_bytes = app, max_bytes
+
+    async def __call__(self, scope: MutableMapping[str, Any], receive: Any, send: Any) -> None:
+        if scope["type"] != "http":
+            return await self.app(scope, receive, send)
+        length = dict(scope["headers"]).get(b"content-length")
+        if length is not None:  # (the HTTP server holds the body to its declared length)
+            if int(length) > self.max_bytes:
+                return await self._reject(scope, receive, send)
+            return await self.app(scope, receive, send)
+        body, more = b"", True  # no length declared: read it all first, within the limit
+        while more:
+            msg = await receive()
+            if msg["type"] != "http.request":
+                return await self.app(scope, receive, send)
+            body += msg.get("body", b"")
+            more = msg.get("more_body", False)
+            if len(body) > self.max_bytes:
+                return await self._reject(scope, receive, send)
+        done = False
+
+        async def replay() -> MutableMapping[str, Any]:
+            nonlocal done
+            if done:
+                return await receive()
+            done = True
+            return {"type": "http.request", "body": body, "more_body": False}
+
+        await self.app(scope, replay, send)
+
+    async def _reject(self, scope: Any, receive: Any, send: Any) -> None:
+        r = problem(413, f"body: over the limit of {self.max_bytes} bytes", "RESOURCE_EXHAUSTED",
+                    "body")
+        await r(scope, receive, send)
+
+
+def create_app(core: Predictor) -> FastAPI:
+    app = FastAPI(title="sattn", version="0.1.0", description=(
+        "Social Attention trajectory prediction for robots in crowds. Metres in the client's "
+        "ground-plane frame, seconds; 12 predicted steps 0.4 s apart."))
+    app.state.predictor = core
+    for r in (predict, sessions, health):
+        app.include_router(r)
+    app.add_exception_handler(SattnError, _sattn_error)
+    app.add_exception_handler(RequestValidationError, _validation_error)
+    app.add_middleware(BodyLimit, max_bytes=core.settings.max_body_bytes)
+    return app
+

@@ -1,0 +1,98 @@
+"""`sattn serve`: REST (uvicorn) and gRPC (grpc.aio) in one process, over one core."""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import logging
+import signal
+import socket
+from collections.abc import Iterator
+
+import grpc
+import uvicorn
+
+from .core import Predictor
+from .engine import Engine
+from .grpc_api import add_services, set_serving
+from .rest import create_app
+from .settings import Settings
+
+__all__ = ["Service", "serve"]
+
+log = logging.getLogger("sattn")
+
+
+class _Uvicorn(uvicorn.Server):
+    """uvicorn without its own signal handling: the Service decides when to stop."""
+
+    @contextlib.contextmanager
+    def capture_signals(self) -> Iterator[None]:
+        yield
+
+
+class Service:
+    """Both servers; `start` binds the ports (0: any free one), `stop` drains them."""
+
+    def __init__(self, settings: Settings, engine: Engine | None = None) -> None:
+        self.settings = settings
+        self.engine = engine
+        self.http_port = 0
+        self.grpc_port = 0
+
+    async def start(self) -> None:
+        s = self.settings
+        if self.engine is None:
+            self.engine = await asyncio.get_running_loop().run_in_executor(
+                None, Engine.load, s.model, s.device, s.threads)
+        self.core = Predictor(self.engine.run, s, warm_up=self.engine.warm_up)
+        await self.core.start()
+
+        opts = [("grpc.max_receive_message_length", s.max_body_bytes),
+                ("grpc.so_reuseport", 0)]
+        self.grpc = grpc.aio.server(options=opts)
+        self.health = add_services(self.grpc, self.core)
+        self.grpc_port = self.grpc.add_insecure_port(f"{s.host}:{s.grpc_port}")
+        await self.grpc.start()
+        await set_serving(self.health, True)
+
+        sock = socket.socket(socket.AF_INET6 if ":" in s.host else socket.AF_INET)
+        sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        sock.bind((s.host, s.http_port))
+        self.http_port = sock.getsockname()[1]
+        config = uvicorn.Config(create_app(self.core), log_level=s.log_level, lifespan="off",
+                                timeout_graceful_shutdown=int(s.grace_s))
+        self.http = _Uvicorn(config)
+        self._http_task = asyncio.get_running_loop().create_task(self.http.serve([sock]))
+        while not self.http.started:
+            if self._http_task.done():
+                self._http_task.result()  # raises what stopped it
+            await asyncio.sleep(0.01)
+        log.info("sattn serving %s on %s: REST :%d, gRPC :%d, device %s", s.model.name, s.host,
+                 self.http_port, self.grpc_port, self.engine.device)
+
+    async def stop(self) -> None:
+        """Stop taking new work, finish what is in flight (up to grace_s), release all."""
+        self.core.draining = True
+        await set_serving(self.health, False)
+        await self.grpc.stop(self.settings.grace_s)
+        self.http.should_exit = True
+        await self._http_task
+        await self.core.stop()
+
+
+async def _run(settings: Settings) -> None:
+    service = Service(settings)
+    await service.start()
+    stop = asyncio.Event()
+    loop = asyncio.get_running_loop()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        loop.add_signal_handler(sig, stop.set)
+    await stop.wait()
+    log.info("draining")
+    await service.stop()
+
+
+def serve(settings: Settings) -> None:
+    logging.basicConfig(level=settings.log_level.upper(), format="%(asctime)s %(name)s %(message)s")
+    asyncio.run(_run(settings))

@@ -1,0 +1,198 @@
+"""A crowd session: tracks resampled onto the model's 0.4 s grid, and the crowd's state.
+
+A frame completes every grid step at or before its time t. At each completed step a track is
+at the linear interpolation of its detections either side of the step; a track missing there
+coasts on its own most-likely prediction for up to `coast_s` after its last detection, and is
+dropped after that. Frames are applied as drafts: nothing changes until `commit`, so a frame
+that fails (bad input, too many tracks, an overloaded model) leaves the session as it was.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from sattn_client.errors import FailedPrecondition, InvalidArgument, ResourceExhausted
+from sattn_client.types import DT, Frame, Point, Prediction, SessionInfo, SessionUpdate, Track
+
+from .engine import Forecast, StepJob
+from .predictions import to_prediction
+
+__all__ = ["Draft", "Limits", "Session"]
+
+EPS = 1e-6  # seconds: times closer than this are the same instant
+
+
+@dataclass(frozen=True)
+class Limits:
+    max_agents: int = 128
+    samples_max: int = 20
+    coast_s: float = 1.2
+
+
+@dataclass(frozen=True)
+class _Seen:
+    t: float  # seconds, the track's latest detection
+    xy: Point
+
+
+@dataclass
+class _Crowd:
+    """The part of a session that a step changes."""
+
+    grid0: float | None = None  # seconds, the time of step 0
+    steps: int = 0  # steps taken; the next one is at grid0 + steps * DT
+    slots: list[str] = field(default_factory=list)  # the agents of `state`, in order
+    positions: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))  # (N, 2) metres
+    next_pos: np.ndarray = field(default_factory=lambda: np.zeros((0, 2), np.float32))
+    state: Any = None  # the engine's crowd state after the last step
+    prediction: Prediction | None = None
+    seen: dict[str, _Seen] = field(default_factory=dict)
+    last_t: float | None = None  # seconds, the latest frame
+
+
+class Session:
+    """One crowd's tracks and state; a frame at a time, under `lock`."""
+
+    def __init__(self, session_id: str, limits: Limits, now: float) -> None:
+        self.id = session_id
+        self.limits = limits
+        self.lock = asyncio.Lock()
+        self.last_used = now  # monotonic seconds
+        self.crowd = _Crowd()
+
+    def draft(self, frame: Frame) -> Draft:
+        """Check the frame against the session; raises with the field at fault."""
+        check_frame(frame, self.limits)
+        last = self.crowd.last_t
+        if last is not None and frame.t <= last:
+            raise FailedPrecondition(
+                f"t: {frame.t} s is not after the session's latest frame at {last} s", "t")
+        return Draft(self.crowd, frame, self.limits)
+
+    def commit(self, draft: Draft) -> None:
+        self.crowd = draft.finish()
+
+    def info(self) -> SessionInfo:
+        c = self.crowd
+        tracks = tuple(
+            Track(i, (float(p[0]), float(p[1])), c.seen[i].t, c.seen[i].t < self.t0 - EPS)
+            for i, p in zip(c.slots, c.positions, strict=True))
+        return SessionInfo(self.id, self.t0, c.steps, tracks, c.prediction)
+
+    def update(self) -> SessionUpdate:
+        c = self.crowd
+        assert c.prediction is not None and c.last_t is not None
+        return SessionUpdate(self.id, c.last_t, c.steps, c.prediction)
+
+    @property
+    def t0(self) -> float:
+        """Seconds, the time of the latest step (0 before the first)."""
+        c = self.crowd
+        return 0.0 if c.grid0 is None or c.steps == 0 else c.grid0 + (c.steps - 1) * DT
+
+    @property
+    def tracks(self) -> int:
+        return len(self.crowd.slots)
+
+
+def check_frame(frame: Frame, limits: Limits) -> None:
+    if not math.isfinite(frame.t):
+        raise InvalidArgument(f"t: must be a finite number of seconds, not {frame.t}", "t")
+    if not 0 <= frame.samples <= limits.samples_max:
+        raise InvalidArgument(
+            f"samples: must be between 0 and {limits.samples_max}, not {frame.samples}", "samples")
+    if len(frame.detections) > limits.max_agents:
+        raise InvalidArgument(f"detections: {len(frame.detections)} detections, more than "
+                              f"MAX_AGENTS = {limits.max_agents}", "detections")
+    ids: set[str] = set()
+    for i, d in enumerate(frame.detections):
+        where = f"detections[{i}]"
+        if not d.id:
+            raise InvalidArgument(f"{where}.id: must not be empty", f"{where}.id")
+        if d.id in ids:
+            raise InvalidArgument(f"{where}.id: duplicate id {d.id!r} in the frame", f"{where}.id")
+        ids.add(d.id)
+        for axis, v in (("x", d.x), ("y", d.y)):
+            if not math.isfinite(v):
+                raise InvalidArgument(f"{where}.{axis}: must be a finite number of metres, not {v}",
+                                      f"{where}.{axis}")
+
+
+class Draft:
+    """The steps a frame completes, taken on a copy of the session's crowd."""
+
+    def __init__(self, crowd: _Crowd, frame: Frame, limits: Limits) -> None:
+        self.c = _Crowd(**vars(crowd))
+        self.frame = frame
+        self.limits = limits
+        self.dets = {d.id: (d.x, d.y) for d in frame.detections}
+        if self.c.grid0 is None:
+            self.c.grid0 = frame.t
+        self._pending: tuple[list[str], np.ndarray, float] | None = None
+
+    def next_job(self) -> StepJob | None:
+        """The next completed step's job (it may have no agents); None when all are taken."""
+        c, t, coast = self.c, self.frame.t, self.limits.coast_s
+        assert c.grid0 is not None
+        g = c.grid0 + c.steps * DT
+        if g > t + EPS:
+            return None
+        if not c.slots and g < t - coast - DT:  # a long gap with nobody around: jump ahead
+            c.steps = int(math.floor((t - c.grid0) / DT + EPS))
+            g = c.grid0 + c.steps * DT
+        slot = {i: k for k, i in enumerate(c.slots)}
+        ids, xy = [], []
+        for i, p in self.dets.items():  # detected now: interpolated at g, if seen before g
+            prev = c.seen.get(i)
+            if abs(t - g) <= EPS:
+                q = p
+            elif prev is not None and prev.t < g and g - prev.t <= coast:
+                w = (g - prev.t) / (t - prev.t)
+                q = (prev.xy[0] + w * (p[0] - prev.xy[0]), prev.xy[1] + w * (p[1] - prev.xy[1]))
+            else:
+                continue
+            ids.append(i)
+            xy.append(q)
+        taken = set(ids)
+        for i, k in slot.items():  # missing at g: coast on the prediction, for a while
+            if i in taken or i in self.dets or g - c.seen[i].t > coast:
+                continue  # (detected now but not before g, for too long: it joins anew later)
+            ids.append(i)
+            xy.append((float(c.next_pos[k, 0]), float(c.next_pos[k, 1])))
+        if len(ids) > self.limits.max_agents:
+            raise ResourceExhausted(
+                f"detections: the session would track {len(ids)} pedestrians, more than "
+                f"MAX_AGENTS = {self.limits.max_agents}", "detections")
+        index = np.array([slot.get(i, -1) for i in ids], np.int64)
+        positions = np.asarray(xy, np.float64).reshape(-1, 2)
+        self._pending = (ids, positions, g)
+        return StepJob(c.state, index, positions, self.frame.samples)
+
+    def apply(self, forecast: Forecast | None) -> None:
+        """Take the pending step with its forecast (None for a step without agents)."""
+        assert self._pending is not None
+        ids, positions, g = self._pending
+        c = self.c
+        c.slots, c.positions, c.steps = ids, positions, c.steps + 1
+        if forecast is None:
+            c.state, c.next_pos = None, np.zeros((0, 2), np.float32)
+            c.prediction = Prediction(g, DT, ())
+        else:
+            c.state, c.next_pos = forecast.state, forecast.mean[0]
+            c.prediction = to_prediction(ids, forecast, g)
+        self._pending = None
+
+    def finish(self) -> _Crowd:
+        """The crowd after the frame: its detections remembered, old ones forgotten."""
+        c, t = self.c, self.frame.t
+        seen = {i: s for i, s in c.seen.items()
+                if i in c.slots or t - s.t <= self.limits.coast_s}
+        seen.update({i: _Seen(t, p) for i, p in self.dets.items()})
+        c.seen, c.last_t = seen, t
+        if c.prediction is None:
+            c.prediction = Prediction(0.0, DT, ())
+        return c

@@ -1,0 +1,56 @@
+"""The service's settings: environment variables SATTN_*, or the same as `sattn serve` flags."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+from typing import Any, Literal
+
+from pydantic import Field
+from pydantic_settings import BaseSettings, SettingsConfigDict
+
+__all__ = ["DEFAULT_MODEL", "Settings", "add_settings_flags", "settings_from_flags"]
+
+DEFAULT_MODEL = Path(__file__).resolve().parents[1] / "model" / "checkpoints" / "all.pt"
+
+
+class Settings(BaseSettings):
+    """Built in the entry point (never at import time), so tests can make their own."""
+
+    model_config = SettingsConfigDict(env_prefix="SATTN_", extra="forbid")
+
+    host: str = Field("0.0.0.0", description="address both servers listen on")
+    http_port: int = Field(8000, ge=0, le=65535, description="REST port (0: any free one)")
+    grpc_port: int = Field(50051, ge=0, le=65535, description="gRPC port (0: any free one)")
+    model: Path = Field(DEFAULT_MODEL, description="checkpoint to serve (default: the shipped "
+                        "model trained on all five scenes)")
+    device: Literal["auto", "cpu", "cuda"] = Field("auto", description="where the model runs")
+    threads: int = Field(0, ge=0, description="torch CPU threads (0: torch's default)")
+    session_ttl_s: float = Field(30.0, gt=0, description="idle seconds before a session is "
+                                 "released")
+    max_sessions: int = Field(1000, ge=1, description="open sessions at most")
+    max_agents: int = Field(128, ge=1, description="pedestrians per window or session at most")
+    batch_wait_ms: float = Field(2.0, ge=0, description="how long a job waits for company")
+    max_batch_agents: int = Field(2048, ge=1, description="agents per model batch at most")
+    queue_max: int = Field(4096, ge=1, description="jobs waiting for the model at most; beyond "
+                           "that requests get 503 / UNAVAILABLE")
+    track_coast_s: float = Field(1.2, ge=0, description="seconds a missing track coasts on its "
+                                 "prediction before it is dropped")
+    samples_max: int = Field(20, ge=0, description="sampled futures per request at most")
+    max_body_bytes: int = Field(1 << 20, ge=1024, description="largest request body (REST and "
+                                "gRPC messages)")
+    grace_s: float = Field(5.0, ge=0, description="seconds to finish requests on shutdown")
+    log_level: str = Field("info", description="uvicorn log level")
+
+
+def add_settings_flags(p: argparse.ArgumentParser) -> None:
+    """One --flag per setting (default: the environment's SATTN_* or the built-in default)."""
+    for name, f in Settings.model_fields.items():
+        kind: Any = f.annotation if f.annotation in (int, float, str) else str
+        p.add_argument(f"--{name.replace('_', '-')}", dest=name, type=kind, default=None,
+                       help=f"{f.description} (SATTN_{name.upper()}, default {f.default})")
+
+
+def settings_from_flags(a: argparse.Namespace) -> Settings:
+    given = {k: getattr(a, k) for k in Settings.model_fields if getattr(a, k, None) is not None}
+    return Settings(**given)

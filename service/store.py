@@ -1,0 +1,89 @@
+"""The session store: the one owner of session lifetime, TTL, the session cap and release."""
+
+from __future__ import annotations
+
+import asyncio
+import time
+import uuid
+from collections import OrderedDict
+from collections.abc import Callable
+
+from sattn_client.errors import NotFound, ResourceExhausted
+
+from .metrics import Metrics
+from .session import Limits, Session
+
+__all__ = ["SessionStore"]
+
+_REMEMBER = 10_000  # released ids kept, to say "expired" rather than "unknown"
+
+
+class SessionStore:
+    def __init__(
+        self,
+        limits: Limits,
+        max_sessions: int,
+        ttl_s: float,
+        metrics: Metrics,
+        clock: Callable[[], float] = time.monotonic,
+    ) -> None:
+        self.limits = limits
+        self.max_sessions = max_sessions
+        self.ttl_s = ttl_s
+        self.metrics = metrics
+        self.clock = clock
+        self._sessions: dict[str, Session] = {}
+        self._released: OrderedDict[str, str] = OrderedDict()  # id -> why
+
+    def __len__(self) -> int:
+        return len(self._sessions)
+
+    def create(self) -> Session:
+        if len(self._sessions) >= self.max_sessions:
+            raise ResourceExhausted(
+                f"{len(self._sessions)} sessions are open, MAX_SESSIONS = {self.max_sessions}; "
+                "delete one or wait for idle ones to expire")
+        s = Session(uuid.uuid4().hex, self.limits, self.clock())
+        self._sessions[s.id] = s
+        self.metrics.sessions.set(len(self._sessions))
+        return s
+
+    def get(self, session_id: str) -> Session:
+        """The live session, marked as used now; NotFound for an unknown or released one."""
+        s = self._sessions.get(session_id)
+        if s is None:
+            why = self._released.get(session_id)
+            msg = f"session_id: session {session_id!r} " + (why or "does not exist")
+            raise NotFound(msg, "session_id")
+        s.last_used = self.clock()
+        return s
+
+    def release(self, session_id: str, why: str = "was deleted") -> bool:
+        """Forget a session; True if it was there (releasing twice is harmless)."""
+        s = self._sessions.pop(session_id, None)
+        if s is None:
+            return False
+        self._released[session_id] = why
+        while len(self._released) > _REMEMBER:
+            self._released.popitem(last=False)
+        self.refresh_gauges()
+        return True
+
+    def reap(self) -> list[str]:
+        """Release every session idle for the TTL and not busy with a frame; their ids."""
+        now = self.clock()
+        idle = [i for i, s in self._sessions.items()
+                if now - s.last_used > self.ttl_s and not s.lock.locked()]
+        gone = [i for i in idle if self.release(i, f"expired after {self.ttl_s:g} s idle")]
+        self.metrics.evictions.inc(len(gone))
+        return gone
+
+    async def run_reaper(self) -> None:
+        """Reap every quarter TTL (at most 1 s apart), until cancelled."""
+        while True:
+            await asyncio.sleep(min(self.ttl_s / 4, 1.0))
+            self.reap()
+
+    def refresh_gauges(self) -> None:
+        self.metrics.sessions.set(len(self._sessions))
+        self.metrics.tracks.set(sum(s.tracks for s in self._sessions.values()))

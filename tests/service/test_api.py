@@ -1,0 +1,139 @@
+"""REST and gRPC on a real server: windows, sessions, health, metrics, generated code."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+import grpc
+import numpy as np
+from grpc_health.v1 import health_pb2, health_pb2_grpc
+from grpc_reflection.v1alpha import reflection_pb2, reflection_pb2_grpc
+from sattn_client._convert import prediction_from_pb, session_from_pb, update_from_pb
+from sattn_client._json import prediction_from_json
+from sattn_client._proto import predictor_pb2 as pb
+from sattn_client.types import Prediction
+
+ROOT = Path(__file__).resolve().parents[2]
+
+WINDOW = {"agents": [
+    {"id": "p1", "positions": [[0.0, 0.0], [0.4, 0.0], [0.8, 0.05], [1.2, 0.1], [1.6, 0.1],
+                               [2.0, 0.1], [2.4, 0.15], [2.8, 0.2]]},
+    {"id": "p2", "positions": [[5.0, 1.0], None, [4.4, 1.0], [4.1, 1.1]]},
+    {"id": "p3", "positions": [[1.0, 3.0]]},
+], "samples": 3}
+
+
+def window_pb(w: dict) -> pb.PredictRequest:
+    return pb.PredictRequest(samples=w["samples"], agents=[pb.AgentWindow(id=a["id"], positions=[
+        pb.Observation(missing=True) if p is None else pb.Observation(x=p[0], y=p[1])
+        for p in a["positions"]]) for a in w["agents"]])
+
+
+def means(p: Prediction) -> dict[str, np.ndarray]:
+    return {a.id: np.array(a.mean) for a in p.agents}
+
+
+def test_window_same_over_rest_and_grpc(server):
+    r = server.http.post("/v1/predict", json=WINDOW)
+    assert r.status_code == 200, r.text
+    rest = prediction_from_json(r.json())
+    rpc = prediction_from_pb(server.grpc.Predict(window_pb(WINDOW), timeout=10))
+    assert rest.ids == rpc.ids == ["p1", "p2", "p3"]
+    for a, b in zip(rest.agents, rpc.agents, strict=True):
+        np.testing.assert_allclose(a.mean, b.mean, atol=1e-6)
+        np.testing.assert_allclose(a.sigma, b.sigma, atol=1e-6)
+        np.testing.assert_allclose(a.rho, b.rho, atol=1e-6)
+        assert a.attention.keys() == b.attention.keys()
+
+
+def test_window_prediction_holds_every_field(server):
+    p = prediction_from_json(server.http.post("/v1/predict", json=WINDOW).json())
+    assert p.t0 == 0.0 and p.dt == 0.4
+    a = p.agent("p1")
+    np.testing.assert_allclose(a.t, 0.4 * np.arange(1, 13), atol=1e-9)
+    assert len(a.mean) == len(a.sigma) == len(a.rho) == 12
+    assert len(a.samples) == 3 and all(len(s) == 12 for s in a.samples)
+    assert set(a.attention) == {"p2", "p3"}
+    assert abs(sum(a.attention.values()) - 1) < 1e-5
+    assert all(s[0] > 0 and s[1] > 0 for s in a.sigma)
+    # walking +x at 1 m/s: the first predicted point is about 0.4 m further on
+    assert 3.0 < a.mean[0][0] < 3.4 and abs(a.mean[0][1] - 0.2) < 0.2
+    lone = server.http.post("/v1/predict", json={"agents": [WINDOW["agents"][0]]}).json()
+    assert lone["agents"][0]["attention"] == {} and lone["agents"][0]["samples"] == []
+
+
+def test_session_fed_a_window_predicts_the_same(server):
+    """Frames on the grid, agents joining late, in another order: the window's prediction.
+    (A window's null step restarts that agent; a session coasts it instead, so p2 is left out.)"""
+    agents = [a for a in WINDOW["agents"] if a["id"] != "p2"]
+    window = prediction_from_json(server.http.post("/v1/predict", json={"agents": agents}).json())
+    session = server.grpc.CreateSession(pb.CreateSessionRequest(), timeout=10)
+    for k in range(8):
+        dets = [pb.Detection(id=a["id"], x=a["positions"][i][0], y=a["positions"][i][1])
+                for a in reversed(agents) if (i := k - (8 - len(a["positions"]))) >= 0]
+        u = server.grpc.PushFrame(pb.Frame(session_id=session.session_id, t=0.4 * k,
+                                           detections=dets), timeout=10)
+    update = update_from_pb(u)
+    assert update.steps == 8 and abs(update.prediction.t0 - 2.8) < 1e-9
+    got = means(update.prediction)
+    for i, m in means(window).items():
+        np.testing.assert_allclose(got[i], m, atol=1e-5)
+
+
+def test_grpc_session_lifecycle(server):
+    s = server.grpc.CreateSession(pb.CreateSessionRequest(), timeout=10)
+    info = session_from_pb(server.grpc.GetSession(pb.GetSessionRequest(session_id=s.session_id)))
+    assert info.steps == 0 and info.tracks == () and info.prediction is None
+    server.grpc.DeleteSession(pb.DeleteSessionRequest(session_id=s.session_id), timeout=10)
+    try:
+        server.grpc.GetSession(pb.GetSessionRequest(session_id=s.session_id), timeout=10)
+        raise AssertionError("deleted session still there")
+    except grpc.RpcError as err:
+        assert err.code() == grpc.StatusCode.NOT_FOUND and "deleted" in err.details()
+
+
+def test_stream_answers_every_frame_and_survives_a_bad_one(server):
+    frames = [pb.Frame(t=0.1 * k, detections=[pb.Detection(id="a", x=0.1 * k, y=0.0)])
+              for k in range(10)]
+    frames[5] = pb.Frame(t=0.5, detections=[pb.Detection(id="a", x=float("nan"), y=0.0)])
+    updates = list(server.grpc.StreamFrames(iter(frames), timeout=30))
+    assert len(updates) == 10
+    sid = updates[0].session_id
+    assert sid and all(u.session_id == sid for u in updates)
+    assert updates[5].error.code == "INVALID_ARGUMENT" and "detections[0].x" in updates[5].error.message
+    assert [u.steps for u in updates if not u.error.code] == [1, 1, 1, 1, 2, 2, 2, 3, 3]
+    assert abs(updates[9].prediction.t0 - 0.8) < 1e-9
+
+
+def test_health_readiness_and_reflection(server):
+    assert server.http.get("/livez").status_code == 200
+    assert server.http.get("/readyz").json() == {"status": "ready"}
+    checks = health_pb2_grpc.HealthStub(server.channel)
+    for name in ("", "sattn.v1.Predictor"):
+        r = checks.Check(health_pb2.HealthCheckRequest(service=name), timeout=10)
+        assert r.status == health_pb2.HealthCheckResponse.SERVING
+    refl = reflection_pb2_grpc.ServerReflectionStub(server.channel)
+    req = reflection_pb2.ServerReflectionRequest(list_services="")
+    names = {s.name for r in refl.ServerReflectionInfo(iter([req]), timeout=10)
+             for s in r.list_services_response.service}
+    assert {"sattn.v1.Predictor", "grpc.health.v1.Health"} <= names
+    assert "/v1/predict" in server.http.get("/openapi.json").json()["paths"]
+    assert server.http.get("/docs").status_code == 200
+
+
+def test_readyz_fails_while_draining(make_server):
+    s = make_server()
+    s.core.draining = True
+    r = s.http.get("/readyz")
+    assert r.status_code == 503 and r.json()["status"] == "draining"
+    r = s.http.post("/v1/predict", json=WINDOW)
+    assert r.status_code == 503 and r.headers["retry-after"]
+    s.core.draining = False
+
+
+def test_generated_code_matches_the_proto():
+    r = subprocess.run([sys.executable, str(ROOT / "scripts/gen_proto.py"), "--check"],
+                       capture_output=True, text=True)
+    assert r.returncode == 0, r.stdout + r.stderr
