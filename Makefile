@@ -1,12 +1,12 @@
 # The project's commands. `make test` is what CI runs (through .ci/run).
 PY ?= python
 
-.PHONY: test lint typecheck unit evaluate bench
+.PHONY: test lint typecheck unit evaluate bench serve proto
 
 test: lint typecheck unit
 
 lint:
-	ruff check model tests scripts
+	ruff check model service clients/python tests scripts
 
 typecheck:
 	mypy
@@ -22,3 +22,10 @@ evaluate:  # what RESULTS.md is written from
 
 bench:
 	sattn bench model
+	sattn bench load
+
+serve:  # REST on :8000, gRPC on :50051, the shipped all-scenes model (settings: SATTN_*)
+	sattn serve
+
+proto:  # regenerate the committed gRPC code after editing proto/
+	$(PY) scripts/gen_proto.py

@@ -150,8 +150,9 @@ class Engine:
             n = j.agents
             samples = np.zeros((0, HORIZON, n, 2), np.float32)
             if j.samples:
-                row = Rollout(*(x[b:b + 1, :, :n] for x in (ml.positions, ml.mean, ml.sigma,
-                                                             ml.rho)), ml.attention[b:b + 1])
+                r = slice(b, b + 1)
+                row = Rollout(ml.positions[r, :, :n], ml.mean[r, :, :n], ml.sigma[r, :, :n],
+                              ml.rho[r, :, :n], ml.attention[r])
                 samples = row.sample(j.samples, self.generator).positions[0].float().cpu().numpy()
             result.append(Forecast(
                 state.crowd(b, n) if keep_state else None, mean[b, :, :n], sigma[b, :, :n],

@@ -8,7 +8,11 @@ import grpc
 from grpc_health.v1 import health, health_pb2, health_pb2_grpc
 from grpc_reflection.v1alpha import reflection
 from sattn_client._convert import (
-    frame_from_pb, prediction_to_pb, session_to_pb, update_to_pb, window_from_pb,
+    frame_from_pb,
+    prediction_to_pb,
+    session_to_pb,
+    update_to_pb,
+    window_from_pb,
 )
 from sattn_client._proto import predictor_pb2 as pb
 from sattn_client._proto import predictor_pb2_grpc as pb_grpc

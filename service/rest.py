@@ -10,7 +10,10 @@ from fastapi import APIRouter, Depends, FastAPI, Request
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse, Response
 from sattn_client._json import (
-    detections_from_json, prediction_to_json, session_to_json, update_to_json,
+    detections_from_json,
+    prediction_to_json,
+    session_to_json,
+    update_to_json,
     window_from_agents,
 )
 from sattn_client.errors import SattnError

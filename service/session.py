@@ -150,7 +150,7 @@ class Draft:
             prev = c.seen.get(i)
             if abs(t - g) <= EPS:
                 q = p
-            elif prev is not None and prev.t < g and g - prev.t <= coast:
+            elif prev is not None and prev.t < g and g - prev.t <= coast + EPS:
                 w = (g - prev.t) / (t - prev.t)
                 q = (prev.xy[0] + w * (p[0] - prev.xy[0]), prev.xy[1] + w * (p[1] - prev.xy[1]))
             else:
@@ -159,7 +159,7 @@ class Draft:
             xy.append(q)
         taken = set(ids)
         for i, k in slot.items():  # missing at g: coast on the prediction, for a while
-            if i in taken or i in self.dets or g - c.seen[i].t > coast:
+            if i in taken or i in self.dets or g - c.seen[i].t > coast + EPS:
                 continue  # (detected now but not before g, for too long: it joins anew later)
             ids.append(i)
             xy.append((float(c.next_pos[k, 0]), float(c.next_pos[k, 1])))

@@ -102,7 +102,8 @@ def test_stream_answers_every_frame_and_survives_a_bad_one(server):
     assert len(updates) == 10
     sid = updates[0].session_id
     assert sid and all(u.session_id == sid for u in updates)
-    assert updates[5].error.code == "INVALID_ARGUMENT" and "detections[0].x" in updates[5].error.message
+    bad = updates[5].error
+    assert bad.code == "INVALID_ARGUMENT" and "detections[0].x" in bad.message
     assert [u.steps for u in updates if not u.error.code] == [1, 1, 1, 1, 2, 2, 2, 3, 3]
     assert abs(updates[9].prediction.t0 - 0.8) < 1e-9
 

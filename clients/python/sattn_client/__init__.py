@@ -1,11 +1,27 @@
 """sattn-client: the domain types, errors and gRPC code of the sattn service."""
 
 from .errors import (
-    FailedPrecondition, InvalidArgument, NotFound, ResourceExhausted, SattnError, Unavailable,
+    FailedPrecondition,
+    InvalidArgument,
+    NotFound,
+    ResourceExhausted,
+    SattnError,
+    Unavailable,
 )
 from .types import (
-    DT, HORIZON, OBS_LEN, AgentPrediction, AgentWindow, Detection, Frame, Point, Prediction,
-    SessionInfo, SessionUpdate, Track, Window,
+    DT,
+    HORIZON,
+    OBS_LEN,
+    AgentPrediction,
+    AgentWindow,
+    Detection,
+    Frame,
+    Point,
+    Prediction,
+    SessionInfo,
+    SessionUpdate,
+    Track,
+    Window,
 )
 
 __all__ = [

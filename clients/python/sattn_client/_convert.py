@@ -4,8 +4,16 @@ from __future__ import annotations
 
 from ._proto import predictor_pb2 as pb
 from .types import (
-    AgentPrediction, AgentWindow, Detection, Frame, Point, Prediction, SessionInfo, SessionUpdate,
-    Track, Window,
+    AgentPrediction,
+    AgentWindow,
+    Detection,
+    Frame,
+    Point,
+    Prediction,
+    SessionInfo,
+    SessionUpdate,
+    Track,
+    Window,
 )
 
 __all__ = [

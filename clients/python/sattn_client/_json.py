@@ -5,8 +5,16 @@ from __future__ import annotations
 from typing import Any
 
 from .types import (
-    AgentPrediction, AgentWindow, Detection, Frame, Point, Prediction, SessionInfo, SessionUpdate,
-    Track, Window,
+    AgentPrediction,
+    AgentWindow,
+    Detection,
+    Frame,
+    Point,
+    Prediction,
+    SessionInfo,
+    SessionUpdate,
+    Track,
+    Window,
 )
 
 __all__ = [

@@ -1,0 +1,354 @@
+"""`sattn bench load`: a real server under S concurrent gRPC streams, with batching on and off.
+
+Each run starts a Service (REST and gRPC on free loopback ports) in a background thread with its
+own event loop, over one engine loaded once for all runs. The main thread's event loop drives S
+StreamFrames streams on one grpc.aio channel: every session sends frames of N pedestrians
+walking on straight lines at `rate_hz`, open loop (each frame leaves at its scheduled time,
+whether or not the previous one was answered), from a random phase within one 0.4 s model step.
+A frame's latency runs from its scheduled send time to the arrival of its update, so a server
+that falls behind shows it as growing latency (no coordinated omission). The first WARM_UP_S
+seconds are not measured; frames still unanswered DRAIN_S after the last send count with their
+age at that cut-off, so that they raise the percentiles rather than vanish from them.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import math
+import os
+import sys
+import threading
+import time
+from collections.abc import AsyncIterator, Coroutine
+from dataclasses import dataclass, field
+from typing import Any, TypeVar
+
+import grpc
+import numpy as np
+import torch
+from sattn_client._proto import predictor_pb2 as pb
+from sattn_client._proto import predictor_pb2_grpc as pb_grpc
+
+from model.checkpoint import default_checkpoint
+
+from .engine import Engine
+from .metrics import Metrics
+from .server import Service
+from .settings import Settings
+
+__all__ = ["run_load"]
+
+T = TypeVar("T")
+
+DT = 0.4  # seconds per model step
+WARM_UP_S = 1.0  # seconds at the start of a run that are not measured
+DRAIN_S = 2.0  # seconds after the last send that late updates may still arrive
+LEAD_S = 0.2  # seconds between opening the streams and the first scheduled frame
+TARGET_MS = 100.0  # the p99 latency a run should stay under
+NOISE_M = 0.03  # metres, standard deviation of the detection noise
+BATCH_AGENTS_ON = 2048  # max_batch_agents with batching on (the default)
+BATCH_WAIT_MS = 2.0  # batch_wait_ms in both modes (the default)
+SAMPLES = ("sattn_steps_total", "sattn_batch_jobs_sum", "sattn_batch_jobs_count",
+           "sattn_model_seconds_sum", "sattn_model_seconds_count")
+
+
+@dataclass(frozen=True)
+class Case:
+    """One run: S sessions of N pedestrians, batching 'on' or 'off'."""
+
+    sessions: int
+    agents: int
+    batching: str
+
+
+@dataclass
+class Stream:
+    """One session's scheduled send times and update arrival times (perf_counter seconds)."""
+
+    sent: list[float] = field(default_factory=list)
+    received: list[float] = field(default_factory=list)
+    errors: int = 0  # updates that carried an error
+
+
+@dataclass(frozen=True)
+class Snapshot:
+    """The process's wall and CPU clocks (seconds) and the server's counters at one instant."""
+
+    wall: float
+    cpu: float
+    values: dict[str, float]
+
+
+@dataclass(frozen=True)
+class Result:
+    """What one run measured over its measured time (after the warm-up)."""
+
+    case: Case
+    offered: int  # frames due in the measured time
+    answered: int  # of those, frames whose update arrived before the cut-off
+    errors: int  # of those, updates that carried an error
+    p50_ms: float
+    p99_ms: float
+    achieved_hz: float  # updates received per second per session
+    steps_per_s: float  # 0.4 s session steps the server took per second
+    jobs_per_batch: float  # mean jobs per model batch
+    model_ms: float  # mean model time per batch, milliseconds
+    cpu_pct: float  # process CPU time over wall time, percent of one core
+
+
+class Crowd:
+    """N pedestrians on straight lines at walking speed, detected with a little noise."""
+
+    def __init__(self, agents: int, rng: np.random.Generator) -> None:
+        heading = rng.uniform(0.0, 2 * math.pi, agents)
+        speed = rng.uniform(1.0, 1.6, agents)  # m/s
+        self.start = rng.uniform(-5.0, 5.0, (agents, 2))  # metres
+        self.velocity = speed[:, None] * np.stack([np.cos(heading), np.sin(heading)], axis=1)
+        self.ids = [f"p{i}" for i in range(agents)]
+        self.rng = rng
+
+    def frame(self, t: float) -> pb.Frame:
+        """The detections at t seconds (positions in metres)."""
+        xy = self.start + self.velocity * t + self.rng.normal(0.0, NOISE_M, self.start.shape)
+        dets = [pb.Detection(id=i, x=x, y=y) for i, (x, y) in zip(self.ids, xy.tolist(),
+                                                                   strict=True)]
+        return pb.Frame(t=t, detections=dets)
+
+
+class Background:
+    """An event loop in a daemon thread, for the server under test."""
+
+    def __init__(self) -> None:
+        self.loop = asyncio.new_event_loop()
+        self.thread = threading.Thread(target=self.loop.run_forever, name="sattn-server",
+                                       daemon=True)
+        self.thread.start()
+
+    async def call(self, coro: Coroutine[Any, Any, T]) -> T:
+        """Run coro on the background loop and wait for it without blocking this loop."""
+        return await asyncio.wrap_future(asyncio.run_coroutine_threadsafe(coro, self.loop))
+
+    def close(self) -> None:
+        self.loop.call_soon_threadsafe(self.loop.stop)
+        self.thread.join(10)
+        self.loop.close()
+
+
+def run_load(sessions: list[int], agents: list[int], seconds: float, rate_hz: float,
+             batching: str, device: str, threads: int) -> None:
+    """Run every (sessions, agents) pair with batching on and/or off; print a Markdown table."""
+    if len(sessions) != len(agents):
+        raise ValueError(f"--agents: one per --sessions entry ({len(sessions)}), "
+                         f"not {len(agents)}")
+    if seconds <= WARM_UP_S:
+        raise ValueError(f"--seconds: must be more than the {WARM_UP_S} s warm-up")
+    if rate_hz <= 0 or min(sessions + agents) < 1:
+        raise ValueError("--rate, --sessions and --agents must be positive")
+    modes = ("on", "off") if batching == "both" else (batching,)
+    cases = [Case(s, n, m) for s, n in zip(sessions, agents, strict=True) for m in modes]
+    engine = Engine.load(default_checkpoint("all"), device, threads)
+    engine.warm_up()
+    results = asyncio.run(_run_all(cases, engine, seconds, rate_hz))
+    print(_report(results, engine, seconds, rate_hz))
+
+
+async def _run_all(cases: list[Case], engine: Engine, seconds: float,
+                   rate_hz: float) -> list[Result]:
+    """Each case on a fresh Service over the same engine, one after the other."""
+    background = Background()
+    results = []
+    try:
+        for case in cases:
+            print(f"load: {case.sessions} sessions x {case.agents} pedestrians, batching "
+                  f"{case.batching}, {seconds:g} s ...", file=sys.stderr, flush=True)
+            result = await _run_case(background, case, engine, seconds, rate_hz)
+            print(f"load:   {_summary(result)}", file=sys.stderr, flush=True)
+            results.append(result)
+    finally:
+        background.close()
+    return results
+
+
+def _settings(case: Case, engine: Engine) -> Settings:
+    """Loopback, free ports; batching off: a batch holds one session's N agents (no SATTN_*)."""
+    max_agents = BATCH_AGENTS_ON if case.batching == "on" else case.agents
+    return Settings.model_validate(dict(
+        http_port=0, grpc_port=0, host="127.0.0.1", log_level="warning",
+        device=engine.device.type, max_batch_agents=max_agents, batch_wait_ms=BATCH_WAIT_MS,
+        grace_s=1.0))
+
+
+async def _run_case(background: Background, case: Case, engine: Engine, seconds: float,
+                    rate_hz: float) -> Result:
+    """Start a server, drive it for `seconds`, stop it."""
+    service = Service(_settings(case, engine), engine)
+    await background.call(service.start())
+    try:
+        return await _drive(service, case, seconds, rate_hz)
+    finally:
+        await background.call(service.stop())
+
+
+async def _drive(service: Service, case: Case, seconds: float, rate_hz: float) -> Result:
+    """S open-loop streams; counters read at the end of the warm-up and at the last send."""
+    rng = np.random.default_rng(case.sessions * 1000 + case.agents)
+    metrics = service.core.metrics
+    async with grpc.aio.insecure_channel(f"127.0.0.1:{service.grpc_port}") as channel:
+        stub = pb_grpc.PredictorStub(channel)
+        origin = time.perf_counter() + LEAD_S
+        warm, end = origin + WARM_UP_S, origin + seconds
+        streams = [Stream() for _ in range(case.sessions)]
+        calls = [stub.StreamFrames(_frames(Crowd(case.agents, rng), s,
+                                           origin + rng.uniform(0.0, DT), rate_hz, end))
+                 for s in streams]
+        tasks = [asyncio.create_task(_receive(c, s)) for c, s in zip(calls, streams, strict=True)]
+        await _sleep_until(warm)
+        before = _snapshot(metrics)
+        await _sleep_until(end)
+        after = _snapshot(metrics)
+        cutoff = end + DRAIN_S
+        await asyncio.wait(tasks, timeout=max(0.0, cutoff - time.perf_counter()))
+        for c in calls:
+            c.cancel()
+        await asyncio.gather(*tasks, return_exceptions=True)
+    return _result(case, streams, before, after, cutoff)
+
+
+async def _frames(crowd: Crowd, stream: Stream, first: float, rate_hz: float,
+                  end: float) -> AsyncIterator[pb.Frame]:
+    """One frame every 1/rate_hz s from perf_counter `first` until `end`, each on schedule."""
+    k = 0
+    while (due := first + k / rate_hz) < end:
+        await _sleep_until(due)
+        stream.sent.append(due)
+        yield crowd.frame(k / rate_hz)
+        k += 1
+
+
+async def _receive(call: Any, stream: Stream) -> None:
+    """Note each update's arrival (updates come in order, one per frame)."""
+    async for update in call:
+        stream.received.append(time.perf_counter())
+        if update.HasField("error"):
+            stream.errors += 1
+
+
+async def _sleep_until(t: float) -> None:
+    """Sleep until perf_counter reaches t seconds."""
+    await asyncio.sleep(max(0.0, t - time.perf_counter()))
+
+
+def _snapshot(metrics: Metrics) -> Snapshot:
+    """The clocks and the server's counters now (0 for a sample not there yet)."""
+    values = {name: metrics.registry.get_sample_value(name) or 0.0 for name in SAMPLES}
+    return Snapshot(time.perf_counter(), time.process_time(), values)
+
+
+def _latencies(streams: list[Stream], start: float, stop: float,
+               cutoff: float) -> tuple[np.ndarray, int, int]:
+    """Seconds from each frame due in [start, stop) to its update (or to cutoff); answered, errors.
+
+    An update with an error is answered but counted in errors too.
+    """
+    late: list[float] = []
+    answered = errors = 0
+    for s in streams:
+        for i, due in enumerate(s.sent):
+            if not start <= due < stop:
+                continue
+            if i < len(s.received):
+                late.append(s.received[i] - due)
+                answered += 1
+            else:
+                late.append(cutoff - due)
+        errors += s.errors
+    return np.asarray(late), answered, errors
+
+
+def _ratio(num: float, den: float) -> float:
+    """num / den, NaN when den is 0."""
+    return num / den if den else math.nan
+
+
+def _result(case: Case, streams: list[Stream], before: Snapshot, after: Snapshot,
+            cutoff: float) -> Result:
+    """The run's numbers over the measured time, from the two snapshots and the streams."""
+    wall = after.wall - before.wall
+    delta = {k: after.values[k] - before.values[k] for k in SAMPLES}
+    late, answered, errors = _latencies(streams, before.wall, after.wall, cutoff)
+    p50, p99 = (float(x) for x in np.percentile(late, [50, 99]) * 1000) if late.size else (
+        math.nan, math.nan)
+    arrived = sum(before.wall <= t < after.wall for s in streams for t in s.received)
+    return Result(
+        case=case, offered=int(late.size), answered=answered, errors=errors,
+        p50_ms=p50, p99_ms=p99,
+        achieved_hz=arrived / wall / case.sessions,
+        steps_per_s=delta["sattn_steps_total"] / wall,
+        jobs_per_batch=_ratio(delta["sattn_batch_jobs_sum"], delta["sattn_batch_jobs_count"]),
+        model_ms=1000 * _ratio(delta["sattn_model_seconds_sum"],
+                               delta["sattn_model_seconds_count"]),
+        cpu_pct=100 * (after.cpu - before.cpu) / wall)
+
+
+def _summary(r: Result) -> str:
+    """One line for stderr."""
+    return (f"{r.answered}/{r.offered} frames answered, p50 {r.p50_ms:.1f} ms, p99 "
+            f"{r.p99_ms:.1f} ms, {r.achieved_hz:.1f} Hz/session, {r.steps_per_s:.1f} steps/s "
+            f"(needed {r.case.sessions / DT:.0f}), {r.jobs_per_batch:.1f} jobs/batch, "
+            f"{r.model_ms:.1f} ms/batch, CPU {r.cpu_pct:.0f} %")
+
+
+def _row(r: Result, rate_hz: float) -> str:
+    """One table row."""
+    c = r.case
+    cells = [c.sessions, c.agents, c.batching, f"{r.answered}/{r.offered}", r.errors,
+             f"{r.p50_ms:.1f}", f"{r.p99_ms:.1f}", "yes" if r.p99_ms < TARGET_MS else "no",
+             f"{r.achieved_hz:.2f} / {rate_hz:g}", f"{r.steps_per_s:.1f} / {c.sessions / DT:.0f}",
+             f"{r.jobs_per_batch:.1f}", f"{r.model_ms:.1f}", f"{r.cpu_pct:.0f}"]
+    return "| " + " | ".join(str(x) for x in cells) + " |"
+
+
+def _ratios(results: list[Result]) -> list[str]:
+    """Steps per second with batching on over off, for each pair that ran both."""
+    by = {(r.case.sessions, r.case.agents, r.case.batching): r for r in results}
+    lines = []
+    for (s, n, mode), on in by.items():
+        off = by.get((s, n, "off"))
+        if mode == "on" and off is not None:
+            lines.append(f"- {s} sessions x {n} pedestrians: {on.steps_per_s:.1f} / "
+                         f"{off.steps_per_s:.1f} steps/s = "
+                         f"{_ratio(on.steps_per_s, off.steps_per_s):.2f}x with batching")
+    return lines
+
+
+def _report(results: list[Result], engine: Engine, seconds: float, rate_hz: float) -> str:
+    """The Markdown table, the on/off ratios and how to read them."""
+    head = (f"torch {torch.__version__}, device {engine.device}, {torch.get_num_threads()} "
+            f"torch threads, os.cpu_count() = {os.cpu_count()}; each run {seconds:g} s "
+            f"({WARM_UP_S:g} s warm-up not measured), {rate_hz:g} frames/s per session, "
+            f"batch_wait_ms {BATCH_WAIT_MS:g}, max_batch_agents {BATCH_AGENTS_ON} (on) or N "
+            "(off: one session per batch)")
+    cols = ["sessions", "pedestrians", "batching", "frames answered", "errors", "p50 ms",
+            "p99 ms", f"p99 < {TARGET_MS:g} ms", "frames/s per session (achieved / offered)",
+            "steps/s (achieved / needed)", "jobs/batch", "model ms/batch", "CPU % of one core"]
+    table = ["| " + " | ".join(cols) + " |",
+             "|---|---:|---|---:|---:|---:|---:|---|---:|---:|---:|---:|---:|"]
+    table += [_row(r, rate_hz) for r in results]
+    ratios = _ratios(results)
+    notes = [
+        "Latency: from a frame's scheduled send time to its update's arrival, over the frames "
+        "due in the measured time. Frames are sent open loop, so a run that cannot keep up "
+        "shows achieved frames/s below the offered rate and latency that grows through the "
+        f"run; frames still unanswered {DRAIN_S:g} s after the last send count with their age "
+        "then (a lower bound).",
+        f"Steps/s: 0.4 s session steps the server took per second (sattn_steps_total); each "
+        f"session needs {1 / DT:g} per second. Where achieved < needed the server is at "
+        "capacity, so steps/s is its throughput; with batching off that is expected.",
+        "CPU %: process CPU time over wall time (100 = one core); the load generator runs in "
+        "the same process as the server and shares its cores.",
+    ]
+    parts = [head, "", *table, ""]
+    if ratios:
+        parts += ["Throughput, batching on / off (model steps per second):", "", *ratios, ""]
+    parts += [f"- {n}" for n in notes]
+    return "\n".join(parts)

@@ -1,0 +1,191 @@
+"""Bad input: a clear error naming the field, the session exactly as it was, no crash."""
+
+from __future__ import annotations
+
+import asyncio
+
+import grpc
+import httpx
+import pytest
+from sattn_client._proto import predictor_pb2 as pb
+
+GOOD = {"agents": [{"id": "p1", "positions": [[0.0, 0.0], [0.4, 0.0]]}]}
+
+BAD_WINDOWS = [
+    ({"agents": [{"id": "p1", "positions": [[0.0, float("nan")]]}]}, "agents[0].positions[0]"),
+    ({"agents": [{"id": "p1", "positions": [[0.0, 1e400]]}]}, "agents[0].positions[0]"),
+    ({"agents": [{"id": "p1", "positions": [[0.0, 0.0, 1.0]]}]}, "agents[0].positions[0]"),
+    ({"agents": [{"id": "p1", "positions": [[0.0, 0.0]] * 9}]}, "agents[0].positions"),
+    ({"agents": [{"id": "p1", "positions": []}]}, "agents[0].positions"),
+    ({"agents": [{"id": "p1", "positions": [[0.0, 0.0], None]}]}, "agents[0].positions"),
+    ({"agents": [{"id": "p1", "positions": [[0, 0]]}, {"id": "p1", "positions": [[1, 1]]}]},
+     "agents[1].id"),
+    ({"agents": [{"id": "", "positions": [[0, 0]]}]}, "agents[0].id"),
+    ({"agents": [{"id": "p1", "positions": [[0, 0]]}], "samples": 21}, "samples"),
+    ({"agents": [{"id": "p1", "positions": [[0, 0]]}], "samples": -1}, "samples"),
+    ({"agents": [{"id": "p1", "positions": [[0, 0]], "speed": 1}]}, "agents[0].speed"),
+    ({"agents": [{"id": "p1", "positions": "here"}]}, "agents[0].positions"),
+    ({"agents": [{"id": f"p{i}", "positions": [[i, 0]]} for i in range(129)]}, "agents"),
+    ({}, "agents"),
+]
+
+
+def problem(r: httpx.Response, status: int, field: str | None) -> dict:
+    assert r.status_code == status, r.text
+    assert r.headers["content-type"] == "application/problem+json"
+    body = r.json()
+    assert body["status"] == status and body["detail"]
+    if field is not None:
+        assert body["field"] == field and field in body["detail"], body
+    return body
+
+
+@pytest.mark.parametrize(("body", "field"), BAD_WINDOWS)
+def test_bad_windows_get_422_naming_the_field(server, body, field):
+    import json
+
+    r = server.http.post("/v1/predict", content=json.dumps(body),
+                         headers={"content-type": "application/json"})
+    problem(r, 422, field)
+
+
+def test_bad_windows_over_grpc_are_invalid_argument(server):
+    cases = [
+        pb.PredictRequest(agents=[pb.AgentWindow(id="p1", positions=[
+            pb.Observation(x=float("inf"), y=0)])]),
+        pb.PredictRequest(agents=[pb.AgentWindow(id="p1", positions=[pb.Observation()] * 9)]),
+        pb.PredictRequest(agents=[pb.AgentWindow(id="a", positions=[pb.Observation()]),
+                                  pb.AgentWindow(id="a", positions=[pb.Observation()])]),
+        pb.PredictRequest(samples=99, agents=[pb.AgentWindow(id="a", positions=[
+            pb.Observation()])]),
+    ]
+    for req, field in zip(cases, ["agents[0].positions[0]", "agents[0].positions",
+                                  "agents[1].id", "samples"], strict=True):
+        with pytest.raises(grpc.RpcError) as e:
+            server.grpc.Predict(req, timeout=10)
+        assert e.value.code() == grpc.StatusCode.INVALID_ARGUMENT and field in e.value.details()
+    assert server.http.post("/v1/predict", json=GOOD).status_code == 200
+
+
+def test_bad_frames_leave_the_session_as_it_was(server):
+    sid = server.http.post("/v1/sessions").json()["session_id"]
+    url = f"/v1/sessions/{sid}/frames"
+    for t in (0.0, 0.4, 0.5):
+        assert server.http.post(url, json={"t": t, "detections": [
+            {"id": "a", "x": t, "y": 0.0}, {"id": "b", "x": 1.0, "y": t}]}).status_code == 200
+    before = server.http.get(f"/v1/sessions/{sid}").json()
+    nan, inf = float("nan"), float("inf")
+    import json
+
+    cases = [
+        ({"t": 0.9, "detections": [{"id": "a", "x": nan, "y": 0}]}, 422, "detections[0].x"),
+        ({"t": 0.9, "detections": [{"id": "a", "x": 0, "y": inf}]}, 422, "detections[0].y"),
+        ({"t": 0.9, "detections": [{"id": "a", "x": 0, "y": 0}, {"id": "a", "x": 1, "y": 1}]},
+         422, "detections[1].id"),
+        ({"t": 0.9, "detections": [{"id": f"p{i}", "x": i, "y": 0} for i in range(129)]}, 422,
+         "detections"),
+        ({"t": 0.9, "detections": [{"id": "a", "x": 0}]}, 422, "detections[0].y"),
+        ({"t": 0.9, "detections": [], "colour": "red"}, 422, "colour"),
+        ({"t": nan, "detections": []}, 422, "t"),
+        ({"t": 0.9, "detections": [], "samples": 50}, 422, "samples"),
+        ({"t": 0.45, "detections": []}, 409, "t"),  # time going backwards
+        ({"t": 0.5, "detections": []}, 409, "t"),  # ... or standing still
+    ]
+    for body, status, field in cases:
+        r = server.http.post(url, content=json.dumps(body),
+                             headers={"content-type": "application/json"})
+        problem(r, status, field)
+        assert server.http.get(f"/v1/sessions/{sid}").json() == before
+    # the same over gRPC
+    for f, code in [
+        (pb.Frame(session_id=sid, t=0.3), grpc.StatusCode.FAILED_PRECONDITION),
+        (pb.Frame(session_id=sid, t=0.9, detections=[pb.Detection(id="a", x=nan)]),
+         grpc.StatusCode.INVALID_ARGUMENT),
+        (pb.Frame(session_id="nope", t=0.9), grpc.StatusCode.NOT_FOUND),
+    ]:
+        with pytest.raises(grpc.RpcError) as e:
+            server.grpc.PushFrame(f, timeout=10)
+        assert e.value.code() == code
+    assert server.http.get(f"/v1/sessions/{sid}").json() == before
+    ok = server.http.post(url, json={"t": 0.9, "detections": [{"id": "a", "x": 0.9, "y": 0}]})
+    assert ok.status_code == 200 and ok.json()["steps"] == before["steps"] + 1
+
+
+def test_unknown_sessions_are_404(server):
+    problem(server.http.get("/v1/sessions/nope"), 404, "session_id")
+    problem(server.http.delete("/v1/sessions/nope"), 404, "session_id")
+    problem(server.http.post("/v1/sessions/nope/frames", json={"t": 0, "detections": []}), 404,
+            "session_id")
+
+
+def test_limits_on_sessions_and_tracks(make_server):
+    s = make_server(max_sessions=2, max_agents=3, track_coast_s=1.2)
+    a = s.http.post("/v1/sessions").json()["session_id"]
+    s.http.post("/v1/sessions")
+    problem(s.http.post("/v1/sessions"), 429, None)
+    with pytest.raises(grpc.RpcError) as e:
+        s.grpc.CreateSession(pb.CreateSessionRequest(), timeout=10)
+    assert e.value.code() == grpc.StatusCode.RESOURCE_EXHAUSTED
+    url = f"/v1/sessions/{a}/frames"
+    dets = [{"id": i, "x": float(k), "y": 0.0} for k, i in enumerate("abc")]
+    assert s.http.post(url, json={"t": 0.0, "detections": dets}).status_code == 200
+    before = s.http.get(f"/v1/sessions/{a}").json()
+    # a, b, c coast while d, e, f arrive: six tracks, more than MAX_AGENTS
+    new = [{"id": i, "x": float(k), "y": 5.0} for k, i in enumerate("def")]
+    problem(s.http.post(url, json={"t": 0.4, "detections": new}), 429, "detections")
+    assert s.http.get(f"/v1/sessions/{a}").json() == before
+
+
+def test_bodies_over_the_limit_get_413(make_server):
+    s = make_server(max_body_bytes=2048)
+    big = {"agents": [{"id": f"p{i}", "positions": [[0.0, 0.0]] * 8} for i in range(40)]}
+    problem(s.http.post("/v1/predict", json=big), 413, "body")
+
+    def chunks():
+        yield b'{"agents": ['
+        for i in range(100):
+            yield b'{"id": "p%d", "positions": [[0, 0]]},' % i
+        yield b'{"id": "last", "positions": [[0, 0]]}]}'
+
+    problem(s.http.post("/v1/predict", content=chunks(),
+                        headers={"content-type": "application/json"}), 413, "body")
+    assert s.http.post("/v1/predict", json=GOOD).status_code == 200
+
+
+def test_a_full_queue_answers_503_with_retry_after(make_server):
+    s = make_server(queue_max=1, max_batch_agents=1)
+    window = {"agents": [{"id": "p1", "positions": [[0.0, 0.0]] * 8}]}
+
+    async def burst() -> list[httpx.Response]:
+        async with httpx.AsyncClient(base_url=s.url, timeout=30) as c:
+            return await asyncio.gather(*(c.post("/v1/predict", json=window) for _ in range(40)))
+
+    codes = [r.status_code for r in asyncio.run(burst())]
+    assert 200 in codes and 503 in codes and set(codes) == {200, 503}
+    r = next(r for r in asyncio.run(burst()) if r.status_code == 503)
+    assert r.headers["retry-after"] == "1" and r.json()["code"] == "UNAVAILABLE"
+    assert s.http.post("/v1/predict", json=window).status_code == 200
+    assert s.metric('sattn_errors_total{kind="UNAVAILABLE"}') > 0
+
+
+def test_queue_full_over_grpc_is_unavailable(make_server):
+    s = make_server(queue_max=1, max_batch_agents=1)
+    req = pb.PredictRequest(agents=[pb.AgentWindow(id="p", positions=[pb.Observation()] * 8)])
+
+    async def burst() -> list[grpc.StatusCode]:
+        async with grpc.aio.insecure_channel(s.target) as ch:
+            from sattn_client._proto import predictor_pb2_grpc as pb_grpc
+
+            stub = pb_grpc.PredictorStub(ch)
+
+            async def one() -> grpc.StatusCode:
+                try:
+                    await stub.Predict(req, timeout=30)
+                    return grpc.StatusCode.OK
+                except grpc.aio.AioRpcError as err:
+                    return err.code()
+
+            return await asyncio.gather(*(one() for _ in range(40)))
+
+    codes = set(asyncio.run(burst()))
+    assert codes == {grpc.StatusCode.OK, grpc.StatusCode.UNAVAILABLE}

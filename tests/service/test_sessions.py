@@ -1,0 +1,133 @@
+"""Sessions on a real server: the 0.4 s grid, interpolation, coasting, TTL, concurrency."""
+
+from __future__ import annotations
+
+import threading
+import time
+
+import grpc
+import numpy as np
+from sattn_client._proto import predictor_pb2 as pb
+
+
+def frame(t: float, dets: dict[str, tuple[float, float]], samples: int = 0) -> dict:
+    return {"t": t, "detections": [{"id": i, "x": x, "y": y} for i, (x, y) in dets.items()],
+            "samples": samples}
+
+
+def new_session(server) -> str:
+    r = server.http.post("/v1/sessions")
+    assert r.status_code == 201
+    return r.json()["session_id"]
+
+
+def push(server, sid: str, t: float, dets: dict[str, tuple[float, float]]) -> dict:
+    r = server.http.post(f"/v1/sessions/{sid}/frames", json=frame(t, dets))
+    assert r.status_code == 200, r.text
+    return r.json()
+
+
+def test_a_10hz_stream_steps_once_per_grid_step(server):
+    sid = new_session(server)
+    steps, t0s, answers = [], [], []
+    for k in range(21):  # 0.0 ... 2.0 s at 10 Hz
+        t = round(12.3 + 0.1 * k, 10)
+        u = push(server, sid, t, {"a": (0.1 * k, 0.0), "b": (3.0, 0.12 * k)})
+        steps.append(u["steps"])
+        t0s.append(u["t0"])
+        answers.append(u["agents"])
+    assert steps == [1] * 4 + [2] * 4 + [3] * 4 + [4] * 4 + [5] * 4 + [6]
+    np.testing.assert_allclose(sorted(set(t0s)), 12.3 + 0.4 * np.arange(6), atol=1e-9)
+    assert answers[1] == answers[0] == answers[3] and answers[4] != answers[3]
+    last = answers[-1][0]
+    np.testing.assert_allclose(last["t"], t0s[-1] + 0.4 * np.arange(1, 13), atol=1e-9)
+    # a walks +x at 1 m/s: predicted about 0.4 m further after 0.4 s
+    assert abs(last["mean"][0][0] - 2.4) < 0.15
+
+
+def test_tracks_are_interpolated_onto_the_grid(server):
+    sid = new_session(server)
+    push(server, sid, 0.0, {"a": (0.0, 0.0)})
+    push(server, sid, 0.3, {"a": (3.0, 1.0)})
+    push(server, sid, 0.5, {"a": (5.0, 2.0)})  # completes the step at 0.4
+    info = server.http.get(f"/v1/sessions/{sid}").json()
+    assert info["steps"] == 2 and abs(info["t0"] - 0.4) < 1e-9
+    (track,) = info["tracks"]
+    np.testing.assert_allclose(track["position"], [4.0, 1.5], atol=1e-6)
+    assert track["last_seen"] == 0.5 and not track["coasting"]
+
+
+def test_tracks_appear_coast_and_leave(server):
+    sid = new_session(server)
+    members, coasting, pred_b = [], [], None
+    for k in range(26):  # 0.0 ... 2.5 s
+        t = round(0.1 * k, 10)
+        dets = {"a": (0.1 * k, 0.0)}
+        if t <= 0.4:
+            dets["b"] = (2.0, 0.1 * k)  # b is last seen at 0.4 s
+        if t >= 1.0:
+            dets["c"] = (5.0 - 0.1 * k, 1.0)  # c appears at 1.0 s
+        u = push(server, sid, t, dets)
+        if abs(t - 0.4) < 1e-9:
+            pred_b = next(a for a in u["agents"] if a["id"] == "b")["mean"][0]
+        if k % 4 == 0:  # every grid step
+            info = server.http.get(f"/v1/sessions/{sid}").json()
+            members.append(sorted(tr["id"] for tr in info["tracks"]))
+            coasting.append(sorted(tr["id"] for tr in info["tracks"] if tr["coasting"]))
+            if abs(t - 0.8) < 1e-9:  # b's first coasted step is at its own prediction
+                b = next(tr for tr in info["tracks"] if tr["id"] == "b")
+                np.testing.assert_allclose(b["position"], pred_b, atol=1e-6)
+                assert set(next(a for a in u["agents"] if a["id"] == "a")["attention"]) == {"b"}
+    # steps at 0.0 0.4 0.8 1.2 1.6 2.0 2.4: b coasts up to 1.2 s after 0.4, then leaves;
+    # c, first seen at 1.0, joins at 1.2
+    assert members == [["a", "b"], ["a", "b"], ["a", "b"], ["a", "b", "c"], ["a", "b", "c"],
+                       ["a", "c"], ["a", "c"]]
+    assert coasting == [[], [], ["b"], ["b"], ["b"], [], []]
+
+
+def test_idle_sessions_expire_once(make_server):
+    s = make_server(session_ttl_s=0.3)
+    sid = new_session(s)
+    keep = new_session(s)
+    for _ in range(12):  # keep one session busy while the other idles
+        push(s, keep, time.monotonic(), {"a": (0.0, 0.0)})
+        time.sleep(0.1)
+    r = s.http.get(f"/v1/sessions/{sid}")
+    assert r.status_code == 404 and "expired" in r.json()["detail"]
+    assert s.http.get(f"/v1/sessions/{keep}").status_code == 200
+    assert s.metric("sattn_sessions_evicted_total") == 1
+    assert s.core.store.release(sid) is False  # released already: nothing happens
+    assert s.http.delete(f"/v1/sessions/{sid}").status_code == 404
+    assert s.metric("sattn_sessions_active") == 1
+
+
+def test_many_sessions_from_concurrent_clients_are_batched(make_server):
+    s = make_server(batch_wait_ms=20)
+    results: dict[int, list] = {}
+
+    def client(i: int) -> None:
+        with grpc.insecure_channel(s.target) as ch:
+            from sattn_client._proto import predictor_pb2_grpc as pb_grpc
+
+            frames = [pb.Frame(t=0.1 * k, detections=[
+                pb.Detection(id=f"p{j}", x=0.1 * k + j, y=float(i)) for j in range(4)])
+                for k in range(24)]
+            results[i] = list(pb_grpc.PredictorStub(ch).StreamFrames(iter(frames), timeout=60))
+
+    threads = [threading.Thread(target=client, args=(i,)) for i in range(12)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join(90)
+    assert len(results) == 12
+    ids = {u[0].session_id for u in results.values()}
+    assert len(ids) == 12
+    for updates in results.values():
+        assert [u.steps for u in updates] == [1 + k // 4 for k in range(24)]
+        assert not any(u.error.code for u in updates)
+        assert len(updates[-1].prediction.agents) == 4
+    jobs = s.metric("sattn_batch_jobs_sum")
+    batches = s.metric("sattn_batch_jobs_count")
+    assert jobs == 12 * 6  # one job per session step
+    assert batches < jobs  # several sessions per batch
+    assert s.metric("sattn_tracks_active") == 48
