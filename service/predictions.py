@@ -53,7 +53,7 @@ def window_job(w: Window, max_agents: int, samples_max: int) -> WindowJob:
 
 def to_prediction(ids: list[str], f: Forecast, t0: float) -> Prediction:
     """The forecast of agents `ids` (in the forecast's order), made at t0 seconds."""
-    times = tuple(t0 + DT * (k + 1) for k in range(f.mean.shape[0]))
+    times = tuple(round(t0 + DT * (k + 1), 9) for k in range(f.mean.shape[0]))
     mean, sigma, rho = f.mean.tolist(), f.sigma.tolist(), f.rho.tolist()  # (S, N, ...)
     samples = f.samples.tolist()  # (K, S, N, 2)
     attn = f.attention.tolist()  # (N, N)

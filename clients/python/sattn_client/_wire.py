@@ -1,0 +1,172 @@
+"""What the sync and async clients share: inputs to domain types, requests per call and
+transport, answers and errors back to domain types, the replay history of a session."""
+
+from __future__ import annotations
+
+import json
+import random
+from collections import deque
+from collections.abc import Iterable, Mapping, Sequence
+from typing import Any
+from urllib.parse import urlsplit
+
+import grpc
+
+from . import _convert as cv
+from . import _json as js
+from ._proto import predictor_pb2 as pb
+from .errors import SattnError, Unavailable, error_for_code
+from .types import DT, OBS_LEN, AgentWindow, Detection, Frame, Window
+
+__all__ = ["DetectionLike", "History", "Target", "WindowLike", "backoff_s", "to_frame",
+           "to_window"]
+
+WindowLike = Window | Mapping[str, Sequence[Sequence[float] | None]]
+DetectionLike = Detection | Mapping[str, Any] | tuple[str, float, float]
+SESSION_HEADER = "x-sattn-session"  # gRPC metadata, for session-affinity routing
+
+
+class Target:
+    """'http://host:port' or 'grpc://host:port'."""
+
+    def __init__(self, url: str) -> None:
+        u = urlsplit(url)
+        if u.scheme not in ("http", "https", "grpc") or not u.netloc:
+            raise ValueError(f"url must be http(s)://host:port or grpc://host:port, not {url!r}")
+        self.scheme, self.netloc, self.url = u.scheme, u.netloc, url.rstrip("/")
+
+    @property
+    def is_grpc(self) -> bool:
+        return self.scheme == "grpc"
+
+
+def to_window(window: WindowLike, samples: int = 0) -> Window:
+    """{"p1": [[x, y], None, ...], ...} (or a Window) as a Window."""
+    if isinstance(window, Window):
+        return window
+    return Window(tuple(AgentWindow(str(i), tuple(
+        None if p is None else (float(p[0]), float(p[1])) for p in ps))
+        for i, ps in window.items()), samples)
+
+
+def _detection(d: DetectionLike) -> Detection:
+    if isinstance(d, Detection):
+        return d
+    if isinstance(d, Mapping):
+        return Detection(str(d["id"]), float(d["x"]), float(d["y"]))
+    i, x, y = d
+    return Detection(str(i), float(x), float(y))
+
+
+def to_frame(t: float, detections: Iterable[DetectionLike], samples: int = 0) -> Frame:
+    """A frame at t seconds from Detection objects, {"id", "x", "y"} dicts or (id, x, y)."""
+    return Frame(float(t), tuple(_detection(d) for d in detections), samples)
+
+
+# -- REST ------------------------------------------------------------------------------------
+
+def http_request(op: str, **kw: Any) -> tuple[str, str, Any]:
+    """(method, path, JSON body) of a call."""
+    sid = kw.get("session_id", "")
+    if op == "predict":
+        return "POST", "/v1/predict", js.window_to_json(kw["window"])
+    if op == "create":
+        return "POST", "/v1/sessions", None
+    if op == "get":
+        return "GET", f"/v1/sessions/{sid}", None
+    if op == "delete":
+        return "DELETE", f"/v1/sessions/{sid}", None
+    if op == "push":
+        return "POST", f"/v1/sessions/{sid}/frames", js.frame_to_json(kw["frame"])
+    raise ValueError(op)
+
+
+def http_body(body: Any) -> dict[str, Any]:
+    """httpx arguments of a JSON body; NaN and infinities go out as such, for the server to
+    reject with the field named (httpx's own encoder would refuse them)."""
+    if body is None:
+        return {}
+    return {"content": json.dumps(body).encode(),
+            "headers": {"content-type": "application/json"}}
+
+
+def http_decode(op: str, status: int, content: bytes) -> Any:
+    """The call's answer, or the typed error of a problem+json body."""
+    if status >= 400:
+        try:
+            body = json.loads(content)
+            raise error_for_code(body.get("code", ""), body.get("detail", ""), body.get("field"))
+        except (ValueError, AttributeError):
+            raise SattnError(f"HTTP {status}: {content[:200]!r}") from None
+    if op == "delete":
+        return None
+    body = json.loads(content)
+    return {"predict": js.prediction_from_json, "create": lambda d: d["session_id"],
+            "get": js.session_from_json, "push": js.update_from_json}[op](body)
+
+
+# -- gRPC ------------------------------------------------------------------------------------
+
+def grpc_request(op: str, **kw: Any) -> tuple[str, Any, tuple[tuple[str, str], ...]]:
+    """(stub method, request message, metadata) of a call."""
+    sid = kw.get("session_id", "")
+    meta = ((SESSION_HEADER, sid),) if sid else ()
+    if op == "predict":
+        return "Predict", cv.window_to_pb(kw["window"]), meta
+    if op == "create":
+        return "CreateSession", pb.CreateSessionRequest(), meta
+    if op == "get":
+        return "GetSession", pb.GetSessionRequest(session_id=sid), meta
+    if op == "delete":
+        return "DeleteSession", pb.DeleteSessionRequest(session_id=sid), meta
+    if op == "push":
+        return "PushFrame", cv.frame_to_pb(kw["frame"], sid), meta
+    raise ValueError(op)
+
+
+def grpc_decode(op: str, m: Any) -> Any:
+    return {"predict": cv.prediction_from_pb, "create": lambda s: s.session_id,
+            "get": cv.session_from_pb, "delete": lambda _: None,
+            "push": cv.update_from_pb}[op](m)
+
+
+def grpc_error(err: grpc.RpcError) -> SattnError:
+    """The typed error of a failed call (deadline and connection failures are Unavailable)."""
+    code = err.code() if hasattr(err, "code") else None
+    details = err.details() if hasattr(err, "details") else str(err)
+    name = code.name if code is not None else "UNKNOWN"
+    if name in ("DEADLINE_EXCEEDED", "UNAVAILABLE"):
+        return Unavailable(f"{name}: {details}")
+    return error_for_code(name, details or name)
+
+
+def update_error(m: pb.SessionUpdate) -> SattnError | None:
+    """The error inside a stream update, if any."""
+    return error_for_code(m.error.code, m.error.message) if m.error.code else None
+
+
+# -- retries and healing ---------------------------------------------------------------------
+
+def backoff_s(attempt: int, base_s: float) -> float:
+    """Exponential backoff with jitter, seconds, before retry `attempt` (0-based)."""
+    return base_s * (2 ** attempt) * (0.5 + random.random() / 2)
+
+
+class History:
+    """The frames a session was sent lately, enough to rebuild it: 8 grid steps (3.2 s)."""
+
+    def __init__(self) -> None:
+        self._frames: deque[Frame] = deque()
+
+    def add(self, f: Frame) -> None:
+        self._frames.append(f)
+        while self._frames and self._frames[0].t < f.t - OBS_LEN * DT - DT:
+            self._frames.popleft()
+
+    def replay(self) -> list[Frame]:
+        """One frame per 0.4 s, oldest first, at most 9: what a new session needs to catch up."""
+        out: list[Frame] = []
+        for f in reversed(self._frames):  # newest first, one per grid step backwards
+            if not out or out[-1].t - f.t >= DT - 1e-6:
+                out.append(f)
+        return [Frame(f.t, f.detections, 0) for f in reversed(out[:OBS_LEN + 1])]

@@ -1,0 +1,179 @@
+"""The asyncio client: the same calls as Client, awaited; sessions heal the same way."""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+from collections import deque
+from collections.abc import AsyncIterable, AsyncIterator, Iterable
+from typing import Any
+
+import grpc
+import httpx
+
+from . import _wire as w
+from ._convert import frame_to_pb, update_from_pb
+from ._proto import predictor_pb2_grpc as pb_grpc
+from .errors import NotFound, SattnError, Unavailable
+from .types import Frame, Prediction, SessionInfo, SessionUpdate
+
+__all__ = ["AsyncClient", "AsyncSession"]
+
+
+class AsyncClient:
+    """`AsyncClient("http://host:8000")` or `AsyncClient("grpc://host:50051")`; see Client."""
+
+    def __init__(self, url: str, timeout: float = 10.0, retries: int = 3,
+                 backoff_s: float = 0.2) -> None:
+        self.target = w.Target(url)
+        self.timeout, self.retries, self.backoff_s = timeout, retries, backoff_s
+        self._http: httpx.AsyncClient | None = None
+        self._channel: grpc.aio.Channel | None = None
+        if self.target.is_grpc:
+            self._channel = grpc.aio.insecure_channel(self.target.netloc)
+            self._stub = pb_grpc.PredictorStub(self._channel)
+        else:
+            self._http = httpx.AsyncClient(base_url=self.target.url, timeout=timeout)
+
+    async def __aenter__(self) -> AsyncClient:
+        return self
+
+    async def __aexit__(self, *exc: object) -> None:
+        await self.close()
+
+    async def close(self) -> None:
+        if self._http is not None:
+            await self._http.aclose()
+        if self._channel is not None:
+            await self._channel.close()
+
+    async def _once(self, op: str, **kw: Any) -> Any:
+        if self._http is not None:
+            method, path, body = w.http_request(op, **kw)
+            try:
+                r = await self._http.request(method, path, **w.http_body(body))
+            except httpx.TransportError as err:
+                raise Unavailable(f"{type(err).__name__}: {err}") from err
+            return w.http_decode(op, r.status_code, r.content)
+        name, req, meta = w.grpc_request(op, **kw)
+        try:
+            m = await getattr(self._stub, name)(req, timeout=self.timeout, metadata=meta)
+        except grpc.RpcError as err:
+            raise w.grpc_error(err) from err
+        return w.grpc_decode(op, m)
+
+    async def _call(self, op: str, **kw: Any) -> Any:
+        for attempt in range(self.retries + 1):
+            try:
+                return await self._once(op, **kw)
+            except Unavailable:
+                if attempt == self.retries:
+                    raise
+                await asyncio.sleep(w.backoff_s(attempt, self.backoff_s))
+        raise AssertionError("unreachable")
+
+    async def predict(self, window: w.WindowLike, samples: int = 0) -> Prediction:
+        """As Client.predict."""
+        return await self._call(
+            "predict", window=w.to_window(window, samples))
+
+    async def create_session(self) -> str:
+        return await self._call("create")
+
+    async def get_session(self, session_id: str) -> SessionInfo:
+        return await self._call("get", session_id=session_id)
+
+    async def delete_session(self, session_id: str) -> None:
+        await self._call("delete", session_id=session_id)
+
+    async def push(self, session_id: str, t: float, detections: Iterable[w.DetectionLike],
+                   samples: int = 0) -> SessionUpdate:
+        return await self._call(
+            "push", session_id=session_id, frame=w.to_frame(t, detections, samples))
+
+    async def session(self, session_id: str | None = None) -> AsyncSession:
+        """A new session; `async with await client.session() as s:` deletes it at the end."""
+        return AsyncSession(self, session_id or await self.create_session())
+
+
+class AsyncSession:
+    """As Session: heals on NOT_FOUND by replaying the last 8 grid steps."""
+
+    def __init__(self, client: AsyncClient, session_id: str) -> None:
+        self.client = client
+        self.session_id = session_id
+        self.healed = 0
+        self._history = w.History()
+
+    async def __aenter__(self) -> AsyncSession:
+        return self
+
+    async def __aexit__(self, *exc: object) -> None:
+        await self.close()
+
+    async def close(self) -> None:
+        with contextlib.suppress(NotFound, Unavailable):
+            await self.client.delete_session(self.session_id)
+
+    async def info(self) -> SessionInfo:
+        return await self.client.get_session(self.session_id)
+
+    async def push(self, t: float, detections: Iterable[w.DetectionLike],
+                   samples: int = 0) -> SessionUpdate:
+        return await self._push(w.to_frame(t, detections, samples))
+
+    async def _push(self, frame: Frame) -> SessionUpdate:
+        try:
+            u: SessionUpdate = await self.client._call(
+                "push", session_id=self.session_id, frame=frame)
+        except NotFound:
+            await self._heal()
+            u = await self.client._call("push", session_id=self.session_id, frame=frame)
+        self._history.add(frame)
+        return u
+
+    async def _heal(self) -> None:
+        self.session_id = await self.client.create_session()
+        self.healed += 1
+        for f in self._history.replay():
+            with contextlib.suppress(SattnError):
+                await self.client._call("push", session_id=self.session_id, frame=f)
+
+    async def stream(self, frames: AsyncIterable[Frame] | Iterable[Frame],
+                     ) -> AsyncIterator[SessionUpdate]:
+        """One update per frame, in order (gRPC: a bidirectional stream; REST: pushes)."""
+        if not self.client.target.is_grpc:
+            async for f in _aiter(frames):
+                yield await self._push(f)
+            return
+        sent: deque[Frame] = deque()
+
+        async def requests() -> AsyncIterator[Any]:
+            async for f in _aiter(frames):
+                sent.append(f)
+                yield frame_to_pb(f, self.session_id)
+
+        call = self.client._stub.StreamFrames(
+            requests(), metadata=((w.SESSION_HEADER, self.session_id),))
+        try:
+            async for m in call:
+                f = sent.popleft()
+                err = w.update_error(m)
+                if err is None:
+                    self._history.add(f)
+                    yield update_from_pb(m)
+                elif isinstance(err, NotFound):
+                    yield await self._push(f)
+                else:
+                    raise err
+        except grpc.RpcError as rpc:
+            raise w.grpc_error(rpc) from rpc
+
+
+async def _aiter(frames: AsyncIterable[Frame] | Iterable[Frame]) -> AsyncIterator[Frame]:
+    if isinstance(frames, AsyncIterable):
+        async for f in frames:
+            yield f
+    else:
+        for f in frames:
+            yield f

@@ -1,0 +1,148 @@
+"""The SDK against a real server: both transports, sync and async, errors, healing."""
+
+from __future__ import annotations
+
+import asyncio
+import importlib
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import sattn_client
+from sattn_client import AsyncClient, Client, Detection, Frame, InvalidArgument, NotFound
+
+WINDOW = {"p1": [[0.0, 0.0], [0.4, 0.0], [0.8, 0.0], [1.2, 0.05]],
+          "p2": [[3.0, 1.0], None, [2.6, 1.0]]}
+ROOT = Path(__file__).resolve().parents[2]
+
+
+def urls(server) -> list[str]:
+    return [server.url, f"grpc://{server.target}"]
+
+
+def test_the_same_window_gives_the_same_prediction_on_both_transports(server):
+    preds = []
+    for url in urls(server):
+        with Client(url) as c:
+            preds.append(c.predict(WINDOW, samples=2))
+    for p in preds:
+        assert [a.id for a in p.agents] == ["p1", "p2"]
+        assert len(p.agents[0].samples) == 2 and set(p.agent("p1").attention) == {"p2"}
+    np.testing.assert_allclose(preds[0].agent("p1").mean, preds[1].agent("p1").mean, atol=1e-6)
+    arr = preds[0].agent("p1").as_numpy()
+    assert arr["mean"].shape == (12, 2) and arr["samples"].shape == (2, 12, 2)
+
+
+def test_async_clients_agree_with_sync(server):
+    async def run() -> list:
+        out = []
+        for url in urls(server):
+            async with AsyncClient(url) as c:
+                out.append(await c.predict(WINDOW))
+                async with await c.session() as s:
+                    u = None
+                    for k in range(5):
+                        u = await s.push(0.1 * k, [("a", 0.1 * k, 0.0)])
+                    assert u is not None and u.steps == 2
+        return out
+
+    a, b = asyncio.run(run())
+    with Client(server.url) as c:
+        ref = c.predict(WINDOW)
+    for p in (a, b):
+        np.testing.assert_allclose(p.agent("p2").mean, ref.agent("p2").mean, atol=1e-6)
+
+
+def test_sessions_push_and_are_deleted_at_the_end(server):
+    for url in urls(server):
+        with Client(url) as c, c.session() as s:
+            sid = s.session_id
+            u = s.push(1.0, [("a", 0.0, 0.0), {"id": "b", "x": 1.0, "y": 0.0},
+                             Detection("c", 2.0, 0.0)])
+            assert u.session_id == sid and u.steps == 1 and len(u.prediction.agents) == 3
+            assert [t.id for t in s.info().tracks] == ["a", "b", "c"]
+        with Client(url) as c, pytest.raises(NotFound):
+            c.get_session(sid)
+
+
+def test_errors_are_typed_and_keep_the_message(server):
+    for url in urls(server):
+        with Client(url) as c:
+            with pytest.raises(InvalidArgument, match=r"agents\[0\]\.positions\[0\]"):
+                c.predict({"p1": [[float("nan"), 0.0]]})
+            with pytest.raises(NotFound, match="does not exist"):
+                c.delete_session("nope")
+
+
+def test_grpc_stream_yields_one_update_per_frame(server):
+    frames = [Frame(0.1 * k, (Detection("a", 0.1 * k, 0.0),)) for k in range(9)]
+    with Client(f"grpc://{server.target}") as c:
+        updates = list(c.stream(frames))
+    assert [u.steps for u in updates] == [1, 1, 1, 1, 2, 2, 2, 2, 3]
+
+
+@pytest.mark.parametrize("transport", ["rest", "grpc"])
+def test_a_session_deleted_behind_the_clients_back_heals(server, transport):
+    url = server.url if transport == "rest" else f"grpc://{server.target}"
+
+    def frames():
+        for k in range(40):  # 4 s at 10 Hz
+            if k == 20:  # the server forgets the session (as if it expired or restarted)
+                assert server.run(_release(server, c_session.session_id))
+            yield Frame(0.1 * k, (Detection("a", 0.1 * k, 0.0), Detection("b", 2.0, 0.1 * k)))
+
+    with Client(url) as c, c.session() as c_session:
+        first = c_session.session_id
+        updates = list(c_session.stream(frames()))
+    assert len(updates) == 40 and c_session.healed == 1 and c_session.session_id != first
+    healed = updates[-1]
+    assert healed.session_id == c_session.session_id
+    # the new session was rebuilt from the last 8 grid steps: it knows both tracks and predicts
+    # a moving on at 1 m/s
+    assert {a.id for a in healed.prediction.agents} == {"a", "b"}
+    assert healed.steps >= 9
+    assert abs(healed.prediction.agent("a").mean[0][0] - (healed.prediction.t0 + 0.4)) < 0.15
+
+
+async def _release(server, sid: str) -> bool:
+    return bool(server.core.store.release(sid))
+
+
+def test_a_restarted_server_is_healed_over(make_server):
+    s = make_server()
+    with Client(s.url) as c, c.session() as sess:
+        for k in range(12):
+            sess.push(0.1 * k, [("a", 0.1 * k, 0.0)])
+        for sid in list(s.core.store._sessions):  # every session lost, as in a restart
+            s.core.store.release(sid)
+        u = sess.push(1.2, [("a", 1.2, 0.0)])
+        assert sess.healed == 1 and u.steps >= 3
+
+
+def test_unavailable_is_retried_then_raised(make_server):
+    s = make_server()
+    s.core.draining = True  # answers 503 / UNAVAILABLE to everything
+    for url in (s.url, f"grpc://{s.target}"):
+        with Client(url, retries=2, backoff_s=0.01) as c, pytest.raises(
+                sattn_client.Unavailable):
+            c.predict(WINDOW)
+    assert s.metric('sattn_errors_total{kind="UNAVAILABLE"}') == 6
+    s.core.draining = False
+
+
+def test_public_names_are_exactly_all():
+    names = {n for n in dir(sattn_client) if not n.startswith("_")}
+    modules = {n for n in names if type(getattr(sattn_client, n)).__name__ == "module"}
+    assert names - modules == set(sattn_client.__all__)
+    for n in sattn_client.__all__:
+        assert getattr(sattn_client, n).__doc__ or n in ("DT", "HORIZON", "OBS_LEN", "Point")
+    assert importlib.import_module("sattn_client").__version__
+
+
+def test_the_sdk_imports_without_torch():
+    code = ("import sys; sys.modules['torch'] = None; import sattn_client; "
+            "from sattn_client import Client; print('ok')")
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert r.returncode == 0 and r.stdout.strip() == "ok", r.stderr
