@@ -2,7 +2,8 @@
 
 from __future__ import annotations
 
-from collections.abc import AsyncIterator
+from collections.abc import AsyncIterator, Awaitable, Callable
+from typing import TypeVar
 
 import grpc
 from grpc_health.v1 import health, health_pb2, health_pb2_grpc
@@ -25,8 +26,20 @@ __all__ = ["SERVICE", "add_services", "set_serving"]
 SERVICE = pb.DESCRIPTOR.services_by_name["Predictor"].full_name  # "sattn.v1.Predictor"
 
 
-async def _abort(context: grpc.aio.ServicerContext, err: SattnError) -> None:
-    await context.abort(grpc.StatusCode[err.code], err.message)
+T = TypeVar("T")
+
+
+async def _answer(context: grpc.aio.ServicerContext, call: Awaitable[T]) -> T:
+    """The call's answer; a SattnError aborts the RPC with its status and message."""
+    try:
+        return await call
+    except SattnError as err:
+        await context.abort(grpc.StatusCode[err.code], err.message)
+        raise
+
+
+async def _now(fn: Callable[[], T]) -> T:
+    return fn()
 
 
 class PredictorServicer(pb_grpc.PredictorServicer):
@@ -35,45 +48,28 @@ class PredictorServicer(pb_grpc.PredictorServicer):
 
     async def Predict(self, request: pb.PredictRequest, context: grpc.aio.ServicerContext,
                       ) -> pb.Prediction:
-        try:
-            return prediction_to_pb(await self.core.predict(window_from_pb(request), "grpc"))
-        except SattnError as err:
-            await _abort(context, err)
-            raise
+        p = await _answer(context, self.core.predict(window_from_pb(request), "grpc"))
+        return prediction_to_pb(p)
 
     async def CreateSession(self, request: pb.CreateSessionRequest,
                             context: grpc.aio.ServicerContext) -> pb.Session:
-        try:
-            return session_to_pb(self.core.create_session())
-        except SattnError as err:
-            await _abort(context, err)
-            raise
+        return session_to_pb(await _answer(context, _now(self.core.create_session)))
 
     async def GetSession(self, request: pb.GetSessionRequest,
                          context: grpc.aio.ServicerContext) -> pb.Session:
-        try:
-            return session_to_pb(self.core.get_session(request.session_id))
-        except SattnError as err:
-            await _abort(context, err)
-            raise
+        info = await _answer(context, _now(lambda: self.core.get_session(request.session_id)))
+        return session_to_pb(info)
 
     async def DeleteSession(self, request: pb.DeleteSessionRequest,
                             context: grpc.aio.ServicerContext) -> pb.DeleteSessionResponse:
-        try:
-            self.core.delete_session(request.session_id)
-            return pb.DeleteSessionResponse()
-        except SattnError as err:
-            await _abort(context, err)
-            raise
+        await _answer(context, _now(lambda: self.core.delete_session(request.session_id)))
+        return pb.DeleteSessionResponse()
 
     async def PushFrame(self, request: pb.Frame, context: grpc.aio.ServicerContext,
                         ) -> pb.SessionUpdate:
-        try:
-            return update_to_pb(
-                await self.core.push(request.session_id, frame_from_pb(request), "grpc"))
-        except SattnError as err:
-            await _abort(context, err)
-            raise
+        u = await _answer(context, self.core.push(request.session_id, frame_from_pb(request),
+                                                  "grpc"))
+        return update_to_pb(u)
 
     async def StreamFrames(self, request_iterator: AsyncIterator[pb.Frame],
                            context: grpc.aio.ServicerContext) -> AsyncIterator[pb.SessionUpdate]:

@@ -10,7 +10,7 @@ from sattn_client.types import DT, OBS_LEN, AgentPrediction, Prediction, Window
 
 from .engine import Forecast, WindowJob
 
-__all__ = ["to_prediction", "window_job"]
+__all__ = ["check_id", "to_prediction", "window_job"]
 
 
 def window_job(w: Window, max_agents: int, samples_max: int) -> WindowJob:
@@ -27,11 +27,7 @@ def window_job(w: Window, max_agents: int, samples_max: int) -> WindowJob:
     ids: set[str] = set()
     for a_i, a in enumerate(w.agents):
         where = f"agents[{a_i}]"
-        if not a.id:
-            raise InvalidArgument(f"{where}.id: must not be empty", f"{where}.id")
-        if a.id in ids:
-            raise InvalidArgument(f"{where}.id: duplicate id {a.id!r}", f"{where}.id")
-        ids.add(a.id)
+        check_id(a.id, ids, where)
         t = len(a.positions)
         if not 1 <= t <= OBS_LEN:
             raise InvalidArgument(f"{where}.positions: {t} positions, must be 1 to {OBS_LEN} "
@@ -49,6 +45,15 @@ def window_job(w: Window, max_agents: int, samples_max: int) -> WindowJob:
             pos[row, a_i] = p
             present[row, a_i] = True
     return WindowJob(pos, present, w.samples)
+
+
+def check_id(agent_id: str, ids: set[str], where: str) -> None:
+    """A non-empty id not among `ids` (which gains it)."""
+    if not agent_id:
+        raise InvalidArgument(f"{where}.id: must not be empty", f"{where}.id")
+    if agent_id in ids:
+        raise InvalidArgument(f"{where}.id: duplicate id {agent_id!r}", f"{where}.id")
+    ids.add(agent_id)
 
 
 def to_prediction(ids: list[str], f: Forecast, t0: float) -> Prediction:

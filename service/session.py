@@ -19,7 +19,7 @@ from sattn_client.errors import FailedPrecondition, InvalidArgument, ResourceExh
 from sattn_client.types import DT, Frame, Point, Prediction, SessionInfo, SessionUpdate, Track
 
 from .engine import Forecast, StepJob
-from .predictions import to_prediction
+from .predictions import check_id, to_prediction
 
 __all__ = ["Draft", "Limits", "Session"]
 
@@ -111,11 +111,7 @@ def check_frame(frame: Frame, limits: Limits) -> None:
     ids: set[str] = set()
     for i, d in enumerate(frame.detections):
         where = f"detections[{i}]"
-        if not d.id:
-            raise InvalidArgument(f"{where}.id: must not be empty", f"{where}.id")
-        if d.id in ids:
-            raise InvalidArgument(f"{where}.id: duplicate id {d.id!r} in the frame", f"{where}.id")
-        ids.add(d.id)
+        check_id(d.id, ids, where)
         for axis, v in (("x", d.x), ("y", d.y)):
             if not math.isfinite(v):
                 raise InvalidArgument(f"{where}.{axis}: must be a finite number of metres, not {v}",
