@@ -86,6 +86,10 @@ class PredictorServicer(pb_grpc.PredictorServicer):
             except SattnError as err:
                 yield pb.SessionUpdate(session_id=sid, t=frame.t,
                                        error=pb.Error(code=err.code, message=err.message))
+            except Exception as err:  # a failure of the model: this frame only
+                self.core.metrics.errors.labels(kind="INTERNAL").inc()
+                yield pb.SessionUpdate(session_id=sid, t=frame.t, error=pb.Error(
+                    code="INTERNAL", message=f"internal error: {type(err).__name__}"))
 
 
 def add_services(server: grpc.aio.Server, core: Predictor) -> health.aio.HealthServicer:

@@ -115,6 +115,12 @@ async def _sattn_error(request: Request, err: Exception) -> Response:
     return problem(err.http_status, err.message, err.code, err.field, headers)
 
 
+async def _internal_error(request: Request, err: Exception) -> Response:
+    core: Predictor = request.app.state.predictor
+    core.metrics.errors.labels(kind="INTERNAL").inc()
+    return problem(500, f"internal error: {type(err).__name__}", "INTERNAL")
+
+
 async def _validation_error(request: Request, err: Exception) -> Response:
     assert isinstance(err, RequestValidationError)
     core: Predictor = request.app.state.predictor
@@ -177,6 +183,7 @@ def create_app(core: Predictor) -> FastAPI:
         app.include_router(r)
     app.add_exception_handler(SattnError, _sattn_error)
     app.add_exception_handler(RequestValidationError, _validation_error)
+    app.add_exception_handler(Exception, _internal_error)
     app.add_middleware(BodyLimit, max_bytes=core.settings.max_body_bytes)
     return app
 

@@ -189,3 +189,23 @@ def test_queue_full_over_grpc_is_unavailable(make_server):
 
     codes = set(asyncio.run(burst()))
     assert codes == {grpc.StatusCode.OK, grpc.StatusCode.UNAVAILABLE}
+
+
+def test_a_failing_model_is_a_500_and_the_session_is_unchanged(make_server):
+    s = make_server()
+    sid = s.http.post("/v1/sessions").json()["session_id"]
+    url = f"/v1/sessions/{sid}/frames"
+    assert s.http.post(url, json={"t": 0.0, "detections": [{"id": "a", "x": 0, "y": 0}]}).is_success
+    before = s.http.get(f"/v1/sessions/{sid}").json()
+    run = s.core.batcher._run
+
+    def broken(jobs):
+        raise RuntimeError("out of memory")
+
+    s.core.batcher._run = broken
+    r = s.http.post(url, json={"t": 0.4, "detections": [{"id": "a", "x": 0.4, "y": 0}]})
+    assert r.status_code == 500 and r.json()["code"] == "INTERNAL"
+    assert s.http.get(f"/v1/sessions/{sid}").json() == before
+    s.core.batcher._run = run
+    r = s.http.post(url, json={"t": 0.4, "detections": [{"id": "a", "x": 0.4, "y": 0}]})
+    assert r.status_code == 200 and r.json()["steps"] == 2
