@@ -146,3 +146,28 @@ def test_the_sdk_imports_without_torch():
             "from sattn_client import Client; print('ok')")
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
     assert r.returncode == 0 and r.stdout.strip() == "ok", r.stderr
+
+
+def test_a_stream_survives_a_real_server_restart(engine):
+    from tests.service.conftest import Running, settings
+
+    first = Running(settings(grace_s=0.5), engine)
+    ports = {"http_port": first.service.http_port, "grpc_port": first.service.grpc_port}
+    box = {"server": first}
+
+    def frames():
+        for k in range(30):
+            if k == 15:  # the server process goes away and a new one comes up on its ports
+                box["server"].close()
+                box["server"] = Running(settings(grace_s=0.5, **ports), engine)
+            yield Frame(0.1 * k, (Detection("a", 0.1 * k, 0.0),))
+
+    try:
+        with Client(f"grpc://{first.target}", retries=5, backoff_s=0.2) as c:
+            s = c.session()
+            updates = list(s.stream(frames()))
+        assert len(updates) == 30 and s.healed == 1
+        assert updates[-1].session_id == s.session_id and updates[-1].steps >= 3
+        assert box["server"].core.store.get(s.session_id)
+    finally:
+        box["server"].close()

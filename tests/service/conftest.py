@@ -56,7 +56,9 @@ class Running:
 
 
 def settings(**kw: Any) -> Settings:
-    return Settings(http_port=0, grpc_port=0, host="127.0.0.1", log_level="warning", **kw)
+    base: dict[str, Any] = {"http_port": 0, "grpc_port": 0, "host": "127.0.0.1",
+                            "log_level": "warning"}
+    return Settings(**{**base, **kw})
 
 
 @pytest.fixture(scope="session")

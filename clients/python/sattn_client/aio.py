@@ -162,7 +162,7 @@ class AsyncSession:
                 if err is None:
                     self._history.add(f)
                     yield update_from_pb(m)
-                elif isinstance(err, NotFound):
+                elif isinstance(err, NotFound | Unavailable):  # heal, or retry
                     yield await self._push(f)
                 else:
                     raise err

@@ -188,8 +188,8 @@ class Session:
                     if err is None:
                         self._history.add(f)
                         yield update_from_pb(m)
-                    elif isinstance(err, NotFound):
-                        yield self._push(f)  # heals, then later frames go to the new session
+                    elif isinstance(err, NotFound | Unavailable):  # heal, or retry
+                        yield self._push(f)  # later frames go to the (new) session
                     else:
                         raise err
                 return
