@@ -92,11 +92,12 @@ class Predictor:
             async with s.lock:
                 self.store.get(session_id)  # still there after waiting for the lock
                 draft = s.draft(frame)
+                before = s.tracks
                 while (job := draft.next_job()) is not None:
                     draft.apply(await self.batcher.submit(job) if job.agents else None)
                     self.metrics.steps.inc()
                 s.commit(draft)
                 s.last_used = self.store.clock()
+                self.store.tracks_changed(s, s.tracks - before)
             self.metrics.frames.labels(api=api).inc()
-            self.store.refresh_gauges()
             return s.update()

@@ -63,10 +63,11 @@ class SessionStore:
         s = self._sessions.pop(session_id, None)
         if s is None:
             return False
+        self.metrics.tracks.dec(s.tracks)
         self._released[session_id] = why
         while len(self._released) > _REMEMBER:
             self._released.popitem(last=False)
-        self.refresh_gauges()
+        self.metrics.sessions.set(len(self._sessions))
         return True
 
     def reap(self) -> list[str]:
@@ -84,6 +85,7 @@ class SessionStore:
             await asyncio.sleep(min(self.ttl_s / 4, 1.0))
             self.reap()
 
-    def refresh_gauges(self) -> None:
-        self.metrics.sessions.set(len(self._sessions))
-        self.metrics.tracks.set(sum(s.tracks for s in self._sessions.values()))
+    def tracks_changed(self, s: Session, delta: int) -> None:
+        """Session s now has `delta` more tracks (a running sum, not recounted per frame)."""
+        if self._sessions.get(s.id) is s:  # (one released meanwhile was subtracted already)
+            self.metrics.tracks.inc(delta)

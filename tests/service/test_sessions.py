@@ -131,3 +131,13 @@ def test_many_sessions_from_concurrent_clients_are_batched(make_server):
     assert jobs == 12 * 6  # one job per session step
     assert batches < jobs  # several sessions per batch
     assert s.metric("sattn_tracks_active") == 48
+
+
+def test_the_tracks_gauge_follows_pushes_and_releases(make_server):
+    s = make_server()
+    a, b = new_session(s), new_session(s)
+    push(s, a, 0.0, {"x": (0.0, 0.0), "y": (1.0, 0.0)})
+    push(s, b, 0.0, {"z": (0.0, 0.0)})
+    assert s.metric("sattn_tracks_active") == 3
+    s.http.delete(f"/v1/sessions/{a}")
+    assert s.metric("sattn_tracks_active") == 1
