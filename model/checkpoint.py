@@ -8,7 +8,8 @@ from typing import Any
 
 import torch
 
-from .network import ModelConfig, SocialAttention
+from .baselines import build_model
+from .network import ARCHS, CrowdModel, ModelConfig
 
 __all__ = [
     "CHECKPOINT_DIR", "default_checkpoint", "load_checkpoint", "load_model", "save_checkpoint"]
@@ -17,12 +18,17 @@ CHECKPOINT_DIR = Path(__file__).resolve().parent / "checkpoints"
 FORMAT = 1
 
 
-def default_checkpoint(fold: str) -> Path:
-    """The shipped leave-one-out checkpoint of a fold ('all' is the serving model)."""
-    return CHECKPOINT_DIR / f"{fold}.pt"
+def default_checkpoint(fold: str, arch: str = "social-attention") -> Path:
+    """The shipped leave-one-out checkpoint of a fold ('all' is the serving model); the
+    baselines' are under checkpoints/ARCH/."""
+    if arch not in ARCHS:
+        raise ValueError(f"unknown architecture {arch!r}; choose from {', '.join(ARCHS)}")
+    if arch == "social-attention":
+        return CHECKPOINT_DIR / f"{fold}.pt"
+    return CHECKPOINT_DIR / arch / f"{fold}.pt"
 
 
-def save_checkpoint(path: str | os.PathLike[str], model: SocialAttention, **meta: Any) -> None:
+def save_checkpoint(path: str | os.PathLike[str], model: CrowdModel, **meta: Any) -> None:
     """Write weights (fp32) with the config and any metadata (fold, val, log, args)."""
     Path(path).parent.mkdir(parents=True, exist_ok=True)
     state = {k: v.detach().cpu().float().clone() for k, v in model.state_dict().items()}
@@ -43,9 +49,9 @@ def load_checkpoint(path: str | os.PathLike[str]) -> dict[str, Any]:
     return blob
 
 
-def load_model(path: str | os.PathLike[str], device: str | torch.device = "cpu") -> SocialAttention:
+def load_model(path: str | os.PathLike[str], device: str | torch.device = "cpu") -> CrowdModel:
     """Rebuild the model from the checkpoint alone, in eval mode."""
     blob = load_checkpoint(path)
-    model = SocialAttention(ModelConfig.from_dict(blob["config"]))
+    model = build_model(ModelConfig.from_dict(blob["config"]))
     model.load_state_dict(blob["state_dict"])
     return model.to(device).eval()

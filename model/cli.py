@@ -8,6 +8,7 @@ import sys
 from collections.abc import Sequence
 
 from .data import FOLDS
+from .network import ARCHS
 
 __all__ = ["main"]
 
@@ -17,7 +18,8 @@ def _train(a: argparse.Namespace) -> int:
 
     model = json.loads(a.model_config) if a.model_config else {}
     args = TrainArgs(
-        fold=a.fold, out=a.out or f"runs/{a.fold}.pt", epochs=a.epochs, stride=a.stride,
+        fold=a.fold, out=a.out or _run_path(a.fold, a.arch), arch=a.arch, epochs=a.epochs,
+        stride=a.stride,
         batch=a.batch, lr=a.lr, lr_schedule=a.lr_schedule, clip=a.clip, seed=a.seed,
         bf16=a.bf16, augment=not a.no_augment, rollout=not a.teacher_forcing,
         all_steps=a.all_steps, ema=a.ema, ade_weight=a.ade_weight, paper=a.paper,
@@ -29,10 +31,18 @@ def _train(a: argparse.Namespace) -> int:
     return 0
 
 
+def _run_path(fold: str, arch: str) -> str:
+    return f"runs/{fold}.pt" if arch == "social-attention" else f"runs/{arch}/{fold}.pt"
+
+
 def _evaluate(a: argparse.Namespace) -> int:
+    from .checkpoint import load_checkpoint
     from .evaluate import evaluate_folds, parse_folds
 
-    evaluate_folds(parse_folds(a.fold), a.protocol, a.samples, a.model, a.data, a.seed,
+    archs = a.arch or [
+        load_checkpoint(a.model)["config"].get("arch", "social-attention") if a.model
+        else "social-attention"]
+    evaluate_folds(parse_folds(a.fold), archs, a.protocol, a.samples, a.model, a.data, a.seed,
                    a.bf16, a.device, a.json, a.stride, a.sampling, a.split)
     return 0
 
@@ -74,10 +84,12 @@ def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="sattn", description=__doc__)
     sub = p.add_subparsers(dest="cmd", required=True)
 
-    t = sub.add_parser("train", help="train Social Attention on one leave-one-out fold")
+    t = sub.add_parser("train", help="train a model on one leave-one-out fold")
+    t.add_argument("--arch", choices=ARCHS, default="social-attention",
+                   help="Social Attention, or the paper's baselines Social LSTM and LSTM")
     t.add_argument("--fold", choices=(*FOLDS, "all"), required=True,
                    help="a leave-one-out fold, or all: every scene's train split (serving)")
-    t.add_argument("--out", help="checkpoint path (default runs/FOLD.pt)")
+    t.add_argument("--out", help="checkpoint path (default runs/FOLD.pt, runs/ARCH/FOLD.pt)")
     t.add_argument("--epochs", type=int, default=100)
     t.add_argument("--stride", type=int, default=1, help="steps between training windows")
     t.add_argument("--batch", type=int, default=8)
@@ -107,6 +119,9 @@ def build_parser() -> argparse.ArgumentParser:
 
     e = sub.add_parser("evaluate", help="ADE/FDE on test splits, with constant velocity")
     e.add_argument("--fold", choices=(*FOLDS, "all"), default="all")
+    e.add_argument("--arch", nargs="+", choices=ARCHS,
+                   help="architectures to evaluate, each with its shipped leave-one-out "
+                   "checkpoints (default social-attention, or the --model checkpoint's)")
     e.add_argument("--model", help="checkpoint (default: each fold's shipped checkpoint)")
     e.add_argument("--protocol", choices=("sgan", "paper"), default="sgan")
     e.add_argument("--samples", type=int, default=20, help="K for best-of-K (0: none)")

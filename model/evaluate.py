@@ -18,7 +18,7 @@ from tqdm import tqdm
 from .checkpoint import default_checkpoint, load_model
 from .data import FOLDS, OBS_LEN, PRED_LEN, Protocol, Window, collate, split_windows
 from .metrics import ade_fde, best_of_k, constant_velocity
-from .network import SocialAttention
+from .network import ARCHS, CrowdModel
 
 __all__ = ["evaluate_folds", "evaluate_windows", "format_table", "size_batches"]
 
@@ -68,7 +68,7 @@ def _scored_agents(x: torch.Tensor, scored: np.ndarray) -> np.ndarray:
 
 @torch.no_grad()
 def evaluate_windows(
-    model: SocialAttention,
+    model: CrowdModel,
     windows: Sequence[Window],
     samples: int = 20,
     seed: int = 0,
@@ -139,7 +139,7 @@ def fold_mean(folds: dict[str, dict[str, dict[str, float]]]) -> dict[str, dict[s
 
 
 def format_table(result: dict[str, Any]) -> str:
-    """A Markdown table: one row per fold and model, and the fold mean."""
+    """A Markdown table: one row per fold and model (each architecture, cv), and the fold mean."""
     k = result["samples"] or "K"
     head = f"| fold | model | ADE | FDE | best-of-{k} ADE | best-of-{k} FDE | scored |"
     lines = [head, "|---|---|---:|---:|---:|---:|---:|"]
@@ -154,6 +154,7 @@ def format_table(result: dict[str, Any]) -> str:
 
 def evaluate_folds(
     folds: Sequence[str],
+    archs: Sequence[str] = ("social-attention",),
     protocol: Protocol = "sgan",
     samples: int = 20,
     model_path: str | os.PathLike[str] | None = None,
@@ -166,17 +167,28 @@ def evaluate_folds(
     sampling: Literal["marginal", "feedback"] = "marginal",
     split: Literal["test", "val"] = "test",
 ) -> dict[str, Any]:
-    """Evaluate each fold's test (or val) split with its own (or the given) checkpoint."""
+    """Evaluate each fold's test (or val) split with each architecture's own leave-one-out
+    checkpoint (or the one given); results per fold: one entry per architecture, and cv."""
+    if model_path and len(archs) != 1:
+        raise ValueError("--model evaluates one checkpoint: give at most one --arch")
+    for arch in archs:
+        if arch not in ARCHS:
+            raise ValueError(f"unknown architecture {arch!r}; choose from {', '.join(ARCHS)}")
     result: dict[str, Any] = {"protocol": protocol, "samples": samples, "stride": stride,
                               "sampling": sampling, "split": split, "folds": {}}
     for fold in folds:
-        path = Path(model_path) if model_path else default_checkpoint(fold)
-        model = load_model(path, device)
         windows = split_windows(fold, split, protocol, stride, data)
-        print(f"[{fold}] {len(windows)} windows, checkpoint {path.name}", file=sys.stderr)
-        result["folds"][fold] = evaluate_windows(
-            model, windows, samples, seed, bf16, progress=True, sampling=sampling
-        )
+        entry: dict[str, dict[str, float]] = {}
+        for arch in archs:
+            path = Path(model_path) if model_path else default_checkpoint(fold, arch)
+            model = load_model(path, device)
+            if model.cfg.arch != arch:
+                raise ValueError(f"{path} holds a {model.cfg.arch} model, not {arch}")
+            print(f"[{fold}] {len(windows)} windows, {arch} checkpoint {path}", file=sys.stderr)
+            r = evaluate_windows(model, windows, samples, seed, bf16, progress=True,
+                                 sampling=sampling)
+            entry[arch], entry["cv"] = r["model"], r["cv"]
+        result["folds"][fold] = entry
     result["mean"] = fold_mean(result["folds"])
     print(format_table(result))
     if json_path:

@@ -17,6 +17,8 @@ import torch.nn.functional as F
 from torch import Tensor, nn
 
 __all__ = [
+    "ARCHS",
+    "CrowdModel",
     "CrowdState",
     "ModelConfig",
     "Rollout",
@@ -27,6 +29,8 @@ __all__ = [
 ]
 
 NEG = -1e4  # masked score; finite so a row with no neighbour stays finite
+Arch = Literal["social-attention", "social-lstm", "lstm"]
+ARCHS: tuple[Arch, ...] = ("social-attention", "social-lstm", "lstm")
 
 
 def _full(x: Tensor) -> Tensor:
@@ -38,6 +42,7 @@ def _full(x: Tensor) -> Tensor:
 class ModelConfig:
     """Sizes follow the paper; the flags below select our variant or the paper's."""
 
+    arch: Arch = "social-attention"  # the baselines live in model/baselines.py
     node_input: Literal["velocity", "position"] = "velocity"  # paper: absolute position
     attention_scale: Literal["sqrt", "paper"] = "sqrt"  # 1/sqrt(D) or paper's m/sqrt(D)
     residual: bool = True  # mean = constant-velocity step + learned correction
@@ -47,11 +52,18 @@ class ModelConfig:
     attn_dim: int = 64
     input_scale: float = 1.0  # metres -> network units
     sigma_min: float = 0.005  # metres
+    grid_cells: int = 4  # Social LSTM: cells per side of the pooling grid
+    grid_size: float = 8.0  # Social LSTM: side of the square grid, metres, centred on the agent
 
     @classmethod
     def paper(cls) -> ModelConfig:
         """The authors' variant: absolute node positions, m/sqrt(D) score factor."""
         return cls(node_input="position", attention_scale="paper", residual=False)
+
+    @property
+    def edge_state(self) -> int:
+        """Width of the edge and temporal-edge state; only Social Attention has one."""
+        return self.edge_hidden if self.arch == "social-attention" else 0
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
@@ -81,7 +93,7 @@ class CrowdState:
         cls, cfg: ModelConfig, batch: int, agents: int, device: torch.device | str = "cpu"
     ) -> CrowdState:
         z = lambda *s: torch.zeros(*s, device=device)  # noqa: E731
-        b, n, h, hn = batch, agents, cfg.edge_hidden, cfg.node_hidden
+        b, n, h, hn = batch, agents, cfg.edge_state, cfg.node_hidden
         return cls(
             z(b, n, hn), z(b, n, hn), z(b, n, h), z(b, n, h), z(b, n, n, h), z(b, n, n, h),
             z(b, n, 2), z(b, n, 2), torch.zeros(b, n, dtype=torch.bool, device=device),
@@ -229,20 +241,11 @@ class NodeRNN(nn.Module):
         return _full(self.head(h)), h, c  # (B, N, 5)
 
 
-class SocialAttention(nn.Module):
-    """The whole model: one `step` advances a crowd by one 0.4 s observation."""
+class CrowdModel(nn.Module):
+    """What every architecture shares: a `step` over one 0.4 s observation of a crowd, and
+    observing a window and rolling out from it on top of that step."""
 
-    def __init__(self, cfg: ModelConfig | None = None) -> None:
-        super().__init__()
-        self.cfg = cfg = cfg or ModelConfig()
-        self.spatial = EdgeRNN(cfg)
-        self.temporal = EdgeRNN(cfg)
-        self.attention = Attention(cfg)
-        self.node = NodeRNN(cfg)
-        if cfg.residual:  # start exactly at constant velocity
-            with torch.no_grad():
-                self.node.head.weight[:2].zero_()
-                self.node.head.bias[:2].zero_()
+    cfg: ModelConfig
 
     def initial_state(
         self, batch: int, agents: int, device: torch.device | str | None = None
@@ -254,47 +257,7 @@ class SocialAttention(nn.Module):
         self, state: CrowdState, pos: Tensor, present: Tensor
     ) -> tuple[CrowdState, StepOutput]:
         """Observe positions (B, N, 2) metres of the agents `present` (B, N)."""
-        cfg, s = self.cfg, self.cfg.input_scale
-        b, n, _ = pos.shape
-        pos = torch.where(present[..., None], pos, torch.zeros_like(pos))
-        keep = present & state.present  # (B, N) continuing agents keep their state
-        vel = torch.where(keep[..., None], pos - state.pos, torch.zeros_like(pos))  # (B, N, 2)
-        eye = torch.eye(n, dtype=torch.bool, device=pos.device)
-        pair = present[:, :, None] & present[:, None, :] & ~eye  # (B, N, N)
-
-        # spatial edgeRNN over all (v, u); pairs that were not both present restart from zero.
-        # Non-pair entries carry values that no attention weight ever reads.
-        rel = (pos[:, None, :, :] - pos[:, :, None, :]) * s  # (B, N, N, 2) pos_u - pos_v
-        eh, ec = state.edge_h, state.edge_c  # (B, N, N, H)
-        if not (torch.equal(keep, present) and torch.equal(keep, state.present)):
-            kp = (keep[:, :, None] & keep[:, None, :] & ~eye)[..., None]  # (B, N, N, 1)
-            eh, ec = eh * kp, ec * kp  # (when nobody came or went, every read pair continues)
-        edge_h, edge_c = self.spatial(rel, eh, ec)  # (B, N, N, H)
-
-        # temporal edgeRNN
-        m = present[..., None].float()  # (B, N, 1)
-        km = keep[..., None].float()
-        th, tc = self.temporal(vel * s, state.temporal_h * km, state.temporal_c * km)  # (B, N, H)
-        th, tc = th * m, tc * m
-
-        # attention and nodeRNN
-        agg, w = self.attention(th, edge_h, pair)  # (B, N, H), (B, N, N)
-        x_v = vel if cfg.node_input == "velocity" else pos
-        out, nh, nc = self.node(x_v * s, th, agg, state.node_h * km, state.node_c * km)
-        nh, nc = nh * m, nc * m
-
-        if cfg.residual:  # predict the change from the last velocity
-            base = pos + vel
-        elif cfg.node_input == "velocity":  # predict the displacement
-            base = pos
-        else:  # the paper: predict the absolute position
-            base = torch.zeros_like(pos)
-        mean = base + out[..., :2] / s  # (B, N, 2)
-        sigma = torch.exp(out[..., 2:4].clamp(-12, 6)) / s + cfg.sigma_min
-        rho = 0.99 * torch.tanh(out[..., 4])
-        mean = mean * m
-        new = CrowdState(nh, nc, th, tc, edge_h, edge_c, pos, vel, present)
-        return new, StepOutput(mean, sigma, rho, w, present)
+        raise NotImplementedError
 
     def observe(self, positions: Tensor, present: Tensor) -> tuple[CrowdState, StepOutput]:
         """Step through (B, T, N, 2) observations from an empty state; the last output."""
@@ -350,6 +313,91 @@ class SocialAttention(nn.Module):
             return t.reshape(*shape, *t.shape[3:])
 
         return Rollout(stack(pts), stack(means), stack(sigmas), stack(rhos), stack(attn))
+
+
+
+def motion(state: CrowdState, pos: Tensor, present: Tensor) -> tuple[Tensor, Tensor, Tensor]:
+    """Positions (B, N, 2) zeroed where absent, agents continuing from the state (B, N), and
+    their last displacement (B, N, 2) metres per step (zero for newcomers)."""
+    pos = torch.where(present[..., None], pos, torch.zeros_like(pos))
+    keep = present & state.present
+    vel = torch.where(keep[..., None], pos - state.pos, torch.zeros_like(pos))
+    return pos, keep, vel
+
+
+def gaussian_head(
+    cfg: ModelConfig, out: Tensor, pos: Tensor, vel: Tensor, present: Tensor
+) -> tuple[Tensor, Tensor, Tensor]:
+    """The 5 head outputs (B, N, 5) -> next-position mean (B, N, 2) metres, sigma, rho."""
+    s = cfg.input_scale
+    if cfg.residual:  # predict the change from the last velocity
+        base = pos + vel
+    elif cfg.node_input == "velocity":  # predict the displacement
+        base = pos
+    else:  # the paper: predict the absolute position
+        base = torch.zeros_like(pos)
+    mean = (base + out[..., :2] / s) * present[..., None]  # (B, N, 2)
+    sigma = torch.exp(out[..., 2:4].clamp(-12, 6)) / s + cfg.sigma_min
+    rho = 0.99 * torch.tanh(out[..., 4])
+    return mean, sigma, rho
+
+
+def start_at_constant_velocity(cfg: ModelConfig, head: nn.Linear) -> None:
+    """With the residual head, a fresh model predicts exactly constant velocity."""
+    if cfg.residual:
+        with torch.no_grad():
+            head.weight[:2].zero_()
+            head.bias[:2].zero_()
+
+
+class SocialAttention(CrowdModel):
+    """The whole model: one `step` advances a crowd by one 0.4 s observation."""
+
+    def __init__(self, cfg: ModelConfig | None = None) -> None:
+        super().__init__()
+        self.cfg = cfg = cfg or ModelConfig()
+        if cfg.arch != "social-attention":
+            raise ValueError(f"SocialAttention built with arch {cfg.arch!r}")
+        self.spatial = EdgeRNN(cfg)
+        self.temporal = EdgeRNN(cfg)
+        self.attention = Attention(cfg)
+        self.node = NodeRNN(cfg)
+        start_at_constant_velocity(cfg, self.node.head)
+
+    def step(
+        self, state: CrowdState, pos: Tensor, present: Tensor
+    ) -> tuple[CrowdState, StepOutput]:
+        """Observe positions (B, N, 2) metres of the agents `present` (B, N)."""
+        cfg, s = self.cfg, self.cfg.input_scale
+        b, n, _ = pos.shape
+        pos, keep, vel = motion(state, pos, present)  # keep: continuing agents keep their state
+        eye = torch.eye(n, dtype=torch.bool, device=pos.device)
+        pair = present[:, :, None] & present[:, None, :] & ~eye  # (B, N, N)
+
+        # spatial edgeRNN over all (v, u); pairs that were not both present restart from zero.
+        # Non-pair entries carry values that no attention weight ever reads.
+        rel = (pos[:, None, :, :] - pos[:, :, None, :]) * s  # (B, N, N, 2) pos_u - pos_v
+        eh, ec = state.edge_h, state.edge_c  # (B, N, N, H)
+        if not (torch.equal(keep, present) and torch.equal(keep, state.present)):
+            kp = (keep[:, :, None] & keep[:, None, :] & ~eye)[..., None]  # (B, N, N, 1)
+            eh, ec = eh * kp, ec * kp  # (when nobody came or went, every read pair continues)
+        edge_h, edge_c = self.spatial(rel, eh, ec)  # (B, N, N, H)
+
+        # temporal edgeRNN
+        m = present[..., None].float()  # (B, N, 1)
+        km = keep[..., None].float()
+        th, tc = self.temporal(vel * s, state.temporal_h * km, state.temporal_c * km)  # (B, N, H)
+        th, tc = th * m, tc * m
+
+        # attention and nodeRNN
+        agg, w = self.attention(th, edge_h, pair)  # (B, N, H), (B, N, N)
+        x_v = vel if cfg.node_input == "velocity" else pos
+        out, nh, nc = self.node(x_v * s, th, agg, state.node_h * km, state.node_c * km)
+        nh, nc = nh * m, nc * m
+
+        mean, sigma, rho = gaussian_head(cfg, out, pos, vel, present)
+        new = CrowdState(nh, nc, th, tc, edge_h, edge_c, pos, vel, present)
+        return new, StepOutput(mean, sigma, rho, w, present)
 
 
 @dataclass

@@ -14,10 +14,11 @@ from typing import Any
 import torch
 from tqdm import tqdm
 
+from .baselines import build_model
 from .checkpoint import save_checkpoint
 from .data import OBS_LEN, Batch, Window, collate, split_windows
 from .evaluate import autocast, evaluate_windows
-from .network import ModelConfig, SocialAttention, gaussian_nll
+from .network import CrowdModel, ModelConfig, gaussian_nll
 
 __all__ = ["TrainArgs", "augment", "train", "window_loss"]
 
@@ -28,6 +29,7 @@ class TrainArgs:
 
     fold: str
     out: str
+    arch: str = "social-attention"  # or social-lstm, lstm (the paper's baselines)
     epochs: int = 100
     stride: int = 1  # steps between training windows; an epoch is one pass over them
     batch: int = 8
@@ -65,7 +67,7 @@ def augment(b: Batch, gen: torch.Generator) -> Batch:
 
 
 def window_loss(
-    model: SocialAttention,
+    model: CrowdModel,
     b: Batch,
     rollout: bool = True,
     ade_weight: float = 0.0,
@@ -128,16 +130,18 @@ def train(args: TrainArgs, resume: bool = False) -> dict[str, Any]:
     if args.threads:
         torch.set_num_threads(args.threads)
     cfg = ModelConfig.paper() if args.paper else ModelConfig()
-    cfg = ModelConfig.from_dict({**cfg.to_dict(), **args.model})
+    cfg = ModelConfig.from_dict({**cfg.to_dict(), "arch": args.arch, **args.model})
+    if args.paper and args.arch != "social-attention":
+        raise ValueError("--paper is the paper's variant of Social Attention only")
     torch.manual_seed(args.seed)
-    model = SocialAttention(cfg)
+    model = build_model(cfg)
     opt = torch.optim.Adam(model.parameters(), lr=args.lr)
     windows: list[Window] = split_windows(args.fold, "train", "sgan", args.stride, args.data)
     if args.max_windows:
         windows = windows[: args.max_windows]
     val = split_windows(args.fold, "val", "sgan", args.val_stride, args.data)
     ema = {k: t.detach().clone() for k, t in model.state_dict().items()}  # with --ema
-    probe = SocialAttention(cfg).eval()
+    probe = build_model(cfg).eval()
     log: list[dict[str, Any]] = []
     best: dict[str, Any] = {"ade": float("inf")}
     best_state: dict[str, torch.Tensor] | None = None
@@ -196,10 +200,10 @@ def train(args: TrainArgs, resume: bool = False) -> dict[str, Any]:
     return best
 
 
-def _save(args: TrainArgs, model: SocialAttention, best_state: dict[str, torch.Tensor] | None,
+def _save(args: TrainArgs, model: CrowdModel, best_state: dict[str, torch.Tensor] | None,
           best: dict[str, Any], log: list[dict[str, Any]], cfg: ModelConfig) -> None:
     """Write the best epoch so far as the checkpoint at args.out."""
-    snap = SocialAttention(cfg)
+    snap = build_model(cfg)
     snap.load_state_dict(best_state if best_state is not None else model.state_dict())
     meta = {k: v for k, v in asdict(args).items() if k not in ("out", "data")}
     save_checkpoint(args.out, snap, fold=args.fold, val=best, log=log, train_args=meta)

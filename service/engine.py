@@ -15,7 +15,7 @@ import numpy as np
 import torch
 
 from model.checkpoint import load_model
-from model.network import CrowdState, Rollout, SocialAttention, StepOutput
+from model.network import CrowdModel, CrowdState, Rollout, StepOutput
 
 __all__ = ["Engine", "Forecast", "StepJob", "WindowJob", "pick_device"]
 
@@ -76,7 +76,7 @@ def pick_device(name: str) -> torch.device:
 class Engine:
     """Runs lists of jobs as at most two padded batches (windows, steps); not thread-safe."""
 
-    def __init__(self, model: SocialAttention, device: torch.device, seed: int = 0) -> None:
+    def __init__(self, model: CrowdModel, device: torch.device, seed: int = 0) -> None:
         self.model = model.to(device).eval()
         self.device = device
         self.generator = torch.Generator(device=device).manual_seed(seed)

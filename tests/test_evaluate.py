@@ -49,13 +49,38 @@ def test_evaluate_command_writes_the_documented_json(tmp_path: Path) -> None:
     assert rc == 0
     r = json.loads(out.read_text())
     assert r["protocol"] == "sgan" and r["samples"] == 3
-    m = r["folds"]["eth"]["model"]
+    assert list(r["folds"]["eth"]) == ["social-attention", "cv"]  # the checkpoint's arch
+    m = r["folds"]["eth"]["social-attention"]
     assert set(m) == {"ade", "fde", "min_ade", "min_fde", "n_peds"} and m["n_peds"] == 181
     assert m["min_ade"] > 0 and m["min_fde"] > 0
-    assert r["mean"]["model"]["ade"] == m["ade"]  # one fold: its mean is itself
+    assert r["mean"]["social-attention"]["ade"] == m["ade"]  # one fold: its mean is itself
     assert set(r["folds"]["eth"]["cv"]) == {"ade", "fde", "n_peds"}
-    assert set(r["mean"]["model"]) == {"ade", "fde", "min_ade", "min_fde"}
+    assert set(r["mean"]["social-attention"]) == {"ade", "fde", "min_ade", "min_fde"}
     assert set(r["mean"]["cv"]) == {"ade", "fde"}
+
+
+def test_evaluate_gives_one_entry_per_architecture(tmp_path: Path) -> None:
+    """Each architecture with its shipped leave-one-out checkpoint, next to cv."""
+    out = tmp_path / "r.json"
+    rc = main(["evaluate", "--fold", "eth", "--arch", "lstm", "social-lstm", "social-attention",
+               "--samples", "0", "--stride", "4", "--json", str(out)])
+    assert rc == 0
+    r = json.loads(out.read_text())
+    entry = r["folds"]["eth"]
+    assert list(entry) == ["lstm", "social-lstm", "social-attention", "cv"]
+    assert len({entry[a]["ade"] for a in ("lstm", "social-lstm", "social-attention")}) == 3
+    assert all(entry[a]["n_peds"] == entry["cv"]["n_peds"] for a in entry)
+    assert list(r["mean"]) == ["lstm", "social-lstm", "social-attention", "cv"]
+
+
+def test_evaluate_refuses_a_checkpoint_of_another_arch(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    ckpt = tmp_path / "m.pt"
+    save_checkpoint(ckpt, SocialAttention(TINY), fold="eth")
+    rc = main(["evaluate", "--fold", "eth", "--model", str(ckpt), "--arch", "lstm"])
+    assert rc == 2
+    assert "holds a social-attention model, not lstm" in capsys.readouterr().err
 
 
 def test_paper_protocol_scores_more_pedestrians() -> None:

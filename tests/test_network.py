@@ -3,21 +3,31 @@
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import pytest
 import torch
 
-from model.network import ModelConfig, SocialAttention, gaussian_nll
+from model.baselines import build_model
+from model.network import CrowdModel, ModelConfig, SocialAttention, gaussian_nll
 
 torch.set_default_dtype(torch.float32)
 SMALL = dict(embed=8, edge_hidden=12, node_hidden=10, attn_dim=6)
+# every architecture, and the paper's variant of Social Attention
+CONFIGS = {
+    "social-attention": ModelConfig(**SMALL),
+    "paper": ModelConfig(**SMALL, node_input="position", attention_scale="paper", residual=False),
+    "social-lstm": ModelConfig(**SMALL, arch="social-lstm"),
+    "lstm": ModelConfig(**SMALL, arch="lstm"),
+}
 
 
-def make(cfg: ModelConfig, seed: int = 0) -> SocialAttention:
+def make(cfg: ModelConfig, seed: int = 0) -> Any:
     torch.manual_seed(seed)
-    m = SocialAttention(cfg).double().eval()
+    m = build_model(cfg).double().eval()
+    head = m.node.head if isinstance(m, SocialAttention) else m.head
     with torch.no_grad():  # non-zero head so that the residual path is exercised
-        m.node.head.weight.normal_(0, 0.3)
+        head.weight.normal_(0, 0.3)
     return m
 
 
@@ -128,18 +138,15 @@ def test_step_matches_per_edge_reference(cfg: ModelConfig) -> None:
                     torch.testing.assert_close(out.attention[b, v], w, atol=1e-5, rtol=1e-5)
 
 
-def run(m: SocialAttention, pos: torch.Tensor, present: torch.Tensor, samples: int = 0):
+def run(m: CrowdModel, pos: torch.Tensor, present: torch.Tensor, samples: int = 0):
     with torch.no_grad():
         st, out = m.observe(pos, present)
         return m.rollout(st, out, 12, samples, torch.Generator().manual_seed(3))
 
 
-@pytest.mark.parametrize("paper", [False, True])
-def test_permuting_agents_permutes_outputs(paper: bool) -> None:
-    cfg = ModelConfig(**SMALL) if not paper else ModelConfig(**{**SMALL, "node_input": "position",
-                                                               "attention_scale": "paper",
-                                                               "residual": False})
-    m = make(cfg)
+@pytest.mark.parametrize("name", CONFIGS)
+def test_permuting_agents_permutes_outputs(name: str) -> None:
+    m = make(CONFIGS[name])
     pos, present = scene()
     perm = torch.tensor([3, 0, 4, 1, 2])
     a = run(m, pos, present)
@@ -149,8 +156,9 @@ def test_permuting_agents_permutes_outputs(paper: bool) -> None:
     torch.testing.assert_close(a.attention[:, :, perm][..., perm], b.attention)
 
 
-def test_padding_with_absent_agents_changes_nothing() -> None:
-    m = make(ModelConfig(**SMALL))
+@pytest.mark.parametrize("name", CONFIGS)
+def test_padding_with_absent_agents_changes_nothing(name: str) -> None:
+    m = make(CONFIGS[name])
     pos, present = scene()
     extra = torch.randn(2, pos.shape[1], 3, 2, dtype=torch.double) * 50
     pos2 = torch.cat([pos[:, :, :2], extra, pos[:, :, 2:]], 2)
@@ -160,6 +168,7 @@ def test_padding_with_absent_agents_changes_nothing() -> None:
     a = run(m, pos, present, samples=0)
     b = run(m, pos2, pres2, samples=0)
     torch.testing.assert_close(a.positions, b.positions[:, :, keep])
+    torch.testing.assert_close(a.sigma, b.sigma[:, :, keep])
     torch.testing.assert_close(a.attention, b.attention[:, :, keep][..., keep])
     assert (b.attention[..., 2:5] == 0).all()
 
@@ -188,9 +197,10 @@ def test_lone_agent_has_no_attention_and_finite_output() -> None:
     assert torch.isfinite(r.positions).all()
 
 
-def test_residual_model_starts_at_constant_velocity() -> None:
+@pytest.mark.parametrize("name", ["social-attention", "social-lstm", "lstm"])
+def test_residual_model_starts_at_constant_velocity(name: str) -> None:
     torch.manual_seed(0)
-    m = SocialAttention(ModelConfig(**SMALL)).double().eval()
+    m = build_model(CONFIGS[name]).double().eval()
     pos, present = scene()
     present[:] = True
     r = run(m, pos, present)
