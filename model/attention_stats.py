@@ -26,9 +26,11 @@ __all__ = [
     "Pairs",
     "binned_mean",
     "collect_pairs",
+    "format_summaries",
     "pair_features",
     "spearman",
     "summarize",
+    "target_groups",
 ]
 
 STATIONARY_MPS = 0.1  # a neighbour slower than this is stationary
@@ -71,6 +73,7 @@ class Pairs:
     distance: np.ndarray  # (P,) metres
     closing: np.ndarray  # (P,) m/s, > 0 approaching; NaN when a velocity is unknown
     speed: np.ndarray  # (P,) the neighbour's speed, m/s; NaN when unknown
+    target_steps: np.ndarray  # (P,) how many of the window's 20 steps the target is seen in
 
     @property
     def relative(self) -> np.ndarray:
@@ -120,7 +123,7 @@ def collect_pairs(
             count = pair.sum(1)
             parts.append(Pairs(
                 np.full(len(v), index[id(w)]), w.ped_ids[v], w.ped_ids[u], attn[i, v, u],
-                count[v], dist[v, u], closing[v, u], speed[u]))
+                count[v], dist[v, u], closing[v, u], speed[u], w.present.sum(0)[v]))
     if not parts:
         raise ValueError("no pedestrian has a neighbour in these windows")
     return Pairs.cat(parts)
@@ -154,7 +157,7 @@ def binned_mean(x: np.ndarray, y: np.ndarray, edges: Sequence[float]) -> list[di
     return out
 
 
-def _groups(p: Pairs) -> list[np.ndarray]:
+def target_groups(p: Pairs) -> list[np.ndarray]:
     """Row indices of each (window, target)."""
     key = p.window.astype(np.int64) * (int(p.target.max()) + 1) + p.target.astype(np.int64)
     order = np.argsort(key, kind="stable")
@@ -169,7 +172,9 @@ def _within(p: Pairs, groups: list[np.ndarray], x: np.ndarray) -> float:
     return float(np.mean(rs)) if rs else float("nan")
 
 
-def _share_below(p: Pairs, groups: list[np.ndarray], a: np.ndarray, b: np.ndarray) -> dict[str, Any]:
+def _share_below(
+    p: Pairs, groups: list[np.ndarray], a: np.ndarray, b: np.ndarray
+) -> dict[str, Any]:
     """Over targets with neighbours of both kinds a and b: the fraction where a's mean weight is
     below b's."""
     wins = [p.weight[g][a[g]].mean() < p.weight[g][b[g]].mean()
@@ -179,7 +184,7 @@ def _share_below(p: Pairs, groups: list[np.ndarray], a: np.ndarray, b: np.ndarra
 
 def summarize(p: Pairs) -> dict[str, Any]:
     """The relation of the relative weight to distance, closing speed and standing still."""
-    r, groups = p.relative, _groups(p)
+    r, groups = p.relative, target_groups(p)
     known = np.isfinite(p.speed)
     stationary, moving = known & p.stationary, known & ~p.stationary
     far = p.distance > FAR_M
@@ -201,3 +206,24 @@ def summarize(p: Pairs) -> dict[str, Any]:
         "far_receding": {"n": int(receding.sum()), "mean": mean(receding)},
         "far_receding_below_approaching": _share_below(p, groups, receding, approaching),
     }
+
+
+def format_summaries(summaries: dict[str, dict[str, Any]]) -> str:
+    """A Markdown table, one row per fold."""
+    f2 = lambda x: f"{x:+.2f}"  # noqa: E731
+    lines = ["| fold | targets | pairs | Spearman r~distance (pooled / within) "
+             "| r~closing speed (pooled / within) | mean r stationary / moving "
+             "| stationary below moving | far: mean r approaching / receding "
+             "| far receding below approaching |",
+             "|---|---:|---:|---:|---:|---:|---:|---:|---:|"]
+    for fold, s in summaries.items():
+        sb, fr = s["stationary_below_moving"], s["far_receding_below_approaching"]
+        lines.append(
+            f"| {fold} | {s['targets']} | {s['pairs']} "
+            f"| {f2(s['spearman_distance'])} / {f2(s['spearman_distance_within'])} "
+            f"| {f2(s['spearman_closing'])} / {f2(s['spearman_closing_within'])} "
+            f"| {s['stationary']['mean']:.2f} / {s['moving']['mean']:.2f} "
+            f"| {sb['fraction']:.0%} of {sb['targets']} "
+            f"| {s['far_approaching']['mean']:.2f} / {s['far_receding']['mean']:.2f} "
+            f"| {fr['fraction']:.0%} of {fr['targets']} |")
+    return "\n".join(lines)

@@ -179,6 +179,7 @@ def evaluate_folds(
     for fold in folds:
         windows = split_windows(fold, split, protocol, stride, data)
         entry: dict[str, dict[str, float]] = {}
+        cv: dict[str, float] = {}
         for arch in archs:
             path = Path(model_path) if model_path else default_checkpoint(fold, arch)
             model = load_model(path, device)
@@ -187,8 +188,8 @@ def evaluate_folds(
             print(f"[{fold}] {len(windows)} windows, {arch} checkpoint {path}", file=sys.stderr)
             r = evaluate_windows(model, windows, samples, seed, bf16, progress=True,
                                  sampling=sampling)
-            entry[arch], entry["cv"] = r["model"], r["cv"]
-        result["folds"][fold] = entry
+            entry[arch], cv = r["model"], r["cv"]
+        result["folds"][fold] = {**entry, "cv": cv}
     result["mean"] = fold_mean(result["folds"])
     print(format_table(result))
     if json_path:
