@@ -101,7 +101,8 @@ def _attention_stats(a: argparse.Namespace) -> int:
         model = _scene_model(fold, a.model)
         windows = split_windows(fold, "test", a.protocol, a.stride, a.data)
         print(f"[{fold}] {len(windows)} windows", file=sys.stderr)
-        summaries[fold] = summarize(collect_pairs(model, windows, a.bf16, progress=True))
+        pairs = collect_pairs(model, windows, a.bf16, progress=True)
+        summaries[fold] = {**summarize(pairs), "cases": _best_scenes(pairs)}
     print(format_summaries(summaries))
     if a.json:
         Path(a.json).write_text(json.dumps(
@@ -111,6 +112,20 @@ def _attention_stats(a: argparse.Namespace) -> int:
 
         plot_stats(summaries, a.plot)
     return 0
+
+
+def _best_scenes(pairs: Any) -> dict[str, dict[str, Any] | None]:
+    """Per scene case of plot-attention, the window and pedestrian that fit it best."""
+    from .figures import CASES, pick_scene
+
+    out: dict[str, dict[str, Any] | None] = {}
+    for case in CASES:
+        try:
+            k, agent, score = pick_scene(pairs, case)
+            out[case] = {"window": k, "agent": agent, "score": score}
+        except ValueError:
+            out[case] = None
+    return out
 
 
 def _data(a: argparse.Namespace) -> int:

@@ -17,6 +17,7 @@ from typing import Any
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
+from model.attention_stats import format_summaries  # noqa: E402
 from model.checkpoint import CHECKPOINT_DIR, load_checkpoint  # noqa: E402
 from model.data import FOLDS  # noqa: E402
 from model.evaluate import fold_mean  # noqa: E402
@@ -24,10 +25,19 @@ from model.evaluate import fold_mean  # noqa: E402
 RES = ROOT / "results"
 NAMES = {"eth": "ETH-Univ", "hotel": "ETH-Hotel", "zara1": "UCY-Zara1", "zara2": "UCY-Zara2",
          "univ": "UCY-Univ"}
-PAPER_SA = {"ade": {"eth": 0.39, "hotel": 0.29, "zara1": 0.20, "zara2": 0.30, "univ": 0.33,
-                    "mean": 0.30},
-            "fde": {"eth": 3.74, "hotel": 2.64, "zara1": 0.52, "zara2": 2.13, "univ": 3.92,
-                    "mean": 2.59}}
+SA, SLSTM, LSTM = "social-attention", "social-lstm", "lstm"
+ARCH_NAMES = {LSTM: "LSTM", SLSTM: "Social LSTM", SA: "Social Attention"}
+ROWS = ("eth", "hotel", "zara1", "zara2", "univ")  # the paper's order
+# Table I of the paper (normalised pixels, not metres; see the text)
+PAPER = {
+    LSTM: {"ade": (0.59, 0.35, 0.25, 0.38, 0.40, 0.39),
+           "fde": (5.28, 4.42, 1.55, 3.57, 6.39, 3.84)},
+    SLSTM: {"ade": (0.46, 0.42, 0.21, 0.41, 0.36, 0.37),
+            "fde": (4.55, 3.57, 0.65, 3.39, 4.45, 3.32)},
+    SA: {"ade": (0.39, 0.29, 0.20, 0.30, 0.33, 0.30),
+         "fde": (3.74, 2.64, 0.52, 2.13, 3.92, 2.59)},
+}
+PAPER_SA = {m: dict(zip([*ROWS, "mean"], PAPER[SA][m], strict=True)) for m in ("ade", "fde")}
 
 
 def load(name: str) -> dict[str, Any] | None:
@@ -57,7 +67,7 @@ def fold_table(r: dict[str, Any]) -> str:
     rows = [(NAMES[f], r["folds"][f]) for f in FOLDS if f in r["folds"]]
     rows.append(("**mean of folds**", r["mean"]))
     for name, x in rows:
-        m, cv = x["model"], x["cv"]
+        m, cv = x[SA], x["cv"]
         lines.append(f"| {name} | {f3(m['ade'])} | {f3(m['fde'])} | {f3(cv['ade'])} "
                      f"| {f3(cv['fde'])} | {f3(m.get('min_ade'))} | {f3(m.get('min_fde'))} "
                      f"| {m.get('n_peds', '')} |")
@@ -65,9 +75,9 @@ def fold_table(r: dict[str, Any]) -> str:
 
 
 def verdict_line(r: dict[str, Any]) -> str:
-    m, cv = r["mean"]["model"], r["mean"]["cv"]
+    m, cv = r["mean"][SA], r["mean"]["cv"]
     both = m["ade"] < cv["ade"] and m["fde"] < cv["fde"]
-    better = [NAMES[f] for f, x in r["folds"].items() if x["model"]["ade"] < x["cv"]["ade"]]
+    better = [NAMES[f] for f, x in r["folds"].items() if x[SA]["ade"] < x["cv"]["ade"]]
     return (f"Most-likely fold mean {m['ade']:.3f}/{m['fde']:.3f} against constant velocity "
             f"{cv['ade']:.3f}/{cv['fde']:.3f}: {'below' if both else 'not below'} constant "
             f"velocity on both. The model has the lower ADE on {len(better)} of "
@@ -83,17 +93,19 @@ def paper_table(sgan: dict[str, Any]) -> str:
             if x is None:
                 continue
             lines.append(f"| {metric.upper()} | {NAMES.get(f, 'average')} | "
-                         f"{PAPER_SA[metric][f]:.2f} | {f3(x['model'][metric])} "
+                         f"{PAPER_SA[metric][f]:.2f} | {f3(x[SA][metric])} "
                          f"| {f3(x['cv'][metric])} |")
     return "\n".join(lines)
 
 
 def training_table() -> str:
-    lines = ["| checkpoint | fold | variant | epochs run | stride | flags | best epoch "
+    lines = ["| checkpoint | fold | model | epochs run | stride | flags | best epoch "
              "| val ADE (CV) | val FDE (CV) | wall |",
              "|---|---|---|---:|---:|---|---:|---:|---:|---:|"]
-    for p in sorted(CHECKPOINT_DIR.glob("*.pt")):
+    paths = sorted(CHECKPOINT_DIR.glob("*.pt")) + sorted(CHECKPOINT_DIR.glob("*/*.pt"))
+    for p in paths:
         b = load_checkpoint(p)
+        arch = ARCH_NAMES[b["config"].get("arch", SA)]
         a, v, log = b.get("train_args", {}), b.get("val", {}), b.get("log", [])
         flags = (f"lr {a.get('lr')} {a.get('lr_schedule')}, batch {a.get('batch')}, "
                  f"clip {a.get('clip')}, ema {a.get('ema')}, ade-weight {a.get('ade_weight')}, "
@@ -102,24 +114,145 @@ def training_table() -> str:
                  f"{'own-rollout' if a.get('rollout') else 'teacher-forced'} predicted steps")
         wall = log[-1]["wall_s"] / 60 if log else 0
         lines.append(
-            f"| {p.name} | {b.get('fold')} | {'paper' if a.get('paper') else 'ours'} "
+            f"| {p.relative_to(CHECKPOINT_DIR)} | {b.get('fold')} "
+            f"| {arch}{' (paper variant)' if a.get('paper') else ''} "
             f"| {len(log)} of {a.get('epochs')} | {a.get('stride')} | {flags} "
             f"| {v.get('epoch')} | {f3(v.get('ade'))} ({f3(v.get('cv_ade'))}) "
             f"| {f3(v.get('fde'))} ({f3(v.get('cv_fde'))}) | {wall:.0f} min |")
     return "\n".join(lines)
 
 
-def variant_table(ours: dict[str, Any], paper: dict[str, Any], fold: str) -> str:
-    lines = ["| protocol | model | ADE | FDE | best-of-20 ADE | best-of-20 FDE |",
-             "|---|---|---:|---:|---:|---:|"]
-    for proto in ("sgan", "paper"):
-        for name, r in (("ours", ours.get(proto)), ("paper's variant", paper.get(proto))):
-            if r is None or fold not in r["folds"]:
-                continue
-            m = r["folds"][fold]["model"]
-            lines.append(f"| {proto} | {name} | {f3(m['ade'])} | {f3(m['fde'])} "
-                         f"| {f3(m.get('min_ade'))} | {f3(m.get('min_fde'))} |")
+def variant_table(ours: dict[str, Any], paper: dict[str, Any]) -> str:
+    lines = ["| fold | protocol | model | ADE | FDE | best-of-20 ADE | best-of-20 FDE |",
+             "|---|---|---|---:|---:|---:|---:|"]
+    folds = [f for f in ROWS if any(r and f in r["folds"] for r in paper.values())]
+    for fold in folds:
+        for proto in ("sgan", "paper"):
+            for name, r in (("ours", ours.get(proto)), ("paper's variant", paper.get(proto))):
+                if r is None or fold not in r["folds"]:
+                    continue
+                m = r["folds"][fold][SA]
+                lines.append(f"| {NAMES[fold]} | {proto} | {name} | {f3(m['ade'])} "
+                             f"| {f3(m['fde'])} | {f3(m.get('min_ade'))} "
+                             f"| {f3(m.get('min_fde'))} |")
     return "\n".join(lines)
+
+
+def with_baselines(sa: dict[str, Any] | None, base: dict[str, Any] | None) -> dict[str, Any] | None:
+    """Social Attention's results and the baselines' (same protocol and command) in one: per
+    fold one entry per architecture and cv, means over the folds both have."""
+    if sa is None or base is None:
+        return None
+    folds = {f: {**base["folds"][f], **sa["folds"][f]} for f in ROWS
+             if f in sa["folds"] and f in base["folds"]}
+    if not folds:
+        return None
+    return {**sa, "folds": folds, "mean": fold_mean(folds)}
+
+
+def table_one(r: dict[str, Any], best: bool) -> str:
+    """The paper's Table I in its form: rows ADE and FDE per set, a column per model."""
+    keys = ("min_ade", "min_fde") if best else ("ade", "fde")
+    cols = [LSTM, SLSTM, SA] + ([] if best else ["cv"])
+    head = [ARCH_NAMES.get(c, "constant velocity") for c in cols]
+    paper = [] if best else [f"paper: {ARCH_NAMES[c]}" for c in (LSTM, SLSTM, SA)]
+    lines = ["| metric | set | " + " | ".join(head + paper) + " |",
+             "|---|---|" + "---:|" * (len(head) + len(paper))]
+    for key in keys:
+        for i, f in enumerate([*ROWS, "mean"]):
+            x = r["mean"] if f == "mean" else r["folds"].get(f)
+            if x is None:
+                continue
+            vals = [x[c].get(key) if c in x else None for c in cols]
+            low = min(v for v in vals if v is not None)
+            cells = [f"**{v:.3f}**" if v == low else f3(v) for v in vals]
+            if not best:
+                cells += [f"{PAPER[c][key][i]:.2f}" for c in (LSTM, SLSTM, SA)]
+            name = "**average**" if f == "mean" else NAMES[f]
+            metric = ("best-of-20 " if best else "") + key.replace("min_", "").upper()
+            lines.append(f"| {metric} | {name} | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+def reproduction(tables: dict[str, dict[str, Any]]) -> str:
+    """What reproduced of the paper's claims, from the numbers in the tables."""
+    out = []
+    for proto, r in tables.items():
+        folds = [f for f in ROWS if f in r["folds"]]
+        fx = r["folds"]
+        sa_vs_sl, sa_vs_l = ([NAMES[f] for f in folds
+                              if all(fx[f][SA][k] < fx[f][other][k] for k in ("ade", "fde"))]
+                             for other in (SLSTM, LSTM))
+        spread = max(max(fx[f][c]["ade"] for c in (LSTM, SLSTM, SA))
+                     - min(fx[f][c]["ade"] for c in (LSTM, SLSTM, SA)) for f in folds)
+        m = r["mean"]
+        gaps = {c: m[c]["ade"] - m["cv"]["ade"] for c in (LSTM, SLSTM, SA)}
+        h = fx.get("hotel")
+        hotel = ""
+        if h:
+            hotel = (f" On ETH-Hotel, where the paper finds its largest margin (0.29 against "
+                     f"Social LSTM's 0.42), the ADEs are {h[SA]['ade']:.3f} (Social Attention), "
+                     f"{h[SLSTM]['ade']:.3f} (Social LSTM), {h[LSTM]['ade']:.3f} (LSTM) and "
+                     f"{h['cv']['ade']:.3f} (constant velocity).")
+        out.append(
+            f"Protocol {proto}: Social Attention beats Social LSTM on both ADE and FDE on "
+            f"{len(sa_vs_sl)} of {len(folds)} sets ({', '.join(sa_vs_sl) or 'none'}) and the "
+            f"independent LSTM on {len(sa_vs_l)} ({', '.join(sa_vs_l) or 'none'}). Fold-mean "
+            f"most-likely ADE: LSTM {m[LSTM]['ade']:.3f}, Social LSTM {m[SLSTM]['ade']:.3f}, "
+            f"Social Attention {m[SA]['ade']:.3f}, constant velocity {m['cv']['ade']:.3f} "
+            f"(differences to constant velocity {gaps[LSTM]:+.3f}, {gaps[SLSTM]:+.3f}, "
+            f"{gaps[SA]:+.3f} m). The largest ADE difference between two of the three models on "
+            f"any one set is {spread:.3f} m.{hotel}")
+    return "\n\n".join(out)
+
+
+def attention_claims(folds: dict[str, dict[str, Any]]) -> str:
+    """The paper's two claims about the attention, checked fold by fold."""
+    names = lambda fs: ", ".join(NAMES[f] for f in fs) or "none"  # noqa: E731
+    closer = [f for f, s in folds.items() if s["spearman_distance_within"] < -0.3]
+    still = [f for f, s in folds.items()
+             if s["stationary"]["mean"] < s["moving"]["mean"]
+             and s["stationary_below_moving"]["fraction"] > 0.5]
+    toward = [f for f, s in folds.items()
+              if s["far_approaching"]["mean"] > s["far_receding"]["mean"]
+              and s["far_receding_below_approaching"]["fraction"] > 0.5]
+    far_share = [s["far_approaching"]["mean"] for s in folds.values()]
+    n = len(folds)
+    return "\n".join([
+        f"- Distance: the nearer neighbour gets the larger weight. The mean within-pedestrian "
+        f"rank correlation of weight and distance is below -0.3 on {len(closer)} of {n} folds "
+        f"({names(closer)}); per fold it is "
+        + ", ".join(f"{NAMES[f]} {s['spearman_distance_within']:+.2f}" for f, s in folds.items())
+        + ".",
+        f"- \"Stationary pedestrians get little attention\": holds on {len(still)} of {n} folds "
+        f"({names(still)}), counting a fold when stationary neighbours get a lower mean "
+        "relative weight than moving ones and, among pedestrians with both kinds around, "
+        "less weight for most of them. Per fold (mean w x m stationary / moving): "
+        + ", ".join(f"{NAMES[f]} {s['stationary']['mean']:.2f} / {s['moving']['mean']:.2f}"
+                    for f, s in folds.items()) + ".",
+        f"- \"A pedestrian heading towards you from far away gets attention\": holds on "
+        f"{len(toward)} of {n} folds ({names(toward)}), counting a fold when neighbours over 4 m "
+        "away that close in faster than 0.5 m/s get more weight than far ones that do not "
+        "close in, overall and for most pedestrians that have both. Far approaching neighbours "
+        f"get a mean relative weight of {min(far_share):.2f} to {max(far_share):.2f} (1 is a "
+        "uniform share).",
+    ])
+
+
+def gallery_section(gallery: list[dict[str, Any]]) -> list[str]:
+    out = ["### Figure 4, our way", "",
+           "`python scripts/make_gallery.py`: for each of the paper's six cases, the scene "
+           "that fits it best over all five test folds (protocol paper, each fold with its own "
+           "leave-one-out checkpoint; targets seen in all 20 steps). The score is the case's "
+           "ratio of weights (over 1: the model does what the case says, somewhere) or the "
+           "evenness of the weights (normalised entropy, 1 = equal). The red pedestrian "
+           "attends; circles are proportional to its weights (printed beside each neighbour); "
+           "dashed: predicted mean and 5 samples; dotted: what it really did.", ""]
+    for i, g in enumerate(gallery):
+        out += [f"**({'abcdef'[i]}) {g['case']}**: {g['about'].split(')', 1)[1].strip()} "
+                f"{NAMES[g['fold']]}, window {g['window']}, pedestrian {g['agent']}, "
+                f"score {g['score']:.2f}.", "", f"![{g['case']}]({g['figure']})", ""]
+    return out
 
 
 def speed_summary(text: str) -> str:
@@ -175,7 +308,7 @@ def main() -> None:
         out += [verdict_line(sgan), ""]
     val_m, val_f = load("val_marginal"), load("val_feedback")
     if val_m and val_f:
-        vm, vf = val_m["mean"]["model"], val_f["mean"]["model"]
+        vm, vf = val_m["mean"][SA], val_f["mean"][SA]
         folds = ", ".join(val_m["folds"])
         out += ["### How the 20 futures are drawn", "",
                 "The model is trained on its own most-likely rollout, so the Gaussian it "
@@ -198,31 +331,89 @@ def main() -> None:
                 "velocity lets a pedestrian seen once stand still. Pedestrians first seen after "
                 "the present cannot be observed, so they are not inputs.", "", fold_table(paper),
                 "", verdict_line(paper), ""]
-    if sgan:
-        out += ["## The paper's Table I beside ours", "", paper_table(sgan), "",
-                "The paper's numbers are not comparable with ours: its coordinates are "
-                "normalised pixels, not metres; its ADE accumulator was never reset, so its ADE "
-                "is understated; its ETH runs at the original 6-frame interval; and it scores "
-                "every pedestrian of a sequence, not the sgan windows. The ranking, not the "
-                "values, is what can be compared.", ""]
+    tables = {k: t for k, t in (("sgan", with_baselines(sgan, load("sgan_baselines"))),
+                                 ("paper", with_baselines(paper, load("paper_baselines"))))
+              if t is not None}
+    if tables:
+        out += ["## Table I, our way: LSTM, Social LSTM and Social Attention", "",
+                "`sattn evaluate --fold all --arch lstm social-lstm social-attention --protocol "
+                "{sgan,paper} --samples 20 --bf16` (run here per fold and architecture as "
+                "training finished: `scripts/evaluate_fold.sh FOLD` for Social Attention and "
+                "`scripts/evaluate_baselines.sh FOLD` for the baselines, the same command with "
+                "`--arch lstm social-lstm`; this script merges their JSON). Each model is "
+                "evaluated with its own leave-one-out checkpoint. The three models share "
+                "everything but the interaction: the node LSTM (128), the 64-d input embedding "
+                "of the last displacement, the 5-d Gaussian head that predicts the change from "
+                "constant velocity, the loss (NLL of the model's own 12-step rollout plus its "
+                "displacement error), the augmentation, and the training schedule of each fold "
+                "(the table under Training). The independent LSTM hears nothing of its "
+                "neighbours; Social LSTM sums its neighbours' hidden states over a 4 x 4 grid of "
+                "2 m cells (an 8 m square, axis-aligned, centred on the pedestrian) and embeds "
+                "that 16 x 128 tensor next to its input, as Alahi et al. do. We chose 2 m cells "
+                "because in ETH/UCY people who react to each other are mostly within 4 m, 2 m "
+                "separates beside from ahead, and finer cells would leave most cells empty for "
+                "the few pedestrians per scene. Best of each row in bold; the paper's columns "
+                "are its own numbers (normalised pixels, see below).", ""]
+        for proto, t in tables.items():
+            out += [f"### Protocol {proto}, most-likely", "", table_one(t, best=False), "",
+                    f"### Protocol {proto}, best-of-20", "", table_one(t, best=True), ""]
+        out += ["### What reproduced", "", reproduction(tables), "",
+                "The paper's numbers cannot be compared with ours value for value: its "
+                "coordinates are normalised pixels, not metres; its ADE accumulator was never "
+                "reset, so its ADE is understated; its ETH runs at the original 6-frame "
+                "interval; and it scores every pedestrian of a sequence, not the sgan windows. "
+                "What can be compared is the ranking. The paper finds Social Attention ahead of "
+                "Social LSTM on every set, by the most on Hotel, and both ahead of the "
+                "independent LSTM on most. On this harness, the differences above are what "
+                "remains of that ranking once all three models share a head that starts from "
+                "constant velocity and is trained on its own rollout: there, what a pedestrian "
+                "hears of its neighbours changes its 4.8 s forecast by little, as later work "
+                "found for the published social models against constant velocity (DESIGN.md's "
+                "anchors).", ""]
     v_sgan, v_paper = load("variant_sgan"), load("variant_paper")
     if v_sgan or v_paper:
-        out += ["## Ablation: the paper's variant (fold univ)", "",
-                "`sattn evaluate --fold univ --model model/checkpoints/univ-paper.pt "
-                "--protocol {sgan,paper} --samples 20 --bf16`", "",
-                "The paper's variant feeds absolute node positions and multiplies the attention "
-                "score by m/sqrt(d_e) (m = number of neighbours); ours feeds the last "
-                "displacement, predicts the change from constant velocity, and scales by "
-                "1/sqrt(d_e). Both were trained with the same recipe on the same fold.", "",
+        vfolds = [NAMES[f] for f in ROWS if any(r and f in r["folds"] for r in (v_sgan, v_paper))]
+        out += ["## Ablation: the paper's variant of Social Attention", "",
+                "`sattn evaluate --fold FOLD --model model/checkpoints/FOLD-paper.pt "
+                "--protocol {sgan,paper} --samples 20 --bf16` (`scripts/evaluate_variant.sh "
+                "FOLD`), on the folds it was trained for: " + ", ".join(vfolds) + ".", "",
+                "The paper's variant feeds absolute node positions, predicts the absolute "
+                "position, and multiplies the attention score by m/sqrt(d_e) (m = number of "
+                "neighbours); ours feeds the last displacement, predicts the change from "
+                "constant velocity, and scales by 1/sqrt(d_e). Both were trained with the same "
+                "recipe and schedule on the same fold.", "",
                 variant_table({"sgan": sgan, "paper": paper},
-                              {"sgan": v_sgan, "paper": v_paper}, "univ"), ""]
+                              {"sgan": v_sgan, "paper": v_paper}), ""]
+    att = RES / "attention.json"
+    if att.is_file():
+        a = json.loads(att.read_text())
+        folds = {f: a["folds"][f] for f in ROWS if f in a["folds"]}
+        out += ["## What the attention learned", "",
+                "`sattn attention-stats --fold all --bf16 --json results/attention.json --plot "
+                "docs/figures/attention_stats.png`: every test window of each fold (protocol "
+                f"{a['protocol']}, stride {a['stride']}) is observed for 8 steps by the fold's "
+                "own leave-one-out Social Attention, and each pedestrian's weights over the "
+                "neighbours present at that step are read as relative weights r = w x m (m "
+                "neighbours; r = 1 is a uniform share). Distance and closing speed (how fast the "
+                "gap shrinks, > 0 approaching) are at the present step, velocities over up to "
+                "the last 3 steps (1.2 s); a neighbour under 0.1 m/s is stationary. Pooled: "
+                "Spearman over all pairs; within: the mean over pedestrians with at least 3 "
+                "neighbours of Spearman among their own neighbours (which the crowd size does "
+                "not confound). Far: over 4 m; approaching: closing faster than 0.5 m/s; "
+                "receding: not closing in. The 'below' columns count pedestrians with "
+                "neighbours of both kinds.", "", format_summaries(folds), "",
+                "![attention against distance, closing speed and standing still]"
+                "(docs/figures/attention_stats.png)", "", attention_claims(folds), ""]
+        gal = RES / "gallery.json"
+        if gal.is_file():
+            out += gallery_section(json.loads(gal.read_text()))
     if fp32 and sgan:
-        d = sgan["mean"]["model"]["ade"] - fp32["mean"]["model"]["ade"]
+        d = sgan["mean"][SA]["ade"] - fp32["mean"][SA]["ade"]
         out += ["## bf16", "",
                 "`sattn evaluate --fold all --protocol sgan --samples 0 "
                 "--json results/sgan_fp32.json` (fp32) against the bf16 run above: mean "
-                f"most-likely ADE {f3(fp32['mean']['model']['ade'])} m in fp32, "
-                f"{f3(sgan['mean']['model']['ade'])} m in bf16 (difference {d:+.4f} m; the bar "
+                f"most-likely ADE {f3(fp32['mean'][SA]['ade'])} m in fp32, "
+                f"{f3(sgan['mean'][SA]['ade'])} m in bf16 (difference {d:+.4f} m; the bar "
                 "is 0.01 m).", ""]
     out += ["## Training", "",
             "`scripts/train_folds.sh FOLD...` (flags in the table; `--resume` continues a run). "

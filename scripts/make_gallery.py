@@ -1,0 +1,53 @@
+"""Draw the paper's six Figure 4 cases from the scenes `sattn attention-stats` found.
+
+    sattn attention-stats --fold all --bf16 --json results/attention.json \
+        --plot docs/figures/attention_stats.png
+    python scripts/make_gallery.py
+
+For each case, the test fold whose best-fitting scene scores highest is drawn with that fold's
+own leave-one-out checkpoint, as `sattn plot-attention --fold F --window K --agent ID` would.
+Writes docs/figures/attention_CASE.png and results/gallery.json.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))
+
+from model.checkpoint import default_checkpoint, load_model  # noqa: E402
+from model.data import split_windows  # noqa: E402
+from model.figures import CASES, plot_scene  # noqa: E402
+
+
+def main() -> None:
+    stats = json.loads((ROOT / "results" / "attention.json").read_text())
+    out_dir = ROOT / "docs" / "figures"
+    out_dir.mkdir(parents=True, exist_ok=True)
+    gallery = []
+    for i, case in enumerate(CASES):
+        found = [(c["score"], fold, c) for fold, s in stats["folds"].items()
+                 if (c := s["cases"].get(case)) is not None]
+        if not found:
+            print(f"{case}: no scene in any fold", file=sys.stderr)
+            continue
+        score, fold, c = max(found, key=lambda x: x[0])
+        windows = split_windows(fold, "test", stats["protocol"], stats["stride"])
+        w = windows[c["window"]]
+        out = out_dir / f"attention_{case}.png"
+        title = (f"({'abcdef'[i]}) {case}, score {score:.2f}\n{fold} test ({w.scene}, step "
+                 f"{w.start + 7}), window {c['window']}, pedestrian {c['agent']}")
+        weights = plot_scene(load_model(default_checkpoint(fold)), w, c["agent"], out,
+                             title=title)
+        gallery.append({"case": case, "fold": fold, "window": c["window"], "agent": c["agent"],
+                        "scene": w.scene, "score": score, "weights": weights,
+                        "figure": str(out.relative_to(ROOT)), "about": CASES[case].__doc__})
+        print(f"{case}: {fold} window {c['window']} pedestrian {c['agent']} -> {out.name}")
+    (ROOT / "results" / "gallery.json").write_text(json.dumps(gallery, indent=2) + "\n")
+
+
+if __name__ == "__main__":
+    main()
