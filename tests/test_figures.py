@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 
 from model.attention_stats import Pairs
+from model.checkpoint import default_checkpoint
 from model.cli import main
 from model.data import OBS_LEN, split_windows
 from model.figures import pick_scene
@@ -55,7 +56,7 @@ def test_plot_attention_picks_the_pedestrian_of_a_window(
     (["--agent", "3"], "--agent needs --window"),
     (["--window", "100000"], "--window must be in 0.."),
     (["--window", "40", "--agent", "99999"], "is not present at this window's present step"),
-    (["--model", "model/checkpoints/lstm/hotel.pt"], "has no attention"),
+    (["--model", str(default_checkpoint("hotel", "lstm"))], "has no attention"),
 ])
 def test_plot_attention_bad_arguments(
     tmp_path: Path, capsys: pytest.CaptureFixture[str], args: list[str], message: str
