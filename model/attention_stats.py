@@ -74,6 +74,7 @@ class Pairs:
     closing: np.ndarray  # (P,) m/s, > 0 approaching; NaN when a velocity is unknown
     speed: np.ndarray  # (P,) the neighbour's speed, m/s; NaN when unknown
     target_steps: np.ndarray  # (P,) how many of the window's 20 steps the target is seen in
+    target_speed: np.ndarray  # (P,) the target's speed, m/s; NaN when unknown
 
     @property
     def relative(self) -> np.ndarray:
@@ -123,7 +124,7 @@ def collect_pairs(
             count = pair.sum(1)
             parts.append(Pairs(
                 np.full(len(v), index[id(w)]), w.ped_ids[v], w.ped_ids[u], attn[i, v, u],
-                count[v], dist[v, u], closing[v, u], speed[u], w.present.sum(0)[v]))
+                count[v], dist[v, u], closing[v, u], speed[u], w.present.sum(0)[v], speed[v]))
     if not parts:
         raise ValueError("no pedestrian has a neighbour in these windows")
     return Pairs.cat(parts)

@@ -105,17 +105,18 @@ CASES: dict[str, Callable[[Neighbours], float | None]] = {
 
 
 def pick_scene(pairs: Pairs, case: str, window: int | None = None) -> tuple[int, int, float]:
-    """(window index, target id, score) of the scene that fits the case best, among targets
-    seen in all 20 steps (in one window if given). Scores are the cases' ratios or entropies:
-    a ratio under 1 means that the model does not do what the case describes anywhere."""
+    """(window index, target id, score) of the scene that fits the case best, among walking
+    targets seen in all 20 steps (in one window if given). Scores are the cases' ratios or
+    entropies: a ratio under 1 means that the model does not do what the case says anywhere."""
     if case not in CASES:
         raise ValueError(f"unknown case {case!r}; choose from {', '.join(CASES)}")
-    keep = pairs.target_steps == OBS_LEN + PRED_LEN  # seen all along: past motion and future
+    # targets that walk, seen all along (their past motion and their future show)
+    keep = (pairs.target_steps == OBS_LEN + PRED_LEN) & (pairs.target_speed >= MOVING_MPS)
     if window is not None:
         keep &= pairs.window == window
     pairs = pairs.select(keep)
     if not len(pairs.weight):
-        raise ValueError("no pedestrian seen in all 20 steps has a neighbour here")
+        raise ValueError("no walking pedestrian seen in all 20 steps has a neighbour here")
     best: tuple[float, int, int] | None = None
     for g in target_groups(pairs):
         n = Neighbours(pairs.weight[g], pairs.distance[g], pairs.speed[g], pairs.closing[g])
@@ -174,6 +175,7 @@ def plot_scene(
             if u != v:
                 ax.add_patch(Circle(tuple(cur), RADIUS_M * weights[u], fill=False, color="tab:blue",
                                     lw=1.2, zorder=4))
+            if u != v and weights[u] >= 0.01:  # fainter ones would only clutter
                 ax.annotate(f"{weights[u]:.2f}", cur, textcoords="offset points", xytext=(5, 5),
                             fontsize=7, color="tab:blue")
     fut_seen = seen[OBS_LEN:, v]

@@ -4,8 +4,9 @@
         --plot docs/figures/attention_stats.png
     python scripts/make_gallery.py
 
-For each case, the test fold whose best-fitting scene scores highest is drawn with that fold's
-own leave-one-out checkpoint, as `sattn plot-attention --fold F --window K --agent ID` would.
+For each case in turn, the test fold whose best-fitting scene scores highest, among the folds
+not yet drawn twice, is drawn with that fold's own leave-one-out checkpoint, as
+`sattn plot-attention --fold F --window K --agent ID` would.
 Writes docs/figures/attention_CASE.png and results/gallery.json.
 """
 
@@ -27,14 +28,16 @@ def main() -> None:
     stats = json.loads((ROOT / "results" / "attention.json").read_text())
     out_dir = ROOT / "docs" / "figures"
     out_dir.mkdir(parents=True, exist_ok=True)
-    gallery = []
+    gallery: list[dict[str, object]] = []
+    used: dict[str, int] = {}
     for i, case in enumerate(CASES):
         found = [(c["score"], fold, c) for fold, s in stats["folds"].items()
-                 if (c := s["cases"].get(case)) is not None]
+                 if (c := s["cases"].get(case)) is not None and used.get(fold, 0) < 2]
         if not found:
             print(f"{case}: no scene in any fold", file=sys.stderr)
             continue
         score, fold, c = max(found, key=lambda x: x[0])
+        used[fold] = used.get(fold, 0) + 1
         windows = split_windows(fold, "test", stats["protocol"], stats["stride"])
         w = windows[c["window"]]
         out = out_dir / f"attention_{case}.png"

@@ -48,7 +48,8 @@ def _pairs(rows: list[tuple[int, int, float, float, float, float]]) -> Pairs:
     key = a[:, 0] * 1000 + a[:, 1]
     _, inv, counts = np.unique(key, return_inverse=True, return_counts=True)
     return Pairs(a[:, 0].astype(int), a[:, 1].astype(int), np.arange(len(a)), a[:, 2],
-                 counts[inv], a[:, 3], a[:, 4], a[:, 5], np.full(len(a), 20))
+                 counts[inv], a[:, 3], a[:, 4], a[:, 5], np.full(len(a), 20),
+                 np.ones(len(a)))
 
 
 def test_summary_of_a_scene_where_near_movers_get_the_weight() -> None:

@@ -74,7 +74,7 @@ def test_pick_scene_finds_the_case() -> None:
             (3, 2, 0.6, 1.0, 0.0, 0.0), (3, 2, 0.4, 6.0, 0.5, 1.0)]
     a = np.array(rows)
     p = Pairs(a[:, 0].astype(int), a[:, 1].astype(int), np.arange(4), a[:, 2],
-              np.full(4, 2), a[:, 3], a[:, 4], a[:, 5], np.full(4, 20))
+              np.full(4, 2), a[:, 3], a[:, 4], a[:, 5], np.full(4, 20), np.full(4, 1.0))
     window, target, score = pick_scene(p, "stationary-near-moving-far")
     assert (window, target) == (0, 1) and score == pytest.approx(0.7 / 0.3)
     with pytest.raises(ValueError, match="no scene here fits"):
