@@ -208,6 +208,7 @@ def plot_stats(summaries: dict[str, dict[str, Any]], out: str | os.PathLike[str]
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    from matplotlib.ticker import FixedLocator, FuncFormatter, NullFormatter
 
     fig, axes = plt.subplots(1, 3, figsize=(13, 4), dpi=DPI)
     for fold, s in summaries.items():
@@ -215,6 +216,10 @@ def plot_stats(summaries: dict[str, dict[str, Any]], out: str | os.PathLike[str]
             rows = [r for r in s[key] if r["n"] >= 20]
             labels = [_bin_label(r) for r in rows]
             ax.plot(labels, [r["mean"] for r in rows], "o-", label=fold)
+            ax.set_yscale("log")  # relative weights: equal steps are equal ratios
+            ax.yaxis.set_major_locator(FixedLocator([0.1, 0.2, 0.5, 1, 2, 5, 10, 20]))
+            ax.yaxis.set_major_formatter(FuncFormatter(lambda y, _: f"{y:g}"))
+            ax.yaxis.set_minor_formatter(NullFormatter())
     folds = list(summaries)
     x = np.arange(len(folds))
     for off, kind, colour in ((-0.2, "stationary", "0.6"), (0.2, "moving", "tab:blue")):
