@@ -138,3 +138,30 @@ def test_generated_code_matches_the_proto():
     r = subprocess.run([sys.executable, str(ROOT / "scripts/gen_proto.py"), "--check"],
                        capture_output=True, text=True)
     assert r.returncode == 0, r.stdout + r.stderr
+
+
+def test_a_baseline_checkpoint_serves_windows_and_sessions():
+    """SATTN_MODEL may name a baseline: no attention (all weights 0), sessions step the same."""
+    from model.checkpoint import default_checkpoint
+    from service.engine import Engine
+
+    from .conftest import Running, settings
+
+    r = Running(settings(), Engine.load(default_checkpoint("zara1", "social-lstm"), "cpu"))
+    try:
+        agents = [a for a in WINDOW["agents"] if a["id"] != "p2"]
+        resp = r.http.post("/v1/predict", json={"agents": agents, "samples": 2})
+        assert resp.status_code == 200, resp.text
+        window = prediction_from_json(resp.json())
+        assert all(set(a.attention.values()) == {0.0} for a in window.agents)
+        sid = r.http.post("/v1/sessions", json={}).json()["session_id"]
+        for k in range(8):
+            dets = [{"id": a["id"], "x": a["positions"][i][0], "y": a["positions"][i][1]}
+                    for a in agents if (i := k - (8 - len(a["positions"]))) >= 0]
+            u = r.http.post(f"/v1/sessions/{sid}/frames", json={"t": 0.4 * k, "detections": dets})
+            assert u.status_code == 200, u.text
+        got = means(prediction_from_json(u.json()))
+        for i, m in means(window).items():
+            np.testing.assert_allclose(got[i], m, atol=1e-5)
+    finally:
+        r.close()
