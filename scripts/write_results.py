@@ -381,7 +381,11 @@ def main() -> None:
                 "position, and multiplies the attention score by m/sqrt(d_e) (m = number of "
                 "neighbours); ours feeds the last displacement, predicts the change from "
                 "constant velocity, and scales by 1/sqrt(d_e). Both were trained with the same "
-                "recipe and schedule on the same fold.", "",
+                "recipe and schedule on the same fold. In metres every scene keeps its own "
+                "origin (the hotel test scene spans y from -10 to 4 m, the UCY scenes 0 to 14 "
+                "m), so a model fed absolute positions meets coordinates at test time that its "
+                "training scenes never had; the paper's normalised pixels put every scene in "
+                "the same box, which hides that.", "",
                 variant_table({"sgan": sgan, "paper": paper},
                               {"sgan": v_sgan, "paper": v_paper}), ""]
     att = RES / "attention.json"
