@@ -384,8 +384,8 @@ def main() -> None:
                 "recipe and schedule on the same fold. In metres every scene keeps its own "
                 "origin (the hotel test scene spans y from -10 to 4 m, the UCY scenes 0 to 14 "
                 "m), so a model fed absolute positions meets coordinates at test time that its "
-                "training scenes never had; normalised coordinates, as the paper used, put every scene "
-                "in a similar box, which hides that.", "",
+                "training scenes never had; normalised coordinates, as the paper used, put "
+                "every scene in a similar box, which hides that.", "",
                 variant_table({"sgan": sgan, "paper": paper},
                               {"sgan": v_sgan, "paper": v_paper}), ""]
     att = RES / "attention.json"
