@@ -38,6 +38,7 @@ SPEED_STEPS = 3  # velocities over up to this many steps (1.2 s), to smooth anno
 DISTANCE_BINS = (0.0, 1.0, 2.0, 3.0, 4.0, 6.0, 8.0, 12.0, np.inf)  # metres
 CLOSING_BINS = (-np.inf, -1.0, -0.5, -0.1, 0.1, 0.5, 1.0, np.inf)  # m/s, > 0 approaching
 FAR_M, APPROACH_MPS = 4.0, 0.5
+NEAR_M = 3.0  # "in the local neighbourhood", for stationary against moving at similar distances
 
 
 def pair_features(obs: np.ndarray, present: np.ndarray) -> tuple[np.ndarray, ...]:
@@ -188,6 +189,7 @@ def summarize(p: Pairs) -> dict[str, Any]:
     r, groups = p.relative, target_groups(p)
     known = np.isfinite(p.speed)
     stationary, moving = known & p.stationary, known & ~p.stationary
+    near = p.distance < NEAR_M
     far = p.distance > FAR_M
     approaching = far & (p.closing > APPROACH_MPS)
     receding = far & (p.closing <= 0)
@@ -203,6 +205,9 @@ def summarize(p: Pairs) -> dict[str, Any]:
         "stationary": {"n": int(stationary.sum()), "mean": mean(stationary)},
         "moving": {"n": int(moving.sum()), "mean": mean(moving)},
         "stationary_below_moving": _share_below(p, groups, stationary, moving),
+        "near_stationary": {"n": int((near & stationary).sum()), "mean": mean(near & stationary)},
+        "near_moving": {"n": int((near & moving).sum()), "mean": mean(near & moving)},
+        "near_stationary_below_moving": _share_below(p, groups, near & stationary, near & moving),
         "far_approaching": {"n": int(approaching.sum()), "mean": mean(approaching)},
         "far_receding": {"n": int(receding.sum()), "mean": mean(receding)},
         "far_receding_below_approaching": _share_below(p, groups, receding, approaching),
@@ -214,17 +219,21 @@ def format_summaries(summaries: dict[str, dict[str, Any]]) -> str:
     f2 = lambda x: f"{x:+.2f}"  # noqa: E731
     lines = ["| fold | targets | pairs | Spearman r~distance (pooled / within) "
              "| r~closing speed (pooled / within) | mean r stationary / moving "
-             "| stationary below moving | far: mean r approaching / receding "
+             "| stationary below moving | within 3 m: mean r stationary / moving, below "
+             "| far: mean r approaching / receding "
              "| far receding below approaching |",
-             "|---|---:|---:|---:|---:|---:|---:|---:|---:|"]
+             "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|"]
     for fold, s in summaries.items():
         sb, fr = s["stationary_below_moving"], s["far_receding_below_approaching"]
+        nb = s["near_stationary_below_moving"]
         lines.append(
             f"| {fold} | {s['targets']} | {s['pairs']} "
             f"| {f2(s['spearman_distance'])} / {f2(s['spearman_distance_within'])} "
             f"| {f2(s['spearman_closing'])} / {f2(s['spearman_closing_within'])} "
             f"| {s['stationary']['mean']:.2f} / {s['moving']['mean']:.2f} "
             f"| {sb['fraction']:.0%} of {sb['targets']} "
+            f"| {s['near_stationary']['mean']:.2f} / {s['near_moving']['mean']:.2f}, "
+            f"{nb['fraction']:.0%} of {nb['targets']} "
             f"| {s['far_approaching']['mean']:.2f} / {s['far_receding']['mean']:.2f} "
             f"| {fr['fraction']:.0%} of {fr['targets']} |")
     return "\n".join(lines)

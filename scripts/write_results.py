@@ -200,8 +200,8 @@ def reproduction(tables: dict[str, dict[str, Any]]) -> str:
             f"independent LSTM on {len(sa_vs_l)} ({', '.join(sa_vs_l) or 'none'}). Fold-mean "
             f"most-likely ADE: LSTM {m[LSTM]['ade']:.3f}, Social LSTM {m[SLSTM]['ade']:.3f}, "
             f"Social Attention {m[SA]['ade']:.3f}, constant velocity {m['cv']['ade']:.3f} "
-            f"(differences to constant velocity {gaps[LSTM]:+.3f}, {gaps[SLSTM]:+.3f}, "
-            f"{gaps[SA]:+.3f} m). The largest ADE difference between two of the three models on "
+            f"(differences to constant velocity {gaps[LSTM]:+.4f}, {gaps[SLSTM]:+.4f}, "
+            f"{gaps[SA]:+.4f} m). The largest ADE difference between two of the three models on "
             f"any one set is {spread:.3f} m.{hotel}")
     return "\n\n".join(out)
 

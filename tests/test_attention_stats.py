@@ -68,6 +68,7 @@ def test_summary_of_a_scene_where_near_movers_get_the_weight() -> None:
     assert s["stationary"]["n"] == 2 and s["moving"]["n"] == 4
     assert s["stationary"]["mean"] == pytest.approx(np.mean([0.3, 0.6]))  # w * m, m = 3
     assert s["stationary_below_moving"] == {"targets": 2, "fraction": 1.0}
+    assert s["near_stationary"]["n"] == 0 and s["near_moving"]["n"] == 2  # under 3 m
     assert s["far_approaching"]["n"] == 1 and s["far_approaching"]["mean"] == pytest.approx(0.9)
     assert s["far_receding"]["n"] == 2
     assert s["far_receding_below_approaching"] == {"targets": 1, "fraction": 1.0}
