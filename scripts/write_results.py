@@ -217,6 +217,11 @@ def attention_claims(folds: dict[str, dict[str, Any]]) -> str:
               if s["far_approaching"]["mean"] > s["far_receding"]["mean"]
               and s["far_receding_below_approaching"]["fraction"] > 0.5]
     far_share = [s["far_approaching"]["mean"] for s in folds.values()]
+    near_still = [f for f, s in folds.items()
+                  if s["near_stationary"]["mean"] < s["near_moving"]["mean"]
+                  and s["near_stationary_below_moving"]["fraction"] > 0.5]
+    flat = [f for f, s in folds.items()
+            if all(0.8 <= r["mean"] <= 1.25 for r in s["by_distance"] if r["n"] >= 20)]
     n = len(folds)
     return "\n".join([
         f"- Distance: the nearer neighbour gets the larger weight. The mean within-pedestrian "
@@ -229,13 +234,18 @@ def attention_claims(folds: dict[str, dict[str, Any]]) -> str:
         "relative weight than moving ones and, among pedestrians with both kinds around, "
         "less weight for most of them. Per fold (mean w x m stationary / moving): "
         + ", ".join(f"{NAMES[f]} {s['stationary']['mean']:.2f} / {s['moving']['mean']:.2f}"
-                    for f, s in folds.items()) + ".",
+                    for f, s in folds.items()) + ". Among neighbours within 3 m only (the "
+        f"local neighbourhood of the claim) it holds on {len(near_still)} of {n} "
+        f"({names(near_still)}).",
         f"- \"A pedestrian heading towards you from far away gets attention\": holds on "
         f"{len(toward)} of {n} folds ({names(toward)}), counting a fold when neighbours over 4 m "
         "away that close in faster than 0.5 m/s get more weight than far ones that do not "
         "close in, overall and for most pedestrians that have both. Far approaching neighbours "
         f"get a mean relative weight of {min(far_share):.2f} to {max(far_share):.2f} (1 is a "
         "uniform share).",
+        f"- Folds whose weights stay within 0.8 to 1.25 of a uniform share at every distance, "
+        f"that is, whose checkpoint learned to spread its attention about evenly: "
+        f"{names(flat)}.",
     ])
 
 
@@ -249,7 +259,8 @@ def gallery_section(gallery: list[dict[str, Any]]) -> list[str]:
            "attends; circles are proportional to its weights (printed beside each neighbour); "
            "dashed: predicted mean and 5 samples; dotted: what it really did.", ""]
     for i, g in enumerate(gallery):
-        out += [f"**({'abcdef'[i]}) {g['case']}**: {g['about'].split(')', 1)[1].strip()} "
+        about = " ".join(g["about"].split(")", 1)[1].split())
+        out += [f"**({'abcdef'[i]}) {g['case']}**: {about}. "
                 f"{NAMES[g['fold']]}, window {g['window']}, pedestrian {g['agent']}, "
                 f"score {g['score']:.2f}.", "", f"![{g['case']}]({g['figure']})", ""]
     return out
