@@ -243,6 +243,11 @@ def attention_claims(folds: dict[str, dict[str, Any]]) -> str:
         "close in, overall and for most pedestrians that have both. Far approaching neighbours "
         f"get a mean relative weight of {min(far_share):.2f} to {max(far_share):.2f} (1 is a "
         "uniform share).",
+        "- Closing speed barely matters: its within-pedestrian rank correlation with the "
+        "weight lies between "
+        f"{min(s['spearman_closing_within'] for s in folds.values()):+.2f} and "
+        f"{max(s['spearman_closing_within'] for s in folds.values()):+.2f} over the folds, "
+        "against distance's above.",
         f"- Folds whose weights stay within 0.8 to 1.25 of a uniform share at every distance, "
         f"that is, whose checkpoint learned to spread its attention about evenly: "
         f"{names(flat)}.",
