@@ -138,6 +138,23 @@ def variant_table(ours: dict[str, Any], paper: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
+def variant_summary(ours: dict[str, Any], paper: dict[str, Any]) -> str:
+    """Where the paper's variant is better than ours, metric by metric."""
+    cells, better = 0, []
+    for proto in ("sgan", "paper"):
+        o, v = ours.get(proto), paper.get(proto)
+        if not o or not v:
+            continue
+        for fold in v["folds"]:
+            for k in ("ade", "fde", "min_ade", "min_fde"):
+                cells += 1
+                if v["folds"][fold][SA][k] < o["folds"][fold][SA][k]:
+                    name = ("best-of-20 " if k.startswith("min_") else "") + k[-3:].upper()
+                    better.append(f"{name} on {NAMES[fold]}, protocol {proto}")
+    return (f"Of the {cells} comparisons above, the paper's variant is better in "
+            f"{len(better)}" + (f" ({'; '.join(better)})" if better else "") + ".")
+
+
 def with_baselines(sa: dict[str, Any] | None, base: dict[str, Any] | None) -> dict[str, Any] | None:
     """Social Attention's results and the baselines' (same protocol and command) in one: per
     fold one entry per architecture and cv, means over the folds both have."""
@@ -403,7 +420,9 @@ def main() -> None:
                 "training scenes never had; normalised coordinates, as the paper used, put "
                 "every scene in a similar box, which hides that.", "",
                 variant_table({"sgan": sgan, "paper": paper},
-                              {"sgan": v_sgan, "paper": v_paper}), ""]
+                              {"sgan": v_sgan, "paper": v_paper}), "",
+                variant_summary({"sgan": sgan, "paper": paper},
+                                {"sgan": v_sgan, "paper": v_paper}), ""]
     att = RES / "attention.json"
     if att.is_file():
         a = json.loads(att.read_text())
