@@ -90,3 +90,10 @@ def test_attention_stats_command(tmp_path: Path, capsys: pytest.CaptureFixture[s
     assert s["pairs"] > 100 and -1 <= s["spearman_distance"] <= 1
     assert fig.stat().st_size > 10_000
     assert "| hotel |" in capsys.readouterr().out
+
+
+def test_the_cli_names_every_case() -> None:
+    from model.cli import CASE_NAMES
+    from model.figures import CASES
+
+    assert tuple(CASES) == CASE_NAMES
