@@ -455,7 +455,9 @@ def main() -> None:
                 f"{f3(sgan['mean'][SA]['ade'])} m in bf16 (difference {d:+.4f} m; the bar "
                 "is 0.01 m).", ""]
     out += ["## Training", "",
-            "`scripts/train_folds.sh FOLD...` (flags in the table; `--resume` continues a run). "
+            "`scripts/train_folds.sh FOLD...` (flags in the table; `--resume` continues a run; "
+            "the baselines: `ARCH=lstm|social-lstm scripts/train_folds.sh FOLD...`; the paper's "
+            "variant: the same with `RUN_SUFFIX=-paper` and `--paper` added to `TRAIN_FLAGS`). "
             "An epoch here is one pass over all training windows at the given stride (stride 2: "
             "every other start step), so 12 epochs at stride 2 see about as many windows as 6 "
             "passes over the stride-1 windows, or a little more than the authors' 100 epochs of "
