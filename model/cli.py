@@ -9,8 +9,8 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from .data import FOLDS
-from .network import ARCHS
+from .data import FOLDS, OBS_LEN
+from .network import ARCHS, CrowdModel
 
 # the scene cases of plot-attention (model/figures.py), named here so that --help needs no plotting
 CASE_NAMES = ("close-dynamic", "stationary-near-moving-far", "uniform-far", "fail-far-moving",
@@ -53,7 +53,7 @@ def _evaluate(a: argparse.Namespace) -> int:
     return 0
 
 
-def _scene_model(fold: str, path: str | None) -> Any:
+def _scene_model(fold: str, path: str | None) -> CrowdModel:
     from .checkpoint import default_checkpoint, load_model
 
     model = load_model(path or default_checkpoint(fold))
@@ -81,11 +81,12 @@ def _plot_attention(a: argparse.Namespace) -> int:
                                          a.case)
         k = found if k is None else k
     w = windows[k]
-    title = (f"{a.fold} test ({w.scene}, step {w.start + 7}), window {k}, pedestrian {agent}"
+    now = w.start + OBS_LEN - 1  # the scene step of the window's present
+    title = (f"{a.fold} test ({w.scene}, step {now}), window {k}, pedestrian {agent}"
              + ("" if score is None else f"\ncase {a.case}: score {score:.2f}"))
     weights = plot_scene(model, w, agent, a.out, a.samples, title, a.seed)
     print(json.dumps({"fold": a.fold, "window": k, "agent": agent, "scene": w.scene,
-                      "present_step": w.start + 7, "case": None if score is None else a.case,
+                      "present_step": now, "case": None if score is None else a.case,
                       "score": score,
                       "weights": weights, "out": a.out}))
     return 0

@@ -20,7 +20,7 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
 from model.checkpoint import default_checkpoint, load_model  # noqa: E402
-from model.data import split_windows  # noqa: E402
+from model.data import OBS_LEN, split_windows  # noqa: E402
 from model.figures import CASES, plot_scene  # noqa: E402
 
 
@@ -42,7 +42,7 @@ def main() -> None:
         w = windows[c["window"]]
         out = out_dir / f"attention_{case}.png"
         title = (f"({'abcdef'[i]}) {case}, score {score:.2f}\n{fold} test ({w.scene}, step "
-                 f"{w.start + 7}), window {c['window']}, pedestrian {c['agent']}")
+                 f"{w.start + OBS_LEN - 1}), window {c['window']}, pedestrian {c['agent']}")
         weights = plot_scene(load_model(default_checkpoint(fold)), w, c["agent"], out,
                              title=title)
         gallery.append({"case": case, "fold": fold, "window": c["window"], "agent": c["agent"],
