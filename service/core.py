@@ -12,7 +12,7 @@ from sattn_client.types import Frame, Prediction, SessionInfo, SessionUpdate, Wi
 from .batcher import Batcher
 from .engine import Forecast, Job
 from .metrics import Metrics
-from .predictions import to_prediction, window_job
+from .predictions import check_forecast, to_prediction, window_job
 from .session import Limits
 from .settings import Settings
 from .store import SessionStore
@@ -70,7 +70,9 @@ class Predictor:
             ids = [a.id for a in window.agents]
             if not ids:
                 return Prediction(0.0, 0.4, ())
-            return to_prediction(ids, await self.batcher.submit(job), 0.0)
+            forecast = await self.batcher.submit(job)
+            check_forecast(forecast, "agents")
+            return to_prediction(ids, forecast, 0.0)
 
     def create_session(self) -> SessionInfo:
         with self._counted():
@@ -94,7 +96,14 @@ class Predictor:
                 draft = s.draft(frame)
                 before = s.tracks
                 while (job := draft.next_job()) is not None:
-                    draft.apply(await self.batcher.submit(job) if job.agents else None)
+                    forecast = None
+                    if job.agents:
+                        forecast = await self.batcher.submit(job)
+                        check_forecast(forecast, "detections")
+                    else:
+                        await asyncio.sleep(0)  # never hold the event loop between steps
+                    self.store.get(session_id)  # not deleted meanwhile
+                    draft.apply(forecast)
                     self.metrics.steps.inc()
                 s.commit(draft)
                 s.last_used = self.store.clock()

@@ -6,11 +6,19 @@ import math
 
 import numpy as np
 from sattn_client.errors import InvalidArgument
-from sattn_client.types import DT, OBS_LEN, AgentPrediction, Prediction, Window
+from sattn_client.types import (
+    DT,
+    MAX_COORD_M,
+    MAX_ID_CHARS,
+    OBS_LEN,
+    AgentPrediction,
+    Prediction,
+    Window,
+)
 
 from .engine import Forecast, WindowJob
 
-__all__ = ["check_id", "to_prediction", "window_job"]
+__all__ = ["check_coord", "check_forecast", "check_id", "to_prediction", "window_job"]
 
 
 def window_job(w: Window, max_agents: int, samples_max: int) -> WindowJob:
@@ -38,22 +46,51 @@ def window_job(w: Window, max_agents: int, samples_max: int) -> WindowJob:
         for k, p in enumerate(a.positions):
             if p is None:
                 continue
-            if len(p) != 2 or not all(isinstance(v, float | int) and math.isfinite(v) for v in p):
-                raise InvalidArgument(f"{where}.positions[{k}]: must be [x, y], finite metres, "
-                                      f"not {list(p)}", f"{where}.positions[{k}]")
+            if len(p) != 2 or not all(isinstance(v, float | int) and not isinstance(v, bool)
+                                      and _coord_ok(v) for v in p):
+                raise InvalidArgument(
+                    f"{where}.positions[{k}]: must be [x, y], finite metres within "
+                    f"{MAX_COORD_M:g} of the origin, not {list(p)}", f"{where}.positions[{k}]")
             row = OBS_LEN - t + k
             pos[row, a_i] = p
             present[row, a_i] = True
     return WindowJob(pos, present, w.samples)
 
 
+def _coord_ok(v: float) -> bool:
+    return math.isfinite(v) and abs(v) <= MAX_COORD_M
+
+
+def check_coord(v: float, where: str) -> None:
+    """A position coordinate: finite metres, at most MAX_COORD_M from the origin."""
+    if not _coord_ok(v):
+        raise InvalidArgument(f"{where}: must be finite metres within {MAX_COORD_M:g} of the "
+                              f"origin, not {v}", where)
+
+
 def check_id(agent_id: str, ids: set[str], where: str) -> None:
-    """A non-empty id not among `ids` (which gains it)."""
+    """A 1 to MAX_ID_CHARS character id of valid Unicode, not among `ids` (which gains it)."""
     if not agent_id:
         raise InvalidArgument(f"{where}.id: must not be empty", f"{where}.id")
+    if len(agent_id) > MAX_ID_CHARS:
+        raise InvalidArgument(f"{where}.id: {len(agent_id)} characters, more than "
+                              f"MAX_ID_CHARS = {MAX_ID_CHARS}", f"{where}.id")
+    try:
+        agent_id.encode("utf-8")
+    except UnicodeEncodeError:
+        raise InvalidArgument(f"{where}.id: must be valid Unicode text (it holds a lone "
+                              "surrogate)", f"{where}.id") from None
     if agent_id in ids:
         raise InvalidArgument(f"{where}.id: duplicate id {agent_id!r}", f"{where}.id")
     ids.add(agent_id)
+
+
+def check_forecast(f: Forecast, where: str) -> None:
+    """Refuse a forecast with a number that is not finite (the model's inputs were too odd)."""
+    arrays = (f.mean, f.sigma, f.rho, f.attention, f.samples)
+    if not all(np.isfinite(a).all() for a in arrays):
+        raise InvalidArgument(f"{where}: the model's prediction from these positions is not "
+                              "finite; the request was refused and changed nothing", where)
 
 
 def to_prediction(ids: list[str], f: Forecast, t0: float) -> Prediction:

@@ -2,13 +2,14 @@
 
 from __future__ import annotations
 
+import math
 from collections.abc import MutableMapping
 from http import HTTPStatus
 from typing import Annotated, Any
 
 from fastapi import APIRouter, Depends, FastAPI, Request
 from fastapi.exceptions import RequestValidationError
-from fastapi.responses import JSONResponse, Response
+from fastapi.responses import JSONResponse, PlainTextResponse, Response
 from sattn_client._json import (
     detections_from_json,
     prediction_to_json,
@@ -18,6 +19,7 @@ from sattn_client._json import (
 )
 from sattn_client.errors import SattnError
 from sattn_client.types import Frame
+from starlette.exceptions import HTTPException
 
 from .core import Predictor
 from .schemas import CreatedOut, FrameIn, PredictionOut, SessionOut, UpdateOut, WindowIn
@@ -27,10 +29,16 @@ __all__ = ["create_app"]
 PROBLEM = "application/problem+json"
 
 
+def _text(s: str) -> str:
+    """s as valid UTF-8 (a lone surrogate from the request becomes its escape)."""
+    return s.encode("utf-8", "backslashreplace").decode("utf-8")
+
+
 def problem(status: int, detail: str, code: str, field: str | None = None,
             headers: dict[str, str] | None = None) -> JSONResponse:
     body = {"type": "about:blank", "title": HTTPStatus(status).phrase, "status": status,
-            "detail": detail, "code": code, "field": field}
+            "detail": _text(detail), "code": code,
+            "field": None if field is None else _text(field)}
     return JSONResponse(body, status, headers=headers, media_type=PROBLEM)
 
 
@@ -42,7 +50,9 @@ def _predictor(request: Request) -> Predictor:
 Core = Annotated[Predictor, Depends(_predictor)]
 _ERRORS: dict[int | str, dict[str, Any]] = {
     s: {"description": d, "content": {PROBLEM: {}}} for s, d in (
+        (400, "the body is not JSON (malformed, not UTF-8, nested too deeply)"),
         (404, "unknown or expired session"), (409, "time going backwards"),
+        (415, "a body sent with a content type other than application/json"),
         (413, "body too large"), (422, "invalid input; `field` names it"),
         (429, "too many sessions or tracks"), (503, "overloaded or draining; see Retry-After"))}
 
@@ -96,7 +106,8 @@ async def readyz(core: Core) -> Response:
     return JSONResponse({"status": "draining" if core.draining else "starting"}, 503)
 
 
-@health.get("/metrics")
+@health.get("/metrics", response_class=PlainTextResponse, responses={200: {
+    "description": "Prometheus text exposition format", "content": {"text/plain": {}}}})
 async def metrics(core: Core) -> Response:
     return Response(core.metrics.render(), media_type="text/plain; version=0.0.4")
 
@@ -111,7 +122,9 @@ def _field(loc: tuple[Any, ...]) -> str:
 
 async def _sattn_error(request: Request, err: Exception) -> Response:
     assert isinstance(err, SattnError)
-    headers = {"Retry-After": "1"} if err.http_status == 503 else None
+    retry = err.retry_after_s if err.retry_after_s is not None else (
+        1.0 if err.http_status == 503 else None)
+    headers = {"Retry-After": str(math.ceil(retry))} if retry is not None else None
     return problem(err.http_status, err.message, err.code, err.field, headers)
 
 
@@ -121,21 +134,47 @@ async def _internal_error(request: Request, err: Exception) -> Response:
     return problem(500, f"internal error: {type(err).__name__}", "INTERNAL")
 
 
+async def _http_error(request: Request, err: Exception) -> Response:
+    """Starlette's own errors (unknown route, wrong method, an unreadable body) as problems."""
+    assert isinstance(err, HTTPException)
+    code = {400: "INVALID_ARGUMENT", 404: "NOT_FOUND", 405: "UNIMPLEMENTED"}.get(
+        err.status_code, "INVALID_ARGUMENT")
+    detail = {404: f"no route {request.url.path!r}",
+              405: f"{request.method} is not allowed on {request.url.path!r}",
+              400: "body: could not be read as JSON (not UTF-8, or nested too deeply)",
+              }.get(err.status_code, str(err.detail))
+    field = "body" if err.status_code == 400 else None
+    return problem(err.status_code, detail, code, field, dict(err.headers or {}) or None)
+
+
 async def _validation_error(request: Request, err: Exception) -> Response:
     assert isinstance(err, RequestValidationError)
     core: Predictor = request.app.state.predictor
     core.metrics.errors.labels(kind="INVALID_ARGUMENT").inc()
-    first = err.errors()[0] if err.errors() else {"loc": (), "msg": "invalid request"}
+    first: dict[str, Any] = dict(err.errors()[0]) if err.errors() else {
+        "loc": (), "msg": "invalid request"}
+    if first.get("type") == "json_invalid":
+        why = (first.get("ctx") or {}).get("error", "")
+        return problem(400, f"body: not valid JSON ({why} at character {first['loc'][-1]})",
+                       "INVALID_ARGUMENT", "body")
     where = _field(tuple(first.get("loc", ())))
-    if not where:  # the body itself: not JSON, or not an object
-        return problem(422, "body: must be a JSON object, sent with Content-Type: "
-                       "application/json", "INVALID_ARGUMENT", "body")
+    if not where:  # the body itself: not an object, or a key that is not text
+        msg = first["msg"] if first.get("type") == "string_unicode" else (
+            "must be a JSON object, sent with Content-Type: application/json")
+        return problem(422, f"body: {msg}", "INVALID_ARGUMENT", "body")
     return problem(422, f"{where}: {first['msg']}" if where else str(first["msg"]),
                    "INVALID_ARGUMENT", where or None)
 
 
+def _is_json(content_type: bytes) -> bool:
+    kind = content_type.split(b";")[0].strip().lower()
+    return kind == b"application/json" or (kind.startswith(b"application/")
+                                           and kind.endswith(b"+json"))
+
+
 class BodyLimit:
-    """ASGI middleware: 413 for a request body over max_bytes (declared or streamed)."""
+    """ASGI middleware: 415 for a body that is not JSON, 413 for one over max_bytes (declared
+    or streamed)."""
 
     def __init__(self, app: Any, max_bytes: int) -> None:
         self.app, self.max_bytes = app, max_bytes
@@ -143,7 +182,13 @@ class BodyLimit:
     async def __call__(self, scope: MutableMapping[str, Any], receive: Any, send: Any) -> None:
         if scope["type"] != "http":
             return await self.app(scope, receive, send)
-        length = dict(scope["headers"]).get(b"content-length")
+        headers = dict(scope["headers"])
+        length = headers.get(b"content-length")
+        if (length not in (None, b"0") or b"transfer-encoding" in headers) and not _is_json(
+                headers.get(b"content-type", b"")):
+            r = problem(415, "body: must be JSON, sent with Content-Type: application/json",
+                        "INVALID_ARGUMENT", "body")
+            return await r(scope, receive, send)
         if length is not None:  # (the HTTP server holds the body to its declared length)
             if int(length) > self.max_bytes:
                 return await self._reject(scope, receive, send)
@@ -183,6 +228,7 @@ def create_app(core: Predictor) -> FastAPI:
         app.include_router(r)
     app.add_exception_handler(SattnError, _sattn_error)
     app.add_exception_handler(RequestValidationError, _validation_error)
+    app.add_exception_handler(HTTPException, _http_error)
     app.add_exception_handler(Exception, _internal_error)
     app.add_middleware(BodyLimit, max_bytes=core.settings.max_body_bytes)
     return app

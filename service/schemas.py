@@ -6,7 +6,20 @@ gRPC reject the same things with the same messages.
 
 from __future__ import annotations
 
+from typing import Annotated
+
 from pydantic import BaseModel, ConfigDict, Field
+from sattn_client.types import MAX_COORD_M, MAX_ID_CHARS, MAX_TIME_S, OBS_LEN
+
+# Numbers are strict (no booleans, no strings); the bounds are stated here and enforced by the
+# core, which names the field at fault the same way for REST and gRPC.
+Metres = Annotated[float, Field(strict=True, description="metres",
+                                json_schema_extra={"minimum": -MAX_COORD_M,
+                                                   "maximum": MAX_COORD_M})]
+Id = Annotated[str, Field(min_length=1, max_length=MAX_ID_CHARS,
+                          description=f"1 to {MAX_ID_CHARS} characters of valid Unicode")]
+Samples = Annotated[int, Field(strict=True, ge=0, description="sampled futures per pedestrian "
+                               "(0 to SAMPLES_MAX, 20 unless configured)")]
 
 __all__ = [
     "AgentIn", "AgentOut", "CreatedOut", "DetectionIn", "FrameIn", "PredictionOut", "SessionOut",
@@ -19,27 +32,30 @@ class _In(BaseModel):
 
 
 class AgentIn(_In):
-    id: str = Field(description="pedestrian id, unique within the window")
-    positions: list[tuple[float, float] | None] = Field(
+    id: Id = Field(description="pedestrian id, unique within the window")
+    positions: list[tuple[Metres, Metres] | None] = Field(
+        min_length=1, max_length=OBS_LEN,
         description="up to 8 [x, y] in metres, 0.4 s apart, oldest first, the last at the "
-        "present; null where the pedestrian was not seen")
+        "present (not null); null where the pedestrian was not seen")
 
 
 class WindowIn(_In):
-    agents: list[AgentIn]
-    samples: int = Field(0, description="sampled futures per pedestrian (0 to SAMPLES_MAX)")
+    agents: list[AgentIn] = Field(description="at most MAX_AGENTS (128 unless configured)")
+    samples: Samples = 0
 
 
 class DetectionIn(_In):
-    id: str = Field(description="track id, unique within the frame")
-    x: float = Field(description="metres")
-    y: float = Field(description="metres")
+    id: Id = Field(description="track id, unique within the frame")
+    x: Metres
+    y: Metres
 
 
 class FrameIn(_In):
-    t: float = Field(description="seconds; must increase within a session")
-    detections: list[DetectionIn]
-    samples: int = Field(0, description="sampled futures per pedestrian (0 to SAMPLES_MAX)")
+    t: float = Field(strict=True, description="seconds; must increase within a session",
+                     json_schema_extra={"minimum": -MAX_TIME_S, "maximum": MAX_TIME_S})
+    detections: list[DetectionIn] = Field(description="at most MAX_AGENTS (128 unless "
+                                          "configured)")
+    samples: Samples = 0
 
 
 class AgentOut(BaseModel):

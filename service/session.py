@@ -16,10 +16,19 @@ from typing import Any
 
 import numpy as np
 from sattn_client.errors import FailedPrecondition, InvalidArgument, ResourceExhausted
-from sattn_client.types import DT, Frame, Point, Prediction, SessionInfo, SessionUpdate, Track
+from sattn_client.types import (
+    DT,
+    MAX_TIME_S,
+    Frame,
+    Point,
+    Prediction,
+    SessionInfo,
+    SessionUpdate,
+    Track,
+)
 
 from .engine import Forecast, StepJob
-from .predictions import check_id, to_prediction
+from .predictions import check_coord, check_id, to_prediction
 
 __all__ = ["Draft", "Limits", "Session"]
 
@@ -100,8 +109,9 @@ class Session:
 
 
 def check_frame(frame: Frame, limits: Limits) -> None:
-    if not math.isfinite(frame.t):
-        raise InvalidArgument(f"t: must be a finite number of seconds, not {frame.t}", "t")
+    if not (math.isfinite(frame.t) and abs(frame.t) <= MAX_TIME_S):
+        raise InvalidArgument(
+            f"t: must be finite seconds within {MAX_TIME_S:g} of 0, not {frame.t}", "t")
     if not 0 <= frame.samples <= limits.samples_max:
         raise InvalidArgument(
             f"samples: must be between 0 and {limits.samples_max}, not {frame.samples}", "samples")
@@ -112,10 +122,8 @@ def check_frame(frame: Frame, limits: Limits) -> None:
     for i, d in enumerate(frame.detections):
         where = f"detections[{i}]"
         check_id(d.id, ids, where)
-        for axis, v in (("x", d.x), ("y", d.y)):
-            if not math.isfinite(v):
-                raise InvalidArgument(f"{where}.{axis}: must be a finite number of metres, not {v}",
-                                      f"{where}.{axis}")
+        check_coord(d.x, f"{where}.x")
+        check_coord(d.y, f"{where}.y")
 
 
 class Draft:
@@ -129,6 +137,8 @@ class Draft:
         if self.c.grid0 is None:
             self.c.grid0 = frame.t
         self._pending: tuple[list[str], np.ndarray, float] | None = None
+        self._taken = 0  # steps this frame has asked for
+        self._max_steps = int(limits.coast_s / DT) + 8
 
     def next_job(self) -> StepJob | None:
         """The next completed step's job (it may have no agents); None when all are taken."""
@@ -137,9 +147,16 @@ class Draft:
         g = c.grid0 + c.steps * DT
         if g > t + EPS:
             return None
-        if not c.slots and g < t - coast - DT:  # a long gap with nobody around: jump ahead
+        if g < t - DT and (c.last_t is None or g > c.last_t + coast + EPS):
+            # A gap: every track has gone (coasted out) and none is back before t's own step,
+            # so the steps between are empty; go straight to the last one at or before t.
             c.steps = int(math.floor((t - c.grid0) / DT + EPS))
             g = c.grid0 + c.steps * DT
+            c.slots, c.state, c.next_pos = [], None, np.zeros((0, 2), np.float32)
+        self._taken += 1
+        if self._taken > self._max_steps:  # (the jump above keeps every frame within this)
+            raise InvalidArgument(f"t: {t} s would advance the session by more than "
+                                  f"{self._max_steps} grid steps in one frame", "t")
         slot = {i: k for k, i in enumerate(c.slots)}
         ids, xy = [], []
         for i, p in self.dets.items():  # detected now: interpolated at g, if seen before g

@@ -40,9 +40,11 @@ class SessionStore:
 
     def create(self) -> Session:
         if len(self._sessions) >= self.max_sessions:
+            oldest = min(s.last_used for s in self._sessions.values())
             raise ResourceExhausted(
                 f"{len(self._sessions)} sessions are open, MAX_SESSIONS = {self.max_sessions}; "
-                "delete one or wait for idle ones to expire")
+                "delete one or wait for idle ones to expire",
+                retry_after_s=max(1.0, oldest + self.ttl_s - self.clock()))
         s = Session(uuid.uuid4().hex, self.limits, self.clock())
         self._sessions[s.id] = s
         self.metrics.sessions.set(len(self._sessions))

@@ -16,10 +16,12 @@ class SattnError(Exception):
     code: ClassVar[str] = "INTERNAL"
     http_status: ClassVar[int] = 500
 
-    def __init__(self, message: str, field: str | None = None) -> None:
+    def __init__(self, message: str, field: str | None = None,
+                 retry_after_s: float | None = None) -> None:
         super().__init__(message)
         self.message = message
         self.field = field  # the request field at fault, dotted (e.g. "agents[2].positions")
+        self.retry_after_s = retry_after_s  # seconds after which a retry may succeed
 
 
 class InvalidArgument(SattnError):

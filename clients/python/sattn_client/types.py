@@ -14,13 +14,19 @@ if TYPE_CHECKING:
     import numpy as np
 
 __all__ = [
-    "DT", "HORIZON", "OBS_LEN", "AgentPrediction", "AgentWindow", "Detection", "Frame", "Point",
+    "DT", "HORIZON", "MAX_COORD_M", "MAX_ID_CHARS", "MAX_TIME_S", "OBS_LEN", "AgentPrediction",
+    "AgentWindow", "Detection", "Frame", "Point",
     "Prediction", "SessionInfo", "SessionUpdate", "Track", "Window",
 ]
 
 DT = 0.4  # seconds between model steps
 OBS_LEN = 8  # steps of an observation window
 HORIZON = 12  # predicted steps (4.8 s)
+
+# What the service accepts (larger values are refused, naming the field):
+MAX_COORD_M = 1e4  # |x|, |y| metres: float32 still resolves a millimetre there
+MAX_TIME_S = 4e9  # |t| seconds (Unix time until 2096): 0.4 s steps stay exact to under 1 us
+MAX_ID_CHARS = 128  # an id is 1 to 128 characters of valid Unicode (no lone surrogates)
 
 Point = tuple[float, float]  # (x, y) metres
 
