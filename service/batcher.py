@@ -61,7 +61,7 @@ class Batcher:
         for p in left:
             if not p.future.done():
                 p.future.set_exception(Unavailable("the server is shutting down"))
-        self._pool.shutdown(wait=True)
+        self._pool.shutdown(wait=False, cancel_futures=True)  # (a running batch ends alone)
 
     async def submit(self, job: Job) -> Forecast:
         """The job's forecast; Unavailable when the queue is full."""

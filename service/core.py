@@ -35,18 +35,19 @@ class Predictor:
                                self.metrics)
         self._warm_up = warm_up
         self._reaper: asyncio.Task[None] | None = None
-        self.ready = False  # loaded and warmed up
-        self.draining = False
+        self.ready = False  # loaded and warmed up; False again once shutdown begins
+        self.draining = False  # refusing new work
+        self.started = False
 
     async def start(self) -> None:
         self.batcher.start()
         self._reaper = asyncio.get_running_loop().create_task(self.store.run_reaper())
         if self._warm_up is not None:
             await self.batcher.on_model_thread(self._warm_up)
-        self.ready = True
+        self.ready = self.started = True
 
     async def stop(self) -> None:
-        self.draining = True
+        self.ready, self.draining = False, True
         if self._reaper is not None:
             self._reaper.cancel()
             await asyncio.gather(self._reaper, return_exceptions=True)

@@ -101,9 +101,9 @@ async def livez() -> dict[str, str]:
 
 @health.get("/readyz", responses={503: {"description": "not ready or draining"}})
 async def readyz(core: Core) -> Response:
-    if core.ready and not core.draining:
+    if core.ready:
         return JSONResponse({"status": "ready"})
-    return JSONResponse({"status": "draining" if core.draining else "starting"}, 503)
+    return JSONResponse({"status": "draining" if core.started else "starting"}, 503)
 
 
 @health.get("/metrics", response_class=PlainTextResponse, responses={200: {

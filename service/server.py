@@ -5,8 +5,10 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import logging
+import os
 import signal
 import socket
+import threading
 from collections.abc import Iterator
 
 import grpc
@@ -39,6 +41,7 @@ class Service:
         self.engine = engine
         self.http_port = 0
         self.grpc_port = 0
+        self._stopping = False
 
     async def start(self) -> None:
         s = self.settings
@@ -72,13 +75,25 @@ class Service:
                  self.http_port, self.grpc_port, self.engine.device)
 
     async def stop(self) -> None:
-        """Stop taking new work, finish what is in flight (up to grace_s), release all."""
-        self.core.draining = True
+        """Fail readiness (health NOT_SERVING) for drain_delay_s while still serving, then stop
+        taking new work, finish what is in flight (up to grace_s), release all."""
+        if self._stopping:
+            return
+        self._stopping = True
+        self.core.ready = False
         await set_serving(self.health, False)
+        await asyncio.sleep(self.settings.drain_delay_s)
+        self.core.draining = True
         await self.grpc.stop(self.settings.grace_s)
         self.http.should_exit = True
         await self._http_task
         await self.core.stop()
+
+
+def _exit_now(code: int, why: str) -> None:
+    log.error("%s: exiting now", why)
+    logging.shutdown()
+    os._exit(code)
 
 
 async def _run(settings: Settings) -> None:
@@ -86,8 +101,25 @@ async def _run(settings: Settings) -> None:
     await service.start()
     stop = asyncio.Event()
     loop = asyncio.get_running_loop()
+    # Plain signal handlers (not the loop's), so that a signal is taken whatever the loop or
+    # the model thread is doing: the first drains, with a watchdog that ends the process if
+    # the drain overruns its time; a second one ends it at once.
+    deadline_s = settings.drain_delay_s + 2 * settings.grace_s + 5
+
+    signalled: list[int] = []
+
+    def on_signal(signum: int, _frame: object) -> None:
+        if signalled:
+            _exit_now(128 + signum, f"signal {signum} during shutdown")
+        signalled.append(signum)
+        watchdog = threading.Timer(deadline_s, _exit_now,
+                                   (1, f"shutdown took over {deadline_s:g} s"))
+        watchdog.daemon = True
+        watchdog.start()
+        loop.call_soon_threadsafe(stop.set)
+
     for sig in (signal.SIGINT, signal.SIGTERM):
-        loop.add_signal_handler(sig, stop.set)
+        signal.signal(sig, on_signal)
     await stop.wait()
     log.info("draining")
     await service.stop()

@@ -34,12 +34,16 @@ class Settings(BaseSettings):
     max_batch_agents: int = Field(2048, ge=1, description="agents per model batch at most")
     queue_max: int = Field(4096, ge=1, description="jobs waiting for the model at most; beyond "
                            "that requests get 503 / UNAVAILABLE")
-    track_coast_s: float = Field(1.2, ge=0, description="seconds a missing track coasts on its "
-                                 "prediction before it is dropped")
+    track_coast_s: float = Field(1.2, ge=0, le=30, description="seconds a missing track "
+                                 "coasts on its prediction before it is dropped")
     samples_max: int = Field(20, ge=0, description="sampled futures per request at most")
     max_body_bytes: int = Field(1 << 20, ge=1024, description="largest request body (REST and "
                                 "gRPC messages)")
-    grace_s: float = Field(5.0, ge=0, description="seconds to finish requests on shutdown")
+    grace_s: float = Field(5.0, ge=0, le=300, description="seconds to finish requests on "
+                           "shutdown")
+    drain_delay_s: float = Field(1.0, ge=0, le=60, description="seconds on shutdown between "
+                                 "failing readiness (gRPC health NOT_SERVING) and refusing new "
+                                 "work, for proxies to stop sending any")
     log_level: str = Field("info", description="uvicorn log level")
 
 

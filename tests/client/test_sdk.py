@@ -6,6 +6,7 @@ import asyncio
 import importlib
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -106,6 +107,49 @@ def test_a_session_deleted_behind_the_clients_back_heals(server, transport):
     assert abs(healed.prediction.agent("a").mean[0][0] - (healed.prediction.t0 + 0.4)) < 0.15
 
 
+def _paced(server, box: dict, n: int = 60, at: int = 20):
+    """Frames at 50 Hz (0.1 s apart in t); at frame `at` the server forgets the session."""
+    for k in range(n):
+        if k == at:
+            assert server.run(_release(server, box["session"].session_id))
+        time.sleep(0.02)
+        yield Frame(0.1 * k, (Detection("a", 0.1 * k, 0.0), Detection("b", 2.0, 0.1 * k)))
+
+
+def _check_healed_stream(updates: list, session) -> None:
+    assert len(updates) == 60 and session.healed == 1
+    assert [u.t for u in updates] == pytest.approx([0.1 * k for k in range(60)])
+    steps = [u.steps for u in updates]
+    assert steps == sorted(steps[:20]) + sorted(steps[20:])  # in order within each session
+    assert updates[-1].session_id == session.session_id and steps[-1] >= 9
+
+
+def test_healing_a_live_stream_replays_before_any_newer_frame(server):
+    # While the new session is rebuilt from history, the robot goes on sending: no newer frame
+    # may reach the new session before the replay, and the caller sees no error.
+    box: dict = {}
+    with Client(f"grpc://{server.target}") as c, c.session() as s:
+        box["session"] = s
+        updates = list(s.stream(_paced(server, box)))
+    _check_healed_stream(updates, s)
+
+
+def test_healing_a_live_async_stream_replays_before_any_newer_frame(server):
+    async def frames(box: dict):
+        for f in _paced(server, box):
+            await asyncio.sleep(0)
+            yield f
+
+    async def run() -> tuple[list, object]:
+        box: dict = {}
+        async with AsyncClient(f"grpc://{server.target}") as c, await c.session() as s:
+            box["session"] = s
+            return [u async for u in s.stream(frames(box))], s
+
+    updates, s = asyncio.run(run())
+    _check_healed_stream(updates, s)
+
+
 async def _release(server, sid: str) -> bool:
     return bool(server.core.store.release(sid))
 
@@ -125,10 +169,10 @@ def test_unavailable_is_retried_then_raised(make_server):
     s = make_server()
     s.core.draining = True  # answers 503 / UNAVAILABLE to everything
     for url in (s.url, f"grpc://{s.target}"):
-        with Client(url, retries=2, backoff_s=0.01) as c, pytest.raises(
+        with Client(url, reconnect_s=0.3, backoff_s=0.01) as c, pytest.raises(
                 sattn_client.Unavailable):
             c.predict(WINDOW)
-    assert s.metric('sattn_errors_total{kind="UNAVAILABLE"}') == 6
+    assert s.metric('sattn_errors_total{kind="UNAVAILABLE"}') >= 6  # retried for 0.3 s
     s.core.draining = False
 
 
@@ -163,7 +207,7 @@ def test_a_stream_survives_a_real_server_restart(engine):
             yield Frame(0.1 * k, (Detection("a", 0.1 * k, 0.0),))
 
     try:
-        with Client(f"grpc://{first.target}", retries=5, backoff_s=0.2) as c:
+        with Client(f"grpc://{first.target}", reconnect_s=20) as c:
             s = c.session()
             updates = list(s.stream(frames()))
         assert len(updates) == 30 and s.healed == 1

@@ -57,7 +57,7 @@ class Running:
 
 def settings(**kw: Any) -> Settings:
     base: dict[str, Any] = {"http_port": 0, "grpc_port": 0, "host": "127.0.0.1",
-                            "log_level": "warning"}
+                            "log_level": "warning", "drain_delay_s": 0}
     return Settings(**{**base, **kw})
 
 

@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+import asyncio
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import grpc
@@ -124,14 +126,20 @@ def test_health_readiness_and_reflection(server):
     assert server.http.get("/docs").status_code == 200
 
 
-def test_readyz_fails_while_draining(make_server):
-    s = make_server()
-    s.core.draining = True
+def test_shutdown_fails_readiness_first_then_refuses_work(make_server):
+    s = make_server(drain_delay_s=1.5, grace_s=0.5)
+    checks = health_pb2_grpc.HealthStub(s.channel)
+    stopping = asyncio.run_coroutine_threadsafe(s.service.stop(), s.loop)
+    time.sleep(0.5)  # within the drain delay: not ready, but still serving
     r = s.http.get("/readyz")
     assert r.status_code == 503 and r.json()["status"] == "draining"
+    status = checks.Check(health_pb2.HealthCheckRequest(service="sattn.v1.Predictor"), timeout=5)
+    assert status.status == health_pb2.HealthCheckResponse.NOT_SERVING
+    assert s.http.post("/v1/predict", json=WINDOW).status_code == 200
+    s.core.draining = True  # (as after the delay) new work gets 503 with Retry-After
     r = s.http.post("/v1/predict", json=WINDOW)
     assert r.status_code == 503 and r.headers["retry-after"]
-    s.core.draining = False
+    stopping.result(10)
 
 
 def test_generated_code_matches_the_proto():

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import random
+import time
 from collections import deque
 from collections.abc import Iterable, Mapping, Sequence
 from typing import Any
@@ -18,8 +19,8 @@ from ._proto import predictor_pb2 as pb
 from .errors import SattnError, Unavailable, error_for_code
 from .types import DT, OBS_LEN, AgentWindow, Detection, Frame, Window
 
-__all__ = ["DetectionLike", "History", "Target", "WindowLike", "backoff_s", "to_frame",
-           "to_window"]
+__all__ = ["CHANNEL_OPTIONS", "Budget", "DetectionLike", "History", "Target", "WindowLike",
+           "backoff_s", "to_frame", "to_window"]
 
 WindowLike = Window | Mapping[str, Sequence[Sequence[float] | None]]
 DetectionLike = Detection | Mapping[str, Any] | tuple[str, float, float]
@@ -147,9 +148,42 @@ def update_error(m: pb.SessionUpdate) -> SattnError | None:
 
 # -- retries and healing ---------------------------------------------------------------------
 
+MAX_BACKOFF_S = 1.0
+# gRPC's own reconnect backoff starts at 1 s and grows to 120 s: a restarted server would be
+# found late. Reconnect within a second instead.
+CHANNEL_OPTIONS = (("grpc.initial_reconnect_backoff_ms", 100),
+                   ("grpc.min_reconnect_backoff_ms", 100),
+                   ("grpc.max_reconnect_backoff_ms", int(MAX_BACKOFF_S * 1000)))
+
+
 def backoff_s(attempt: int, base_s: float) -> float:
-    """Exponential backoff with jitter, seconds, before retry `attempt` (0-based)."""
-    return base_s * (2 ** attempt) * (0.5 + random.random() / 2)
+    """Exponential backoff with jitter, seconds, before retry `attempt` (0-based), at most
+    MAX_BACKOFF_S."""
+    return min(base_s * (2 ** attempt), MAX_BACKOFF_S) * (0.5 + random.random() / 2)
+
+
+class Budget:
+    """The time left for retries: `reconnect_s` from the first failure of a call."""
+
+    def __init__(self, reconnect_s: float, base_s: float) -> None:
+        self.reconnect_s, self.base_s = reconnect_s, base_s
+        self.started: float | None = None
+        self.attempt = 0
+
+    def next_delay(self) -> float | None:
+        """Seconds to wait before the next attempt; None when the budget is spent."""
+        now = time.monotonic()
+        if self.started is None:
+            self.started = now
+        left = self.reconnect_s - (now - self.started)
+        if left <= 0:
+            return None
+        delay = min(backoff_s(self.attempt, self.base_s), left)
+        self.attempt += 1
+        return delay
+
+    def reset(self) -> None:
+        self.started, self.attempt = None, 0
 
 
 class History:

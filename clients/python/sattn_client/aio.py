@@ -14,7 +14,7 @@ import httpx
 from . import _wire as w
 from ._convert import frame_to_pb, update_from_pb
 from ._proto import predictor_pb2_grpc as pb_grpc
-from .errors import NotFound, SattnError, Unavailable
+from .errors import FailedPrecondition, NotFound, SattnError, Unavailable
 from .types import Frame, Prediction, SessionInfo, SessionUpdate
 
 __all__ = ["AsyncClient", "AsyncSession"]
@@ -23,14 +23,14 @@ __all__ = ["AsyncClient", "AsyncSession"]
 class AsyncClient:
     """`AsyncClient("http://host:8000")` or `AsyncClient("grpc://host:50051")`; see Client."""
 
-    def __init__(self, url: str, timeout: float = 10.0, retries: int = 3,
-                 backoff_s: float = 0.2) -> None:
+    def __init__(self, url: str, timeout: float = 10.0, reconnect_s: float = 30.0,
+                 backoff_s: float = 0.1) -> None:
         self.target = w.Target(url)
-        self.timeout, self.retries, self.backoff_s = timeout, retries, backoff_s
+        self.timeout, self.reconnect_s, self.backoff_s = timeout, reconnect_s, backoff_s
         self._http: httpx.AsyncClient | None = None
         self._channel: grpc.aio.Channel | None = None
         if self.target.is_grpc:
-            self._channel = grpc.aio.insecure_channel(self.target.netloc)
+            self._channel = grpc.aio.insecure_channel(self.target.netloc, w.CHANNEL_OPTIONS)
             self._stub = pb_grpc.PredictorStub(self._channel)
         else:
             self._http = httpx.AsyncClient(base_url=self.target.url, timeout=timeout)
@@ -62,15 +62,25 @@ class AsyncClient:
             raise w.grpc_error(err) from err
         return w.grpc_decode(op, m)
 
+    async def _wait(self, budget: w.Budget, err: Unavailable) -> None:
+        """As Client._wait."""
+        delay = budget.next_delay()
+        if delay is None:
+            raise err
+        ch = self._channel
+        if ch is None or ch.get_state(try_to_connect=True) == grpc.ChannelConnectivity.READY:
+            await asyncio.sleep(delay)
+            return
+        with contextlib.suppress(TimeoutError):
+            await asyncio.wait_for(ch.channel_ready(), delay)
+
     async def _call(self, op: str, **kw: Any) -> Any:
-        for attempt in range(self.retries + 1):
+        budget = w.Budget(self.reconnect_s, self.backoff_s)
+        while True:
             try:
                 return await self._once(op, **kw)
-            except Unavailable:
-                if attempt == self.retries:
-                    raise
-                await asyncio.sleep(w.backoff_s(attempt, self.backoff_s))
-        raise AssertionError("unreachable")
+            except Unavailable as err:
+                await self._wait(budget, err)
 
     async def predict(self, window: w.WindowLike, samples: int = 0) -> Prediction:
         """As Client.predict."""
@@ -139,35 +149,105 @@ class AsyncSession:
             with contextlib.suppress(SattnError):
                 await self.client._call("push", session_id=self.session_id, frame=f)
 
+    async def _resend(self, frame: Frame) -> SessionUpdate:
+        """As Session._resend."""
+        try:
+            return await self._push(frame)
+        except FailedPrecondition:
+            info = await self.info()
+            if info.prediction is None:
+                raise
+            self._history.add(frame)
+            return SessionUpdate(info.session_id, frame.t, info.steps, info.prediction)
+
     async def stream(self, frames: AsyncIterable[Frame] | Iterable[Frame],
                      ) -> AsyncIterator[SessionUpdate]:
-        """One update per frame, in order (gRPC: a bidirectional stream; REST: pushes)."""
+        """As Session.stream: one update per frame, in order (gRPC: a bidirectional stream that
+        heals and reconnects; REST: pushes)."""
         if not self.client.target.is_grpc:
             async for f in _aiter(frames):
                 yield await self._push(f)
             return
-        sent: deque[Frame] = deque()
-
-        async def requests() -> AsyncIterator[Any]:
-            async for f in _aiter(frames):
-                sent.append(f)
-                yield frame_to_pb(f, self.session_id)
-
-        call = self.client._stub.StreamFrames(
-            requests(), metadata=((w.SESSION_HEADER, self.session_id),))
-        try:
-            async for m in call:
-                f = sent.popleft()
-                err = w.update_error(m)
-                if err is None:
-                    self._history.add(f)
-                    yield update_from_pb(m)
-                elif isinstance(err, NotFound | Unavailable):  # heal, or retry
-                    yield await self._push(f)
+        feed = _AsyncFeed(_aiter(frames))
+        budget = w.Budget(self.client.reconnect_s, self.client.backoff_s)
+        while True:
+            call = self.client._stub.StreamFrames(
+                feed.requests(self.session_id), metadata=((w.SESSION_HEADER, self.session_id),))
+            lost: list[Frame] = []
+            try:
+                async for m in call:
+                    f = feed.answered()
+                    err = w.update_error(m)
+                    if err is None:
+                        budget.reset()
+                        self._history.add(f)
+                        yield update_from_pb(m)
+                    elif isinstance(err, NotFound | Unavailable):
+                        lost = [f]
+                        break
+                    else:
+                        raise err
                 else:
-                    raise err
-        except grpc.RpcError as rpc:
-            raise w.grpc_error(rpc) from rpc
+                    return
+            except grpc.RpcError as rpc:
+                e = w.grpc_error(rpc)
+                if not isinstance(e, Unavailable):
+                    raise e from rpc
+                await self.client._wait(budget, e)
+            finally:
+                lost += feed.close()
+                call.cancel()
+            for f in lost:
+                yield await self._resend(f)
+
+
+class _AsyncFeed:
+    """As client._Feed, for one event loop: a frame pulled for a closed call waits for the
+    next one, so that no frame reaches a session before older ones."""
+
+    def __init__(self, frames: AsyncIterator[Frame]) -> None:
+        self._frames = frames
+        self._pull = asyncio.Lock()
+        self._epoch = 0
+        self._sent: deque[Frame] = deque()
+        self._kept: deque[Frame] = deque()
+        self._pulling: asyncio.Future[Frame | None] | None = None
+
+    async def requests(self, session_id: str) -> AsyncIterator[Any]:
+        epoch = self._epoch
+        while True:
+            async with self._pull:
+                if epoch != self._epoch:
+                    return
+                if self._kept:
+                    f = self._kept.popleft()
+                else:
+                    if (got := await self._next()) is None:
+                        return
+                    f = got
+                    if epoch != self._epoch:
+                        self._kept.appendleft(f)
+                        return
+                self._sent.append(f)
+            yield frame_to_pb(f, session_id)
+
+    async def _next(self) -> Frame | None:
+        """The next frame (None at the end). A call cancelled while it waits leaves the pull
+        running, for the next call to take its frame."""
+        if self._pulling is None:
+            self._pulling = asyncio.ensure_future(anext(self._frames, None))
+        f = await asyncio.shield(self._pulling)  # (cancelled: the pull, done or not, stays)
+        self._pulling = None
+        return f
+
+    def answered(self) -> Frame:
+        return self._sent.popleft()
+
+    def close(self) -> list[Frame]:
+        self._epoch += 1
+        lost = list(self._sent)
+        self._sent.clear()
+        return lost
 
 
 async def _aiter(frames: AsyncIterable[Frame] | Iterable[Frame]) -> AsyncIterator[Frame]:

@@ -16,7 +16,7 @@ import httpx
 from . import _wire as w
 from ._convert import frame_to_pb, update_from_pb
 from ._proto import predictor_pb2_grpc as pb_grpc
-from .errors import NotFound, SattnError, Unavailable
+from .errors import FailedPrecondition, NotFound, SattnError, Unavailable
 from .types import Frame, Prediction, SessionInfo, SessionUpdate
 
 __all__ = ["Client", "Session"]
@@ -25,18 +25,21 @@ __all__ = ["Client", "Session"]
 class Client:
     """`Client("http://host:8000")` or `Client("grpc://host:50051")`.
 
-    timeout: seconds, the deadline of every unary call. retries: attempts after the first on
-    UNAVAILABLE / 503 (overloaded or restarting), `backoff_s` apart, doubling.
+    timeout: seconds, the deadline of every unary call. reconnect_s: seconds for which a call
+    that meets UNAVAILABLE / 503 (overloaded, restarting, unreachable) is retried, with backoff
+    from `backoff_s` doubling up to 1 s; a gRPC client retries as soon as its channel is back.
     """
 
-    def __init__(self, url: str, timeout: float = 10.0, retries: int = 3,
-                 backoff_s: float = 0.2) -> None:
+    def __init__(self, url: str, timeout: float = 10.0, reconnect_s: float = 30.0,
+                 backoff_s: float = 0.1) -> None:
         self.target = w.Target(url)
-        self.timeout, self.retries, self.backoff_s = timeout, retries, backoff_s
+        self.timeout, self.reconnect_s, self.backoff_s = timeout, reconnect_s, backoff_s
         self._http: httpx.Client | None = None
         self._channel: grpc.Channel | None = None
         if self.target.is_grpc:
-            self._channel = grpc.insecure_channel(self.target.netloc)
+            self._channel = grpc.insecure_channel(self.target.netloc, w.CHANNEL_OPTIONS)
+            self._state = grpc.ChannelConnectivity.IDLE
+            self._channel.subscribe(self._on_state)
             self._stub = pb_grpc.PredictorStub(self._channel)
         else:
             self._http = httpx.Client(base_url=self.target.url, timeout=timeout)
@@ -51,7 +54,11 @@ class Client:
         if self._http is not None:
             self._http.close()
         if self._channel is not None:
+            self._channel.unsubscribe(self._on_state)
             self._channel.close()
+
+    def _on_state(self, state: grpc.ChannelConnectivity) -> None:
+        self._state = state
 
     def _once(self, op: str, **kw: Any) -> Any:
         if self._http is not None:
@@ -68,16 +75,26 @@ class Client:
         except grpc.RpcError as err:
             raise w.grpc_error(err) from err
 
+    def _wait(self, budget: w.Budget, err: Unavailable) -> None:
+        """Back off before a retry; raise `err` when the budget is spent. A gRPC channel that
+        is not connected is waited on until it is (within the backoff)."""
+        delay = budget.next_delay()
+        if delay is None:
+            raise err
+        if self._channel is None or self._state == grpc.ChannelConnectivity.READY:
+            time.sleep(delay)  # (connected: the server itself asked us to wait)
+            return
+        with contextlib.suppress(grpc.FutureTimeoutError):
+            grpc.channel_ready_future(self._channel).result(timeout=delay)
+
     def _call(self, op: str, **kw: Any) -> Any:
-        """One call, retried with backoff while the server is unavailable."""
-        for attempt in range(self.retries + 1):
+        """One call, retried with backoff while the server is unavailable, for reconnect_s."""
+        budget = w.Budget(self.reconnect_s, self.backoff_s)
+        while True:
             try:
                 return self._once(op, **kw)
-            except Unavailable:
-                if attempt == self.retries:
-                    raise
-                time.sleep(w.backoff_s(attempt, self.backoff_s))
-        raise AssertionError("unreachable")
+            except Unavailable as err:
+                self._wait(budget, err)
 
     def predict(self, window: w.WindowLike, samples: int = 0) -> Prediction:
         """Predict one window: {"p1": [[x, y], ...], ...}, up to 8 positions (m) 0.4 s apart,
@@ -108,6 +125,52 @@ class Client:
         """Frames in, one update per frame out, through a new session (deleted at the end)."""
         with self.session() as s:
             yield from s.stream(frames)
+
+
+class _Feed:
+    """The frames of one `Session.stream`, fed to one gRPC call at a time.
+
+    grpc pulls a call's requests on its own thread. `close` ends the current call's requests
+    and hands back the frames it sent that were not answered; a frame pulled after that is
+    kept for the next call, so that no frame reaches a session before older ones."""
+
+    def __init__(self, frames: Iterator[Frame]) -> None:
+        self._frames = frames
+        self._lock = threading.Lock()  # guards the fields below
+        self._pull = threading.Lock()  # one reader of `frames` at a time
+        self._epoch = 0  # the current call
+        self._sent: deque[Frame] = deque()  # sent in this call, not answered yet
+        self._kept: deque[Frame] = deque()  # pulled for a closed call, not sent
+
+    def requests(self, session_id: str) -> Iterator[Any]:
+        with self._lock:
+            epoch = self._epoch
+        while True:
+            with self._pull:
+                with self._lock:
+                    if epoch != self._epoch:
+                        return
+                    f = self._kept.popleft() if self._kept else None
+                if f is None and (f := next(self._frames, None)) is None:
+                    return
+                with self._lock:
+                    if epoch != self._epoch:
+                        self._kept.appendleft(f)
+                        return
+                    self._sent.append(f)
+            yield frame_to_pb(f, session_id)
+
+    def answered(self) -> Frame:
+        with self._lock:
+            return self._sent.popleft()
+
+    def close(self) -> list[Frame]:
+        """End the current call's requests; its unanswered frames, oldest first."""
+        with self._lock:
+            self._epoch += 1
+            lost = list(self._sent)
+            self._sent.clear()
+        return lost
 
 
 class Session:
@@ -149,6 +212,17 @@ class Session:
         self._history.add(frame)
         return u
 
+    def _resend(self, frame: Frame) -> SessionUpdate:
+        """Push a frame that went out on a broken stream: the server may have taken it."""
+        try:
+            return self._push(frame)
+        except FailedPrecondition:  # it did: the session is already past it
+            info = self.info()
+            if info.prediction is None:
+                raise
+            self._history.add(frame)
+            return SessionUpdate(info.session_id, frame.t, info.steps, info.prediction)
+
     def _heal(self) -> None:
         self.session_id = self.client.create_session()
         self.healed += 1
@@ -159,7 +233,8 @@ class Session:
     def stream(self, frames: Iterable[Frame | tuple[float, Iterable[w.DetectionLike]]],
                ) -> Iterator[SessionUpdate]:
         """One update per frame, in order: a gRPC bidirectional stream (REST: one push each).
-        A frame the server rejects raises its error here; NOT_FOUND heals the session."""
+        A frame the server rejects raises its error here; NOT_FOUND heals the session, and a
+        broken stream is reopened for up to the client's reconnect_s."""
         items = (f if isinstance(f, Frame) else w.to_frame(f[0], f[1]) for f in frames)
         if not self.client.target.is_grpc:
             for f in items:
@@ -168,39 +243,34 @@ class Session:
         yield from self._grpc_stream(items)
 
     def _grpc_stream(self, items: Iterator[Frame]) -> Iterator[SessionUpdate]:
-        sent: deque[Frame] = deque()  # frames whose update has not come back yet
-        lock = threading.Lock()  # (grpc reads the requests on its own thread)
-
-        def requests() -> Iterator[Any]:
-            for f in items:
-                with lock:
-                    sent.append(f)
-                yield frame_to_pb(f, self.session_id)
-
-        stub = self.client._stub
-        for attempt in range(self.client.retries + 1):
-            call = stub.StreamFrames(requests(), metadata=((w.SESSION_HEADER, self.session_id),))
+        feed = _Feed(items)
+        budget = w.Budget(self.client.reconnect_s, self.client.backoff_s)
+        while True:
+            call = self.client._stub.StreamFrames(
+                feed.requests(self.session_id), metadata=((w.SESSION_HEADER, self.session_id),))
+            lost: list[Frame] = []
             try:
                 for m in call:
-                    with lock:
-                        f = sent.popleft()
+                    f = feed.answered()
                     err = w.update_error(m)
                     if err is None:
+                        budget.reset()
                         self._history.add(f)
                         yield update_from_pb(m)
                     elif isinstance(err, NotFound | Unavailable):  # heal, or retry
-                        yield self._push(f)  # later frames go to the (new) session
+                        lost = [f]
+                        break
                     else:
                         raise err
-                return
+                else:
+                    return  # every frame sent and answered
             except grpc.RpcError as rpc:
                 e = w.grpc_error(rpc)
-                if not isinstance(e, Unavailable) or attempt == self.client.retries:
+                if not isinstance(e, Unavailable):
                     raise e from rpc
-                time.sleep(w.backoff_s(attempt, self.client.backoff_s))
-                with lock:  # frames sent into the broken stream: push them one by one
-                    lost, sent_now = list(sent), sent
-                    sent_now.clear()
-                for f in lost:
-                    yield self._push(f)
-        raise Unavailable("the stream kept failing")
+                self.client._wait(budget, e)
+            finally:
+                lost += feed.close()  # this call sends nothing more; a new one takes over
+                call.cancel()
+            for f in lost:  # in order, before any newer frame (healing first if need be)
+                yield self._resend(f)
