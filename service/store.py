@@ -10,6 +10,7 @@ from collections.abc import Callable
 
 from sattn_client.errors import NotFound, ResourceExhausted
 
+from . import memory
 from .metrics import Metrics
 from .session import Limits, Session
 
@@ -34,6 +35,7 @@ class SessionStore:
         self.clock = clock
         self._sessions: dict[str, Session] = {}
         self._released: OrderedDict[str, str] = OrderedDict()  # id -> why
+        self.released_since_trim = 0  # sessions whose memory may wait in the allocator
 
     def __len__(self) -> int:
         return len(self._sessions)
@@ -66,6 +68,7 @@ class SessionStore:
         if s is None:
             return False
         self.metrics.tracks.dec(s.tracks)
+        self.released_since_trim += 1
         self._released[session_id] = why
         while len(self._released) > _REMEMBER:
             self._released.popitem(last=False)
@@ -82,10 +85,15 @@ class SessionStore:
         return gone
 
     async def run_reaper(self) -> None:
-        """Reap every quarter TTL (at most 1 s apart), until cancelled."""
+        """Reap every quarter TTL (at most 1 s apart), until cancelled; then give the memory
+        of released sessions back to the system (glibc would keep it: a session's state is
+        about 0.3 MB at 10 pedestrians)."""
         while True:
             await asyncio.sleep(min(self.ttl_s / 4, 1.0))
             self.reap()
+            if self.released_since_trim:
+                self.released_since_trim = 0
+                await asyncio.to_thread(memory.trim)
 
     def tracks_changed(self, s: Session, delta: int) -> None:
         """Session s now has `delta` more tracks (a running sum, not recounted per frame)."""

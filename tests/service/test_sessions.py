@@ -141,3 +141,37 @@ def test_the_tracks_gauge_follows_pushes_and_releases(make_server):
     assert s.metric("sattn_tracks_active") == 3
     s.http.delete(f"/v1/sessions/{a}")
     assert s.metric("sattn_tracks_active") == 1
+
+
+def _rss_mib() -> float:
+    with open("/proc/self/status") as f:
+        return next(int(line.split()[1]) for line in f if line.startswith("VmRSS")) / 1024
+
+
+async def _expire_all(server) -> None:
+    store = server.core.store
+    store.clock = lambda: time.monotonic() + 10 * store.ttl_s  # every session is now idle
+    store.reap()
+    store.clock = time.monotonic
+
+
+def test_the_memory_of_expired_sessions_goes_back_to_the_system(make_server):
+    s = make_server(session_ttl_s=600)
+    crowd = {str(k): (float(k), 0.0) for k in range(40)}
+
+    def fill(n: int = 15) -> None:
+        for _ in range(n):
+            push(s, new_session(s), 0.0, crowd)
+
+    fill()  # a first round pays for what stays allocated (caches, pools)
+    s.run(_expire_all(s))
+    time.sleep(1.5)  # (the reaper returns freed memory within a second)
+    base = _rss_mib()
+    fill()
+    grown = _rss_mib() - base
+    s.run(_expire_all(s))
+    deadline = time.monotonic() + 5
+    while _rss_mib() > base + 30 and time.monotonic() < deadline:
+        time.sleep(0.2)
+    assert len(s.core.store) == 0 and grown > 40  # 15 sessions of 40 hold ~5 MB each
+    assert _rss_mib() <= base + 30, (base, grown, _rss_mib())
