@@ -16,6 +16,7 @@ RUN python -c "import torch" 2>/dev/null || pip install --index-url "${TORCH_IND
 COPY clients/python clients/python
 COPY pyproject.toml README.md ./
 COPY model model
+COPY sattn sattn
 COPY service service
 RUN pip install ./clients/python . && python -c "import service.server, sattn_client"
 

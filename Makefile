@@ -6,7 +6,7 @@ PY ?= python
 test: lint typecheck unit
 
 lint:
-	ruff check model service clients/python tests scripts examples
+	ruff check model service clients/python tests scripts examples sattn
 
 typecheck:
 	mypy

@@ -1,0 +1,1 @@
+"""sattn: Social Attention trajectory prediction for robots in crowds."""
