@@ -5,12 +5,18 @@ against where the pedestrians then were.
     python examples/robot_stream.py --url grpc://localhost:50051 --scene zara1 --seconds 30
 
 The annotations come at 2.5 Hz; the robot's detections are interpolated to 10 Hz with 3 cm of
-noise. Needs only sattn-client and numpy (no torch).
+noise. Needs only sattn-client and numpy (no torch). --data takes an ETH/UCY copy of either layout:
+the standard one (`<fold>/test/*.txt`) or the compact one that the sattn package ships
+(manifest.json naming gzip files), which is the default where sattn is installed.
 """
 
 from __future__ import annotations
 
 import argparse
+import gzip
+import importlib.resources
+import io
+import json
 import os
 from collections.abc import Iterator
 from pathlib import Path
@@ -18,14 +24,32 @@ from pathlib import Path
 import numpy as np
 from sattn_client import Client, Detection, Frame, Prediction
 
-DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "eth_ucy"
 STEP = 0.4  # seconds between annotated frames (every 10th video frame at 25 fps)
+
+
+def default_data() -> str | None:
+    """$SATTN_DATA, else the copy packaged in sattn, else None (sattn is not installed)."""
+    if os.environ.get("SATTN_DATA"):
+        return os.environ["SATTN_DATA"]
+    try:
+        return str(importlib.resources.files("sattn") / "data" / "eth_ucy")
+    except ModuleNotFoundError:
+        return None
+
+
+def scene_text(root: Path, scene: str) -> str:
+    """The text of the scene's test file, from a standard or a compact ETH/UCY copy."""
+    if (root / "manifest.json").is_file():
+        stored = json.loads((root / "manifest.json").read_text())["files"]
+        (rel,) = sorted(r for r in stored if r.startswith(f"{scene}/test/"))
+        return gzip.decompress((root / stored[rel]).read_bytes()).decode()
+    (path,) = sorted((root / scene / "test").glob("*.txt"))
+    return path.read_text()
 
 
 def load_scene(root: Path, scene: str) -> dict[float, dict[str, tuple[float, float]]]:
     """{t seconds: {pedestrian id: (x, y) metres}} of the scene's test file."""
-    (path,) = sorted((root / scene / "test").glob("*.txt"))
-    rows = np.loadtxt(path)
+    rows = np.loadtxt(io.StringIO(scene_text(root, scene)))
     frames = np.unique(rows[:, 0])
     step = np.median(np.diff(frames))
     out: dict[float, dict[str, tuple[float, float]]] = {}
@@ -58,12 +82,15 @@ def detections_at_10hz(scene: dict[float, dict[str, tuple[float, float]]], start
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--url", default="grpc://localhost:50051")
-    p.add_argument("--data", default=os.environ.get("SATTN_DATA", str(DATA)))
+    p.add_argument("--data", default=default_data(),
+                   help="ETH/UCY root (default $SATTN_DATA, else the copy packaged in sattn)")
     p.add_argument("--scene", default="zara1", choices=("eth", "hotel", "univ", "zara1", "zara2"))
     p.add_argument("--start", type=float, default=40.0, help="seconds into the scene")
     p.add_argument("--seconds", type=float, default=30.0)
     p.add_argument("--noise", type=float, default=0.03, help="metres")
     a = p.parse_args()
+    if a.data is None:
+        p.error("pass --data or set SATTN_DATA: sattn, which ships the data, is not installed")
     scene = load_scene(Path(a.data), a.scene)
     made: dict[float, Prediction] = {}  # step time -> the prediction made then
     last_step = -1

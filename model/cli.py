@@ -15,6 +15,7 @@ from .network import ARCHS, CrowdModel
 # the scene cases of plot-attention (model/figures.py), named here so that --help needs no plotting
 CASE_NAMES = ("close-dynamic", "stationary-near-moving-far", "uniform-far", "fail-far-moving",
               "fail-uniform", "fail-far-stationary")
+DATA_HELP = "ETH/UCY root, standard or compact (default $SATTN_DATA, else the packaged copy)"
 
 __all__ = ["main"]
 
@@ -195,7 +196,7 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--val-stride", type=int, default=1)
     t.add_argument("--max-windows", type=int, default=0, help="first N training windows only")
     t.add_argument("--threads", type=int, default=0, help="torch threads (0: default)")
-    t.add_argument("--data", help="ETH/UCY root (default $SATTN_DATA)")
+    t.add_argument("--data", help=DATA_HELP)
     t.add_argument("--resume", action="store_true", help="continue from OUT.resume.pt")
     t.set_defaults(fn=_train)
 
@@ -215,7 +216,7 @@ def build_parser() -> argparse.ArgumentParser:
                    "by feeding each sample back (the paper's inference)")
     e.add_argument("--bf16", action="store_true", help="bf16 autocast")
     e.add_argument("--device", default="cpu")
-    e.add_argument("--data", help="ETH/UCY root (default $SATTN_DATA)")
+    e.add_argument("--data", help=DATA_HELP)
     e.add_argument("--json", help="also write the results as JSON here")
     e.set_defaults(fn=_evaluate)
 
@@ -234,7 +235,7 @@ def build_parser() -> argparse.ArgumentParser:
     pa.add_argument("--samples", type=int, default=5, help="sampled futures to draw")
     pa.add_argument("--seed", type=int, default=0)
     pa.add_argument("--bf16", action="store_true", help="bf16 autocast while searching")
-    pa.add_argument("--data", help="ETH/UCY root (default $SATTN_DATA)")
+    pa.add_argument("--data", help=DATA_HELP)
     pa.set_defaults(fn=_plot_attention)
 
     st = sub.add_parser("attention-stats",
@@ -246,7 +247,7 @@ def build_parser() -> argparse.ArgumentParser:
     st.add_argument("--bf16", action="store_true")
     st.add_argument("--json", help="write the statistics here")
     st.add_argument("--plot", help="write the figure here (PNG)")
-    st.add_argument("--data", help="ETH/UCY root (default $SATTN_DATA)")
+    st.add_argument("--data", help=DATA_HELP)
     st.set_defaults(fn=_attention_stats)
 
     d = sub.add_parser(
@@ -254,7 +255,7 @@ def build_parser() -> argparse.ArgumentParser:
     d.add_argument("action", choices=("download", "check"))
     d.add_argument("--dest", default="data/eth_ucy", help="where download puts the data")
     d.add_argument("--url", default=None, help="zip of the Social-GAN datasets/ folder")
-    d.add_argument("--data", help="root to check (default $SATTN_DATA)")
+    d.add_argument("--data", help="root to check (default $SATTN_DATA, else the packaged copy)")
     d.set_defaults(fn=_data)
 
     b = sub.add_parser("bench", help="benchmarks")

@@ -2,10 +2,15 @@
 
 from __future__ import annotations
 
+import gzip
+import importlib.resources
+import io
+import json
 import os
+import zlib
 from collections.abc import Sequence
 from dataclasses import dataclass
-from pathlib import Path
+from pathlib import Path, PurePosixPath
 from typing import Literal
 
 import numpy as np
@@ -17,7 +22,9 @@ __all__ = [
     "PRED_LEN",
     "SEQ_LEN",
     "STEP_S",
+    "MANIFEST",
     "Batch",
+    "DataRoot",
     "Protocol",
     "Scene",
     "Window",
@@ -26,6 +33,7 @@ __all__ = [
     "load_scene",
     "load_split",
     "make_windows",
+    "packaged_dir",
     "split_windows",
 ]
 
@@ -37,20 +45,87 @@ Protocol = Literal["sgan", "paper"]
 Split = Literal["train", "val", "test"]
 
 
+MANIFEST = "manifest.json"  # in a compact copy: {"files": {path in the layout: stored gzip file}}
+
+
+def packaged_dir() -> Path:
+    """The compact copy shipped in the sattn package (sattn/data/eth_ucy)."""
+    return Path(str(importlib.resources.files("sattn") / "data" / "eth_ucy"))
+
+
+@dataclass(frozen=True)
+class DataRoot:
+    """An ETH/UCY copy: the standard layout (`<fold>/<split>/*.txt`, `raw/*.txt`) or a compact
+    copy (MANIFEST maps those paths to gzip files, as scripts/pack_data.py writes it).
+
+    Files are named by their path in the standard layout, e.g. "eth/test/biwi_eth.txt"."""
+
+    path: Path
+    source: str  # how it was found: "the given path", "$SATTN_DATA" or "the packaged copy"
+    manifest: dict[str, str] | None = None  # path in the layout -> stored file; None: standard
+
+    @classmethod
+    def open(cls, path: str | os.PathLike[str] | DataRoot | None = None) -> DataRoot:
+        """The given path, else $SATTN_DATA, else the packaged copy."""
+        if isinstance(path, DataRoot):
+            return path
+        if path is not None:
+            root, source = Path(path), "the given path"
+        elif os.environ.get("SATTN_DATA"):
+            root, source = Path(os.environ["SATTN_DATA"]), "$SATTN_DATA"
+        else:
+            root, source = packaged_dir(), "the packaged copy"
+        if not root.is_dir():
+            raise FileNotFoundError(
+                f"ETH/UCY data not found at {root} ({source}): pass --data or set SATTN_DATA "
+                "(`sattn data download` fetches it)"
+            )
+        m = root / MANIFEST
+        return cls(root, source, json.loads(m.read_text())["files"] if m.is_file() else None)
+
+    def __str__(self) -> str:
+        kind = "standard layout" if self.manifest is None else "compact copy"
+        return f"{kind} at {self.path} ({self.source})"
+
+    def files(self, fold: str, split: str) -> list[str]:
+        """The paths of one fold's split, sorted."""
+        folder = PurePosixPath(fold, split)
+        if self.manifest is None:
+            return sorted(str(folder / f.name) for f in (self.path / folder).glob("*.txt"))
+        return sorted(n for n in self.manifest if PurePosixPath(n).parent == folder)
+
+    def stored(self, rel: str) -> Path:
+        """The file on disk that holds `rel` (gzipped in a compact copy)."""
+        if self.manifest is None:
+            return self.path / rel
+        if rel not in self.manifest:
+            raise FileNotFoundError(f"{rel} is not in {self.path / MANIFEST}")
+        return self.path / self.manifest[rel]
+
+    def exists(self, rel: str) -> bool:
+        return (self.manifest is None or rel in self.manifest) and self.stored(rel).is_file()
+
+    def read_bytes(self, rel: str) -> bytes:
+        """The contents of `rel`, decompressed."""
+        blob = self.stored(rel).read_bytes()
+        if self.manifest is None:
+            return blob
+        try:
+            return gzip.decompress(blob)
+        except (OSError, EOFError, zlib.error) as err:
+            raise ValueError(f"{self.stored(rel)} (holding {rel}) is damaged: {err}") from err
+
+    def read(self, rel: str) -> str:
+        return self.read_bytes(rel).decode()
+
+
+Root = str | os.PathLike[str] | DataRoot | None
+
+
 def data_dir(path: str | os.PathLike[str] | None = None) -> Path:
-    """The ETH/UCY root: the given path, else $SATTN_DATA, else ../shared/data/eth_ucy."""
-    if path is not None:
-        root = Path(path)
-    elif os.environ.get("SATTN_DATA"):
-        root = Path(os.environ["SATTN_DATA"])
-    else:
-        root = Path(__file__).resolve().parent.parent.parent / "shared" / "data" / "eth_ucy"
-    if not root.is_dir():
-        raise FileNotFoundError(
-            f"ETH/UCY data not found at {root}: pass --data or set SATTN_DATA "
-            "(`sattn data download` fetches it)"
-        )
-    return root
+    """The ETH/UCY root folder, of either layout: the given path, else $SATTN_DATA, else the
+    compact copy packaged in sattn."""
+    return DataRoot.open(path).path
 
 
 @dataclass(frozen=True)
@@ -68,9 +143,12 @@ class Scene:
         return ~np.isnan(self.positions[..., 0])
 
 
-def load_scene(path: str | os.PathLike[str]) -> Scene:
-    """Parse a tab-separated `frame ped x y` file (every column as float)."""
-    rows = np.loadtxt(path, delimiter="\t", dtype=np.float64, ndmin=2)
+def load_scene(path: str | os.PathLike[str], root: Root = None) -> Scene:
+    """Parse a tab-separated `frame ped x y` file (every column as float). Without root, path is
+    a file; with root (an ETH/UCY root of either layout), a path in it like "eth/test/biwi_eth.txt".
+    """
+    text = Path(path).read_text() if root is None else DataRoot.open(root).read(os.fspath(path))
+    rows = np.loadtxt(io.StringIO(text), delimiter="\t", dtype=np.float64, ndmin=2)
     if rows.shape[1] != 4:
         raise ValueError(f"{path}: expected 4 columns, got {rows.shape[1]}")
     frames, t_idx = np.unique(rows[:, 0], return_inverse=True)
@@ -80,17 +158,18 @@ def load_scene(path: str | os.PathLike[str]) -> Scene:
     return Scene(Path(path).stem, frames, peds, pos)
 
 
-def load_split(fold: str, split: Split, root: str | os.PathLike[str] | None = None) -> list[Scene]:
+def load_split(fold: str, split: Split, root: Root = None) -> list[Scene]:
     """All scenes of one fold's split, sorted by file name. Fold "all": every scene's file of
     that split once (the union over the five folds), for the model that serves."""
     if fold not in (*FOLDS, "all"):
         raise ValueError(f"unknown fold {fold!r}; choose from {', '.join(FOLDS)} or all")
-    base = data_dir(root)
-    folders = [base / f / split for f in (FOLDS if fold == "all" else (fold,))]
-    by_name = {f.name: f for folder in folders for f in sorted(folder.glob("*.txt"))}
+    base = DataRoot.open(root)
+    folds = FOLDS if fold == "all" else (fold,)
+    by_name = {PurePosixPath(rel).name: rel for f in folds for rel in base.files(f, split)}
     if not by_name:
-        raise FileNotFoundError(f"no .txt files in {', '.join(map(str, folders))}")
-    return [load_scene(by_name[n]) for n in sorted(by_name)]
+        folders = ", ".join(f"{f}/{split}" for f in folds)
+        raise FileNotFoundError(f"no .txt files in {folders} of the ETH/UCY {base}")
+    return [load_scene(by_name[n], base) for n in sorted(by_name)]
 
 
 @dataclass(frozen=True)
@@ -137,7 +216,7 @@ def split_windows(
     split: Split,
     protocol: Protocol = "sgan",
     stride: int = 1,
-    root: str | os.PathLike[str] | None = None,
+    root: Root = None,
 ) -> list[Window]:
     """Windows of every scene in one fold's split."""
     return [

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import hashlib
+import importlib.resources
 import io
 import os
 import re
@@ -18,11 +19,12 @@ DEFAULT_URL = (
     "https://github.com/abduallahmohamed/Social-STGCNN/archive/"
     "333d3a57b4d2705e129b21aefefa09c79b2b9ae1.zip"
 )
-SUMS = Path(__file__).resolve().parent / "eth_ucy.sha256"
+# The one list of the 82 files' sums: the packaged copy's, as the source data lists them.
+SUMS = importlib.resources.files("sattn") / "data" / "eth_ucy" / "SHA256SUMS"
 
 
 def expected_files() -> dict[str, str]:
-    """Relative path -> sha256 of the 82 data files."""
+    """Path in the standard layout -> sha256 of the uncompressed file, for the 82 data files."""
     out = {}
     for line in SUMS.read_text().splitlines():
         digest, name = line.split(maxsplit=1)
@@ -31,25 +33,31 @@ def expected_files() -> dict[str, str]:
 
 
 def check_layout(root: str | os.PathLike[str] | None) -> str:
-    """Raise ValueError naming missing or altered files; else return a one-line summary."""
-    from .data import data_dir
+    """Check a copy of either layout (the given root, else $SATTN_DATA, else the packaged copy)
+    file by file against SUMS: raise ValueError naming missing or altered files; else return a
+    one-line summary."""
+    from .data import DataRoot
 
-    base = data_dir(root)
+    base = DataRoot.open(root)
     missing, altered = [], []
     for rel, digest in expected_files().items():
-        f = base / rel
-        if not f.is_file():
+        if not base.exists(rel):
             missing.append(rel)
-        elif hashlib.sha256(f.read_bytes()).hexdigest() != digest:
-            altered.append(rel)
+            continue
+        try:
+            ok = hashlib.sha256(base.read_bytes(rel)).hexdigest() == digest
+        except ValueError:
+            ok = False
+        if not ok:
+            altered.append(rel if base.manifest is None else f"{rel}, in {base.manifest[rel]}")
     if missing or altered:
         parts = []
         if missing:
             parts.append(f"{len(missing)} missing (e.g. {missing[0]})")
         if altered:
             parts.append(f"{len(altered)} with a wrong checksum (e.g. {altered[0]})")
-        raise ValueError(f"ETH/UCY copy at {base} is not the expected one: " + "; ".join(parts))
-    return f"ok: {len(expected_files())} files match at {base}"
+        raise ValueError(f"the ETH/UCY {base} is not the expected copy: " + "; ".join(parts))
+    return f"ok: {len(expected_files())} files match in the {base}"
 
 
 def download(dest: str | os.PathLike[str], url: str | None = None) -> None:
