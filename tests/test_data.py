@@ -1,4 +1,4 @@
-"""The loader and both protocols on the real shared ETH/UCY files."""
+"""The loader and both protocols on the real ETH/UCY files, packaged or in the standard layout."""
 
 from __future__ import annotations
 
@@ -9,13 +9,20 @@ import pytest
 
 from model.data import (
     FOLDS,
+    DataRoot,
+    Scene,
     collate,
     data_dir,
     load_scene,
     load_split,
     make_windows,
+    packaged_dir,
     split_windows,
 )
+from model.download import expected_files
+
+ROOT = Path(__file__).resolve().parents[1]
+SHARED = ROOT.parent / "shared" / "data" / "eth_ucy"  # the standard-layout source, where present
 
 SGAN_TEST_PEDS = {"eth": 181, "hotel": 1053, "univ": 24334, "zara1": 2253, "zara2": 5833}
 
@@ -29,8 +36,8 @@ def test_sgan_test_split_pedestrian_counts(fold: str) -> None:
 
 def test_loader_parses_integer_and_float_frame_ids() -> None:
     root = data_dir()
-    eth = load_scene(root / "eth" / "test" / "biwi_eth.txt")  # integer frame ids
-    train = load_scene(root / "hotel" / "train" / "biwi_eth_train.txt")  # float frame ids
+    eth = load_scene("eth/test/biwi_eth.txt", root)  # integer frame ids
+    train = load_scene("hotel/train/biwi_eth_train.txt", root)  # float frame ids
     assert eth.positions.shape == (876, 360, 2)
     assert int(eth.present.sum()) == 5492
     assert (np.diff(eth.frames) % 10 == 0).all()  # steps of 0.4 s; empty frames are skipped
@@ -38,7 +45,7 @@ def test_loader_parses_integer_and_float_frame_ids() -> None:
 
 
 def test_paper_protocol_scores_partially_observed_pedestrians() -> None:
-    scene = load_scene(data_dir() / "zara1" / "test" / "crowds_zara01.txt")
+    scene = load_scene("zara1/test/crowds_zara01.txt", data_dir())
     paper = make_windows(scene, "paper")
     sgan = make_windows(scene, "sgan")
     assert sum(w.scored.sum() for w in paper) > sum(w.scored.sum() for w in sgan)
@@ -62,11 +69,24 @@ def test_collate_pads_with_absent_agents() -> None:
         assert b.present[i, :, :k].all() and not b.present[i, :, k:].any()
 
 
-def test_missing_data_dir_is_a_clear_error(tmp_path: Path) -> None:
+def test_missing_data_dir_is_a_clear_error(
+    monkeypatch: pytest.MonkeyPatch, tmp_path: Path
+) -> None:
     with pytest.raises(FileNotFoundError, match="SATTN_DATA"):
         data_dir(tmp_path / "nowhere")
+    monkeypatch.setenv("SATTN_DATA", str(tmp_path / "nowhere"))
+    with pytest.raises(FileNotFoundError, match=r"not found at .*nowhere \(\$SATTN_DATA\)"):
+        load_split("eth", "test")
     with pytest.raises(ValueError, match="unknown fold"):
         split_windows("mars", "test")
+
+
+def test_sattn_data_pointing_to_an_empty_folder_is_a_clear_error(
+    monkeypatch: pytest.MonkeyPatch, tmp_path: Path
+) -> None:
+    monkeypatch.setenv("SATTN_DATA", str(tmp_path))
+    with pytest.raises(FileNotFoundError, match=r"no .txt files in eth/test .*\(\$SATTN_DATA\)"):
+        load_split("eth", "test")
 
 
 def test_sattn_data_environment_variable_is_used(
@@ -85,3 +105,42 @@ def test_fold_all_is_every_scene_once() -> None:
     assert names == sorted(set(names))
     assert len(names) == 8  # eth, hotel, zara01-03, students001/003, uni_examples
     assert {s.name for s in load_split("eth", "train")} < set(names)
+
+
+def test_the_default_is_the_compact_copy_in_the_package() -> None:
+    root = DataRoot.open()
+    assert root.path == packaged_dir() == data_dir()
+    assert root.path.is_relative_to(ROOT)  # in the checkout, not beside it
+    assert root.manifest is not None and sorted(root.manifest) == sorted(expected_files())
+    assert str(root).startswith("compact copy at ") and str(root).endswith("(the packaged copy)")
+
+
+def _assert_same_scenes(a: list[Scene], b: list[Scene]) -> None:
+    assert [s.name for s in a] == [s.name for s in b]
+    for x, y in zip(a, b, strict=True):
+        np.testing.assert_array_equal(x.frames, y.frames)
+        np.testing.assert_array_equal(x.ped_ids, y.ped_ids)
+        np.testing.assert_array_equal(x.positions, y.positions)  # NaN where absent, in both
+
+
+@pytest.mark.parametrize("standard", ["unpacked", "shared"])
+def test_compact_and_standard_layouts_give_identical_scenes(
+    standard: str, standard_copy: Path
+) -> None:
+    if standard == "shared" and not SHARED.is_dir():
+        pytest.skip("no shared/data/eth_ucy beside the checkout")
+    compact = DataRoot.open(packaged_dir())
+    other = DataRoot.open(standard_copy if standard == "unpacked" else SHARED)
+    assert compact.manifest is not None and other.manifest is None
+    for fold in FOLDS:
+        for split in ("train", "val", "test"):
+            assert compact.files(fold, split) == other.files(fold, split)
+            _assert_same_scenes(load_split(fold, split, compact), load_split(fold, split, other))
+    raw = sorted(r for r in expected_files() if r.startswith("raw/"))
+    assert len(raw) == 8
+    _assert_same_scenes([load_scene(r, compact) for r in raw], [load_scene(r, other) for r in raw])
+
+
+def test_a_scene_file_on_disk_loads_as_the_same_path_in_a_root(standard_copy: Path) -> None:
+    rel = "univ/test/students003.txt"
+    _assert_same_scenes([load_scene(standard_copy / rel)], [load_scene(rel, data_dir())])

@@ -1,26 +1,90 @@
-"""The data command's layout check on the shared copy and on a damaged one."""
+"""The data command's layout check on the packaged copy, the standard layout and damaged copies,
+and the packer that makes the packaged copy."""
 
 from __future__ import annotations
 
+import gzip
 import shutil
+import subprocess
+import sys
 from pathlib import Path
 
 import pytest
 
-from model.data import data_dir
+from model.cli import main
+from model.data import MANIFEST, packaged_dir
 from model.download import check_layout, expected_files
 
+ROOT = Path(__file__).resolve().parents[1]
 
-def test_shared_copy_passes_the_layout_check() -> None:
-    assert check_layout(None).startswith("ok: 82 files")
+
+def test_packaged_copy_passes_the_layout_check() -> None:
+    assert check_layout(None).startswith("ok: 82 files match in the compact copy at ")
     assert len(expected_files()) == 82
 
 
-def test_missing_or_altered_files_are_named(tmp_path: Path) -> None:
+def test_data_check_without_flags_checks_the_packaged_copy(
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    assert main(["data", "check"]) == 0
+    out = capsys.readouterr().out
+    assert out.startswith("ok: 82 files") and "(the packaged copy)" in out
+
+
+def test_standard_layout_passes_and_missing_or_altered_files_are_named(
+    standard_copy: Path, tmp_path: Path
+) -> None:
+    assert check_layout(standard_copy).startswith("ok: 82 files match in the standard layout")
     copy = tmp_path / "eth_ucy"
-    shutil.copytree(data_dir(), copy)
+    shutil.copytree(standard_copy, copy)
     (copy / "zara1" / "test" / "crowds_zara01.txt").unlink()
     with (copy / "eth" / "test" / "biwi_eth.txt").open("a") as f:
         f.write("1\t2\t3\t4\n")
-    with pytest.raises(ValueError, match="1 missing .*1 with a wrong checksum"):
+    with pytest.raises(ValueError, match=r"1 missing \(e\.g\. zara1/test/crowds_zara01\.txt\); "
+                       r"1 with a wrong checksum \(e\.g\. eth/test/biwi_eth\.txt\)"):
         check_layout(copy)
+
+
+def test_a_damaged_compact_copy_is_named(tmp_path: Path) -> None:
+    copy = tmp_path / "eth_ucy"
+    shutil.copytree(packaged_dir(), copy)
+    stored = copy / "files" / "biwi_eth.txt.gz"  # eth/test/biwi_eth.txt and raw/biwi_eth.txt
+    blob = bytearray(stored.read_bytes())
+    blob[len(blob) // 2] ^= 0xFF
+    stored.write_bytes(bytes(blob))
+    manifest = (copy / MANIFEST).read_text()
+    entry = '  "zara1/test/crowds_zara01.txt": "files/crowds_zara01.txt.gz",\n'
+    assert entry in manifest
+    (copy / MANIFEST).write_text(manifest.replace(entry, ""))
+    with pytest.raises(ValueError, match=r"compact copy at .*: 1 missing \(e\.g\. zara1/test/"
+                       r"crowds_zara01\.txt\); 2 with a wrong checksum \(e\.g\. eth/test/"
+                       r"biwi_eth\.txt, in files/biwi_eth\.txt\.gz\)"):
+        check_layout(copy)
+
+
+def test_the_packer_remakes_the_packaged_copy_the_same_every_run(
+    standard_copy: Path, tmp_path: Path
+) -> None:
+    outs = [tmp_path / "a", tmp_path / "b"]
+    for out in outs:
+        r = subprocess.run([sys.executable, str(ROOT / "scripts" / "pack_data.py"),
+                            str(standard_copy), str(out)], capture_output=True, text=True,
+                           timeout=120)
+        assert r.returncode == 0, r.stderr
+        assert "16.73 MB in the listed files" in r.stdout
+        assert check_layout(out).startswith("ok: 82 files match in the compact copy")
+    a, b, packaged = outs[0], outs[1], packaged_dir()
+    names = sorted(f.relative_to(a).as_posix() for f in a.rglob("*") if f.is_file())
+    assert names == sorted(f.relative_to(packaged).as_posix()
+                           for f in packaged.rglob("*") if f.is_file())
+    assert len([n for n in names if n.startswith("files/")]) == 24
+    for n in names:
+        assert (a / n).read_bytes() == (b / n).read_bytes(), n  # the same bytes every run
+    for n in ("manifest.json", "SHA256SUMS"):
+        assert (a / n).read_bytes() == (packaged / n).read_bytes(), n
+    provenance = (a / "PROVENANCE.md").read_text()
+    assert provenance.startswith("**This folder, `sattn/data/eth_ucy`, is a compact copy**")
+    assert provenance.endswith((standard_copy / "PROVENANCE.md").read_text())
+    for n in (n for n in names if n.startswith("files/")):
+        # the same contents; the gzip bytes themselves may differ with another zlib
+        assert gzip.decompress((a / n).read_bytes()) == gzip.decompress((packaged / n).read_bytes())
