@@ -1,13 +1,23 @@
-"""The gRPC API (grpc.aio): a thin servicer over the core, plus health and reflection."""
+"""The gRPC API (grpc.aio): a thin servicer over the core, plus health and reflection.
+
+Errors are sent in the rich error model (google.rpc.Status with ErrorInfo, BadRequest and
+RetryInfo details, as grpcio-status sends them), so that a client in any language can read
+the field at fault. A request that is not a valid message is INVALID_ARGUMENT, never UNKNOWN.
+"""
 
 from __future__ import annotations
 
+import math
 from collections.abc import AsyncIterator, Awaitable, Callable
-from typing import TypeVar
+from typing import Any, TypeVar
 
 import grpc
+from google.protobuf import any_pb2, duration_pb2
+from google.protobuf.message import DecodeError, Message
+from google.rpc import code_pb2, error_details_pb2, status_pb2
 from grpc_health.v1 import health, health_pb2, health_pb2_grpc
 from grpc_reflection.v1alpha import reflection
+from grpc_status import rpc_status
 from sattn_client._convert import (
     frame_from_pb,
     prediction_to_pb,
@@ -16,85 +26,152 @@ from sattn_client._convert import (
     window_from_pb,
 )
 from sattn_client._proto import predictor_pb2 as pb
-from sattn_client._proto import predictor_pb2_grpc as pb_grpc
-from sattn_client.errors import SattnError
+from sattn_client.errors import InvalidArgument, SattnError
 
 from .core import Predictor
 
-__all__ = ["SERVICE", "add_services", "set_serving"]
+__all__ = ["SERVICE", "add_services", "rich_status", "set_serving"]
 
-SERVICE = pb.DESCRIPTOR.services_by_name["Predictor"].full_name  # "sattn.v1.Predictor"
-
+_SERVICE = pb.DESCRIPTOR.services_by_name["Predictor"]
+SERVICE = _SERVICE.full_name  # "sattn.v1.Predictor"
+DOMAIN = "sattn"
 
 T = TypeVar("T")
 
 
-async def _answer(context: grpc.aio.ServicerContext, call: Awaitable[T]) -> T:
-    """The call's answer; a SattnError aborts the RPC with its status and message."""
+def _pack(m: Message) -> any_pb2.Any:
+    a = any_pb2.Any()
+    a.Pack(m)
+    return a
+
+
+def rich_status(err: SattnError) -> grpc.Status:
+    """The error as a google.rpc.Status: ErrorInfo (reason = the code, the field), BadRequest
+    naming the field, RetryInfo when a retry may succeed later."""
+    meta = {"field": err.field} if err.field else {}
+    details = [_pack(error_details_pb2.ErrorInfo(reason=err.code, domain=DOMAIN, metadata=meta))]
+    if err.field:
+        details.append(_pack(error_details_pb2.BadRequest(field_violations=[
+            error_details_pb2.BadRequest.FieldViolation(field=err.field,
+                                                        description=err.message)])))
+    if err.retry_after_s is not None:
+        delay = duration_pb2.Duration(seconds=math.ceil(err.retry_after_s))
+        details.append(_pack(error_details_pb2.RetryInfo(retry_delay=delay)))
+    return rpc_status.to_status(status_pb2.Status(
+        code=getattr(code_pb2, err.code), message=err.message, details=details))
+
+
+class _Malformed:
+    """A request that could not be parsed, in place of the message."""
+
+    def __init__(self, kind: str, why: str) -> None:
+        self.error = InvalidArgument(f"request: not a valid {kind} message ({why})", "request")
+
+
+def _parser(cls: Any) -> Callable[[bytes], Any]:
+    def parse(data: bytes) -> Any:
+        try:
+            return cls.FromString(data)
+        except DecodeError as err:
+            return _Malformed(cls.DESCRIPTOR.full_name, str(err).split(": ")[-1])
+    return parse
+
+
+async def _answer(context: grpc.aio.ServicerContext, request: Any, call: Callable[[], Awaitable[T]]
+                  ) -> T:
+    """The call's answer; a SattnError (or a malformed request) aborts with its status."""
     try:
-        return await call
+        if isinstance(request, _Malformed):
+            raise request.error
+        return await call()
     except SattnError as err:
-        await context.abort(grpc.StatusCode[err.code], err.message)
+        await context.abort_with_status(rich_status(err))
         raise
 
 
-async def _now(fn: Callable[[], T]) -> T:
-    return fn()
+def _session_id(request: Any) -> str:
+    if not request.session_id:
+        raise InvalidArgument("session_id: must not be empty", "session_id")
+    return str(request.session_id)
 
 
-class PredictorServicer(pb_grpc.PredictorServicer):
+class PredictorServicer:
     def __init__(self, core: Predictor) -> None:
         self.core = core
 
     async def Predict(self, request: pb.PredictRequest, context: grpc.aio.ServicerContext,
                       ) -> pb.Prediction:
-        p = await _answer(context, self.core.predict(window_from_pb(request), "grpc"))
-        return prediction_to_pb(p)
+        async def call() -> pb.Prediction:
+            return prediction_to_pb(await self.core.predict(window_from_pb(request), "grpc"))
+        return await _answer(context, request, call)
 
     async def CreateSession(self, request: pb.CreateSessionRequest,
                             context: grpc.aio.ServicerContext) -> pb.Session:
-        return session_to_pb(await _answer(context, _now(self.core.create_session)))
+        async def call() -> pb.Session:
+            return session_to_pb(self.core.create_session())
+        return await _answer(context, request, call)
 
     async def GetSession(self, request: pb.GetSessionRequest,
                          context: grpc.aio.ServicerContext) -> pb.Session:
-        info = await _answer(context, _now(lambda: self.core.get_session(request.session_id)))
-        return session_to_pb(info)
+        async def call() -> pb.Session:
+            return session_to_pb(self.core.get_session(_session_id(request)))
+        return await _answer(context, request, call)
 
     async def DeleteSession(self, request: pb.DeleteSessionRequest,
                             context: grpc.aio.ServicerContext) -> pb.DeleteSessionResponse:
-        await _answer(context, _now(lambda: self.core.delete_session(request.session_id)))
-        return pb.DeleteSessionResponse()
+        async def call() -> pb.DeleteSessionResponse:
+            self.core.delete_session(_session_id(request))
+            return pb.DeleteSessionResponse()
+        return await _answer(context, request, call)
 
     async def PushFrame(self, request: pb.Frame, context: grpc.aio.ServicerContext,
                         ) -> pb.SessionUpdate:
-        u = await _answer(context, self.core.push(request.session_id, frame_from_pb(request),
-                                                  "grpc"))
-        return update_to_pb(u)
+        async def call() -> pb.SessionUpdate:
+            sid = _session_id(request)
+            return update_to_pb(await self.core.push(sid, frame_from_pb(request), "grpc"))
+        return await _answer(context, request, call)
 
-    async def StreamFrames(self, request_iterator: AsyncIterator[pb.Frame],
+    async def StreamFrames(self, request_iterator: AsyncIterator[Any],
                            context: grpc.aio.ServicerContext) -> AsyncIterator[pb.SessionUpdate]:
         """One update per frame; a rejected frame's update carries the error instead."""
         current = ""
         async for frame in request_iterator:
-            sid = frame.session_id or current
+            sid = "" if isinstance(frame, _Malformed) else frame.session_id or current
+            t = 0.0 if isinstance(frame, _Malformed) else frame.t
             try:
+                if isinstance(frame, _Malformed):
+                    raise frame.error
                 if not sid:  # the stream's first frame opens a session
                     sid = current = self.core.create_session().session_id
                 update = await self.core.push(sid, frame_from_pb(frame), "grpc")
                 current = sid
                 yield update_to_pb(update)
             except SattnError as err:
-                yield pb.SessionUpdate(session_id=sid, t=frame.t,
-                                       error=pb.Error(code=err.code, message=err.message))
+                yield pb.SessionUpdate(session_id=sid, t=t, error=pb.Error(
+                    code=err.code, message=err.message, field=err.field or ""))
             except Exception as err:  # a failure of the model: this frame only
                 self.core.metrics.errors.labels(kind="INTERNAL").inc()
-                yield pb.SessionUpdate(session_id=sid, t=frame.t, error=pb.Error(
+                yield pb.SessionUpdate(session_id=sid, t=t, error=pb.Error(
                     code="INTERNAL", message=f"internal error: {type(err).__name__}"))
+
+
+def _handler(servicer: PredictorServicer) -> grpc.GenericRpcHandler:
+    """The Predictor's methods, with parsers that turn a malformed request into an error."""
+    kinds = {(False, False): grpc.unary_unary_rpc_method_handler,
+             (True, True): grpc.stream_stream_rpc_method_handler}
+    methods = {}
+    for m in _SERVICE.methods:
+        make = kinds[(m.client_streaming, m.server_streaming)]
+        methods[m.name] = make(getattr(servicer, m.name),
+                               request_deserializer=_parser(getattr(pb, m.input_type.name)),
+                               response_serializer=getattr(pb, m.output_type.name)
+                               .SerializeToString)
+    return grpc.method_handlers_generic_handler(SERVICE, methods)
 
 
 def add_services(server: grpc.aio.Server, core: Predictor) -> health.aio.HealthServicer:
     """The predictor, grpc.health.v1 and reflection on one server; the health servicer."""
-    pb_grpc.add_PredictorServicer_to_server(PredictorServicer(core), server)
+    server.add_generic_rpc_handlers((_handler(PredictorServicer(core)),))
     checks = health.aio.HealthServicer()
     health_pb2_grpc.add_HealthServicer_to_server(checks, server)
     names = (SERVICE, health_pb2.DESCRIPTOR.services_by_name["Health"].full_name,

@@ -68,13 +68,22 @@ def test_sessions_push_and_are_deleted_at_the_end(server):
             c.get_session(sid)
 
 
-def test_errors_are_typed_and_keep_the_message(server):
+def test_errors_are_typed_and_keep_the_message_and_field(server):
     for url in urls(server):
         with Client(url) as c:
-            with pytest.raises(InvalidArgument, match=r"agents\[0\]\.positions\[0\]"):
+            with pytest.raises(InvalidArgument, match=r"agents\[0\]\.positions\[0\]") as e:
                 c.predict({"p1": [[float("nan"), 0.0]]})
-            with pytest.raises(NotFound, match="does not exist"):
+            assert e.value.field == "agents[0].positions[0]" and e.value.code == "INVALID_ARGUMENT"
+            with pytest.raises(NotFound, match="does not exist") as e:
                 c.delete_session("nope")
+            assert e.value.field == "session_id"
+
+
+def test_a_stream_error_names_the_field(server):
+    frames = [Frame(0.0, (Detection("a", 0.0, 0.0),)), Frame(0.4, (Detection("a", 2e4, 0.0),))]
+    with Client(f"grpc://{server.target}") as c, pytest.raises(InvalidArgument) as e:
+        list(c.stream(frames))
+    assert e.value.field == "detections[0].x"
 
 
 def test_grpc_stream_yields_one_update_per_frame(server):

@@ -209,3 +209,102 @@ def test_a_failing_model_is_a_500_and_the_session_is_unchanged(make_server):
     s.core.batcher._run = run
     r = s.http.post(url, json={"t": 0.4, "detections": [{"id": "a", "x": 0.4, "y": 0}]})
     assert r.status_code == 200 and r.json()["steps"] == 2
+
+
+def _status_details(err: grpc.RpcError) -> dict:
+    """The google.rpc.Status details of a failed call, by type name."""
+    from google.rpc import error_details_pb2, status_pb2
+
+    blob = dict(err.trailing_metadata())["grpc-status-details-bin"]
+    out = {}
+    for d in status_pb2.Status.FromString(blob).details:
+        for cls in (error_details_pb2.ErrorInfo, error_details_pb2.BadRequest,
+                    error_details_pb2.RetryInfo):
+            if d.Is(cls.DESCRIPTOR):
+                m = cls()
+                d.Unpack(m)
+                out[cls.__name__] = m
+    return out
+
+
+def test_grpc_errors_carry_the_field_in_the_rich_error_model(make_server):
+    s = make_server(max_sessions=1)
+    req = pb.PredictRequest(agents=[pb.AgentWindow(id="p1", positions=[
+        pb.Observation(x=2e4, y=0)])])
+    with pytest.raises(grpc.RpcError) as e:
+        s.grpc.Predict(req, timeout=10)
+    d = _status_details(e.value)
+    assert d["BadRequest"].field_violations[0].field == "agents[0].positions[0]"
+    assert d["ErrorInfo"].reason == "INVALID_ARGUMENT" and d["ErrorInfo"].domain == "sattn"
+    s.grpc.CreateSession(pb.CreateSessionRequest(), timeout=10)
+    with pytest.raises(grpc.RpcError) as e:
+        s.grpc.CreateSession(pb.CreateSessionRequest(), timeout=10)
+    assert e.value.code() == grpc.StatusCode.RESOURCE_EXHAUSTED
+    assert _status_details(e.value)["RetryInfo"].retry_delay.seconds >= 1
+
+
+def test_grpc_requests_that_are_not_messages_are_invalid_argument(server):
+    good = pb.PredictRequest(agents=[pb.AgentWindow(id="ab", positions=[
+        pb.Observation(x=0, y=0)])]).SerializeToString()
+    raw = server.channel.unary_unary("/sattn.v1.Predictor/Predict")
+    for body in (good.replace(b"ab", b"\xff\xfe"), b"\x0a\xff\xff\xff", b"\xff" * 7):
+        with pytest.raises(grpc.RpcError) as e:
+            raw(body, timeout=10)
+        assert e.value.code() == grpc.StatusCode.INVALID_ARGUMENT, e.value.details()
+        assert "request: not a valid sattn.v1.PredictRequest" in e.value.details()
+    stream = server.channel.stream_stream("/sattn.v1.Predictor/StreamFrames")
+    frame = pb.Frame(t=0.0, detections=[pb.Detection(id="a", x=0, y=0)]).SerializeToString()
+    ups = [pb.SessionUpdate.FromString(m) for m in stream(iter([b"\x0a\xff", frame]), timeout=10)]
+    assert ups[0].error.code == "INVALID_ARGUMENT" and ups[0].error.field == "request"
+    assert not ups[1].error.code and ups[1].steps == 1
+
+
+def test_an_empty_session_id_is_invalid_argument(server):
+    for call, req in ((server.grpc.PushFrame, pb.Frame(t=1.0)),
+                      (server.grpc.GetSession, pb.GetSessionRequest()),
+                      (server.grpc.DeleteSession, pb.DeleteSessionRequest())):
+        with pytest.raises(grpc.RpcError) as e:
+            call(req, timeout=10)
+        assert e.value.code() == grpc.StatusCode.INVALID_ARGUMENT
+        assert _status_details(e.value)["BadRequest"].field_violations[0].field == "session_id"
+
+
+def test_a_step_with_a_non_finite_prediction_is_refused_and_changes_nothing(make_server):
+    s = make_server()
+    sid = s.http.post("/v1/sessions").json()["session_id"]
+    url = f"/v1/sessions/{sid}/frames"
+    assert s.http.post(url, json={"t": 0.0, "detections": [{"id": "a", "x": 0, "y": 0}]}).is_success
+    before = s.http.get(f"/v1/sessions/{sid}").json()
+    run = s.core.batcher._run
+
+    def overflowing(jobs):
+        out = run(jobs)
+        for f in out:
+            f.sigma[:] = float("inf")
+        return out
+
+    s.core.batcher._run = overflowing
+    r = s.http.post(url, json={"t": 0.4, "detections": [{"id": "a", "x": 0.4, "y": 0}]})
+    problem(r, 422, "detections")
+    problem(s.http.post("/v1/predict", json=GOOD), 422, "agents")
+    assert s.http.get(f"/v1/sessions/{sid}").json() == before
+    s.core.batcher._run = run
+    r = s.http.post(url, json={"t": 0.4, "detections": [{"id": "a", "x": 0.4, "y": 0}]})
+    assert r.status_code == 200 and r.json()["steps"] == 2
+
+
+def test_a_frame_after_a_long_gap_takes_few_steps_and_forgets_the_old_tracks(server):
+    sid = server.http.post("/v1/sessions").json()["session_id"]
+    url = f"/v1/sessions/{sid}/frames"
+    for t in (0.0, 0.4, 0.8):
+        assert server.http.post(url, json={"t": t, "detections": [
+            {"id": "a", "x": t, "y": 0.0}]}).status_code == 200
+    steps = server.metric("sattn_steps_total")
+    r = server.http.post(url, json={"t": 3.9e9, "detections": [{"id": "a", "x": 9, "y": 9}]},
+                         timeout=10)
+    assert r.status_code == 200, r.text
+    assert server.metric("sattn_steps_total") - steps <= 8  # coasting out, then one jump
+    body = r.json()
+    assert body["steps"] == round(3.9e9 / 0.4) + 1 and body["t0"] == pytest.approx(3.9e9)
+    (a,) = body["agents"]  # "a" starts afresh at (9, 9): nothing of its old motion is kept
+    assert abs(a["mean"][0][0] - 9) < 0.3 and abs(a["mean"][0][1] - 9) < 0.3

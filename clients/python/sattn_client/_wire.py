@@ -12,6 +12,8 @@ from typing import Any
 from urllib.parse import urlsplit
 
 import grpc
+from google.protobuf.message import DecodeError
+from google.rpc import error_details_pb2, status_pb2
 
 from . import _convert as cv
 from . import _json as js
@@ -131,19 +133,46 @@ def grpc_decode(op: str, m: Any) -> Any:
             "push": cv.update_from_pb}[op](m)
 
 
+def _rich_details(err: grpc.RpcError) -> tuple[str | None, float | None]:
+    """(field, retry after s) from the google.rpc.Status details of a failed call, if sent."""
+    meta = err.trailing_metadata() if hasattr(err, "trailing_metadata") else None
+    blob = next((v for k, v in meta or () if k == "grpc-status-details-bin"), None)
+    if not isinstance(blob, bytes):
+        return None, None
+    field, retry = None, None
+    try:
+        status = status_pb2.Status.FromString(blob)
+    except DecodeError:
+        return None, None
+    for d in status.details:
+        if d.Is(error_details_pb2.BadRequest.DESCRIPTOR):
+            bad = error_details_pb2.BadRequest()
+            d.Unpack(bad)
+            field = bad.field_violations[0].field if bad.field_violations else field
+        elif d.Is(error_details_pb2.RetryInfo.DESCRIPTOR):
+            info = error_details_pb2.RetryInfo()
+            d.Unpack(info)
+            retry = info.retry_delay.seconds + info.retry_delay.nanos / 1e9
+    return field, retry
+
+
 def grpc_error(err: grpc.RpcError) -> SattnError:
-    """The typed error of a failed call (deadline and connection failures are Unavailable)."""
+    """The typed error of a failed call, with the field at fault and the retry delay when the
+    server sent them (deadline and connection failures are Unavailable)."""
     code = err.code() if hasattr(err, "code") else None
     details = err.details() if hasattr(err, "details") else str(err)
     name = code.name if code is not None else "UNKNOWN"
+    field, retry = _rich_details(err)
     if name in ("DEADLINE_EXCEEDED", "UNAVAILABLE"):
-        return Unavailable(f"{name}: {details}")
-    return error_for_code(name, details or name)
+        return Unavailable(f"{name}: {details}", field, retry)
+    return error_for_code(name, details or name, field, retry)
 
 
 def update_error(m: pb.SessionUpdate) -> SattnError | None:
     """The error inside a stream update, if any."""
-    return error_for_code(m.error.code, m.error.message) if m.error.code else None
+    if not m.error.code:
+        return None
+    return error_for_code(m.error.code, m.error.message, m.error.field or None)
 
 
 # -- retries and healing ---------------------------------------------------------------------

@@ -60,6 +60,7 @@ _BY_CODE: dict[str, type[SattnError]] = {
 }
 
 
-def error_for_code(code: str, message: str, field: str | None = None) -> SattnError:
+def error_for_code(code: str, message: str, field: str | None = None,
+                   retry_after_s: float | None = None) -> SattnError:
     """The typed error of a status name (SattnError itself for any other)."""
-    return _BY_CODE.get(code, SattnError)(message, field)
+    return _BY_CODE.get(code, SattnError)(message, field, retry_after_s)
