@@ -15,10 +15,12 @@ RUN python -c "import torch" 2>/dev/null || pip install --index-url "${TORCH_IND
 
 COPY clients/python clients/python
 COPY pyproject.toml README.md ./
+# model/ and service/ are mapped into the one import package sattn (sattn/model, sattn/service
+# are links to them)
 COPY model model
-COPY sattn sattn
 COPY service service
-RUN pip install ./clients/python . && python -c "import service.server, sattn_client"
+COPY sattn sattn
+RUN pip install ./clients/python . && python -c "import sattn.service.server, sattn_client"
 
 USER nobody
 EXPOSE 8000 50051

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import importlib.resources
 import os
 from pathlib import Path
 from typing import Any
@@ -14,7 +15,7 @@ from .network import ARCHS, CrowdModel, ModelConfig
 __all__ = [
     "CHECKPOINT_DIR", "default_checkpoint", "load_checkpoint", "load_model", "save_checkpoint"]
 
-CHECKPOINT_DIR = Path(__file__).resolve().parent / "checkpoints"
+CHECKPOINT_DIR = Path(str(importlib.resources.files(__package__ or "sattn.model") / "checkpoints"))
 FORMAT = 1
 
 

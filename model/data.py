@@ -16,6 +16,8 @@ from typing import Literal
 import numpy as np
 import torch
 
+from ..defaults import OBS_LEN, PRED_LEN, SEQ_LEN, STEP_S
+
 __all__ = [
     "FOLDS",
     "OBS_LEN",
@@ -38,9 +40,6 @@ __all__ = [
 ]
 
 FOLDS = ("eth", "hotel", "univ", "zara1", "zara2")
-OBS_LEN, PRED_LEN = 8, 12
-SEQ_LEN = OBS_LEN + PRED_LEN
-STEP_S = 0.4  # seconds between model steps (10 frame ids)
 Protocol = Literal["sgan", "paper"]
 Split = Literal["train", "val", "test"]
 

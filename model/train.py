@@ -7,13 +7,14 @@ import math
 import os
 import sys
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict
 from pathlib import Path
 from typing import Any
 
 import torch
 from tqdm import tqdm
 
+from ..defaults import TrainArgs
 from .baselines import build_model
 from .checkpoint import save_checkpoint
 from .data import OBS_LEN, Batch, Window, collate, split_windows
@@ -21,34 +22,6 @@ from .evaluate import autocast, evaluate_windows
 from .network import CrowdModel, ModelConfig, gaussian_nll
 
 __all__ = ["TrainArgs", "augment", "train", "window_loss"]
-
-
-@dataclass
-class TrainArgs:
-    """Training flags; defaults are the paper's (Adam 1e-3, clip 10, batch 8, 100 epochs)."""
-
-    fold: str
-    out: str
-    arch: str = "social-attention"  # or social-lstm, lstm (the paper's baselines)
-    epochs: int = 100
-    stride: int = 1  # steps between training windows; an epoch is one pass over them
-    batch: int = 8
-    lr: float = 1e-3
-    lr_schedule: str = "constant"  # or "cosine" (to lr / 20 at the last epoch)
-    clip: float = 10.0
-    seed: int = 0
-    bf16: bool = False
-    augment: bool = True  # random rotation and flip of each window
-    rollout: bool = True  # predicted steps are fed the model's own mean (as at test time)
-    all_steps: bool = False  # loss on all 19 transitions (the paper's loss: the 12 predicted)
-    ema: float = 0.0  # decay of an exponential moving average of the weights (0: off)
-    ade_weight: float = 0.0  # add this times the displacement error (metres) of each mean
-    paper: bool = False  # the paper's variant: absolute node positions, m/sqrt(d) scores
-    val_stride: int = 1
-    max_windows: int = 0  # use only the first N training windows (0: all); for tests
-    data: str | None = None
-    threads: int = 0
-    model: dict[str, Any] = field(default_factory=dict)  # extra ModelConfig fields
 
 
 def augment(b: Batch, gen: torch.Generator) -> Batch:

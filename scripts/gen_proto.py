@@ -13,7 +13,7 @@ from grpc_tools import protoc
 ROOT = Path(__file__).resolve().parents[1]
 PROTO_ROOT = ROOT / "proto"
 PROTO = "sattn/v1/predictor.proto"
-OUT = ROOT / "clients/python/sattn_client/_proto"
+OUT = ROOT / "clients/python/sattn_client/proto"
 FILES = ("predictor_pb2.py", "predictor_pb2.pyi", "predictor_pb2_grpc.py")
 HEADER = "# Generated from proto/sattn/v1/predictor.proto by scripts/gen_proto.py. Do not edit.\n"
 

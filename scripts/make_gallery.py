@@ -19,9 +19,9 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from model.checkpoint import default_checkpoint, load_model  # noqa: E402
-from model.data import OBS_LEN, split_windows  # noqa: E402
-from model.figures import CASES, plot_scene  # noqa: E402
+from sattn.model.checkpoint import default_checkpoint, load_model  # noqa: E402
+from sattn.model.data import OBS_LEN, split_windows  # noqa: E402
+from sattn.model.figures import CASES, plot_scene  # noqa: E402
 
 
 def main() -> None:

@@ -17,7 +17,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from model.checkpoint import CHECKPOINT_DIR, load_checkpoint  # noqa: E402
+from sattn.model.checkpoint import CHECKPOINT_DIR, load_checkpoint  # noqa: E402
 
 
 def main() -> None:

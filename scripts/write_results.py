@@ -17,10 +17,10 @@ from typing import Any
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from model.attention_stats import format_summaries  # noqa: E402
-from model.checkpoint import CHECKPOINT_DIR, load_checkpoint  # noqa: E402
-from model.data import FOLDS  # noqa: E402
-from model.evaluate import fold_mean  # noqa: E402
+from sattn.model.attention_stats import format_summaries  # noqa: E402
+from sattn.model.checkpoint import CHECKPOINT_DIR, load_checkpoint  # noqa: E402
+from sattn.model.data import FOLDS  # noqa: E402
+from sattn.model.evaluate import fold_mean  # noqa: E402
 
 RES = ROOT / "results"
 NAMES = {"eth": "ETH-Univ", "hotel": "ETH-Hotel", "zara1": "UCY-Zara1", "zara2": "UCY-Zara2",

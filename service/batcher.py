@@ -16,7 +16,7 @@ from typing import Any
 
 from sattn_client.errors import Unavailable
 
-from .engine import Forecast, Job
+from .jobs import Forecast, Job
 from .metrics import Metrics
 
 __all__ = ["Batcher"]

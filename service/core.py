@@ -10,7 +10,7 @@ from sattn_client.errors import SattnError, Unavailable
 from sattn_client.types import Frame, Prediction, SessionInfo, SessionUpdate, Window
 
 from .batcher import Batcher
-from .engine import Forecast, Job
+from .jobs import Forecast, Job
 from .metrics import Metrics
 from .predictions import check_forecast, to_prediction, window_job
 from .session import Limits

@@ -8,60 +8,17 @@ keeps and hands back with its next step.
 from __future__ import annotations
 
 import os
-from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 import torch
 
-from model.checkpoint import load_model
-from model.network import CrowdModel, CrowdState, Rollout, StepOutput
+from ..defaults import PRED_LEN as HORIZON
+from ..model.checkpoint import load_model
+from ..model.network import CrowdModel, CrowdState, Rollout, StepOutput
+from .jobs import Forecast, Job, StepJob, WindowJob
 
-__all__ = ["Engine", "Forecast", "StepJob", "WindowJob", "pick_device"]
-
-HORIZON = 12
-
-
-@dataclass
-class WindowJob:
-    """A whole observation window, from an empty state."""
-
-    positions: np.ndarray  # (T, N, 2) metres, oldest first; the last step is the present
-    present: np.ndarray  # (T, N) bool
-    samples: int = 0
-
-    @property
-    def agents(self) -> int:
-        return int(self.positions.shape[1])
-
-
-@dataclass
-class StepJob:
-    """One 0.4 s step of a session's crowd, from the state its previous step left."""
-
-    state: Any  # the previous Forecast.state, or None for the first step
-    index: np.ndarray  # (N,) int: each agent's slot in that state, -1 for one that just joined
-    positions: np.ndarray  # (N, 2) metres at this step
-    samples: int = 0
-
-    @property
-    def agents(self) -> int:
-        return int(self.positions.shape[0])
-
-
-Job = WindowJob | StepJob
-
-
-@dataclass
-class Forecast:
-    """The next 12 steps of every agent of a job (all present at the job's last step)."""
-
-    state: Any  # the crowd state after the job's last step (for the session's next step)
-    mean: np.ndarray  # (12, N, 2) metres
-    sigma: np.ndarray  # (12, N, 2) metres
-    rho: np.ndarray  # (12, N)
-    attention: np.ndarray  # (N, N) weights of agent v over neighbour u at the present
-    samples: np.ndarray  # (K, 12, N, 2) metres
+__all__ = ["Engine", "Forecast", "Job", "StepJob", "WindowJob", "pick_device"]
 
 
 def pick_device(name: str) -> torch.device:

@@ -18,15 +18,15 @@ from google.rpc import code_pb2, error_details_pb2, status_pb2
 from grpc_health.v1 import health, health_pb2, health_pb2_grpc
 from grpc_reflection.v1alpha import reflection
 from grpc_status import rpc_status
-from sattn_client._convert import (
+from sattn_client.convert_pb import (
     frame_from_pb,
     prediction_to_pb,
     session_to_pb,
     update_to_pb,
     window_from_pb,
 )
-from sattn_client._proto import predictor_pb2 as pb
 from sattn_client.errors import InvalidArgument, SattnError
+from sattn_client.proto import predictor_pb2 as pb
 
 from .core import Predictor
 

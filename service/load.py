@@ -26,11 +26,11 @@ from typing import Any, TypeVar
 import grpc
 import numpy as np
 import torch
-from sattn_client._proto import predictor_pb2 as pb
-from sattn_client._proto import predictor_pb2_grpc as pb_grpc
+from sattn_client.proto import predictor_pb2 as pb
+from sattn_client.proto import predictor_pb2_grpc as pb_grpc
 
-from model.checkpoint import default_checkpoint
-
+from ..defaults import STEP_S
+from ..model.checkpoint import default_checkpoint
 from .engine import Engine
 from .metrics import Metrics
 from .server import Service
@@ -40,7 +40,7 @@ __all__ = ["run_load"]
 
 T = TypeVar("T")
 
-DT = 0.4  # seconds per model step
+DT = STEP_S  # seconds per model step
 WARM_UP_S = 1.0  # seconds at the start of a run that are not measured
 DRAIN_S = 2.0  # seconds after the last send that late updates may still arrive
 LEAD_S = 0.2  # seconds between opening the streams and the first scheduled frame

@@ -16,7 +16,7 @@ from sattn_client.types import (
     Window,
 )
 
-from .engine import Forecast, WindowJob
+from .jobs import Forecast, WindowJob
 
 __all__ = ["check_coord", "check_forecast", "check_id", "to_prediction", "window_job"]
 

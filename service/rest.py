@@ -10,7 +10,7 @@ from typing import Annotated, Any
 from fastapi import APIRouter, Depends, FastAPI, Request
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse, PlainTextResponse, Response
-from sattn_client._json import (
+from sattn_client.convert_json import (
     detections_from_json,
     prediction_to_json,
     session_to_json,

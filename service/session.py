@@ -27,7 +27,8 @@ from sattn_client.types import (
     Track,
 )
 
-from .engine import Forecast, StepJob
+from .. import defaults
+from .jobs import Forecast, StepJob
 from .predictions import check_coord, check_id, to_prediction
 
 __all__ = ["Draft", "Limits", "Session"]
@@ -37,9 +38,9 @@ EPS = 1e-6  # seconds: times closer than this are the same instant
 
 @dataclass(frozen=True)
 class Limits:
-    max_agents: int = 128
-    samples_max: int = 20
-    coast_s: float = 1.2
+    max_agents: int = defaults.MAX_AGENTS
+    samples_max: int = defaults.SAMPLES_MAX
+    coast_s: float = defaults.TRACK_COAST_S
 
 
 @dataclass(frozen=True)

@@ -3,15 +3,18 @@
 from __future__ import annotations
 
 import argparse
+import importlib.resources
 from pathlib import Path
 from typing import Any, Literal
 
 from pydantic import Field
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
+from .. import defaults as d
+
 __all__ = ["DEFAULT_MODEL", "Settings", "add_settings_flags", "settings_from_flags"]
 
-DEFAULT_MODEL = Path(__file__).resolve().parents[1] / "model" / "checkpoints" / "all.pt"
+DEFAULT_MODEL = Path(str(importlib.resources.files("sattn.model") / "checkpoints" / "all.pt"))
 
 
 class Settings(BaseSettings):
@@ -20,30 +23,34 @@ class Settings(BaseSettings):
     model_config = SettingsConfigDict(env_prefix="SATTN_", extra="forbid")
 
     host: str = Field("0.0.0.0", description="address both servers listen on")
-    http_port: int = Field(8000, ge=0, le=65535, description="REST port (0: any free one)")
-    grpc_port: int = Field(50051, ge=0, le=65535, description="gRPC port (0: any free one)")
+    http_port: int = Field(d.HTTP_PORT, ge=0, le=65535, description="REST port (0: any free one)")
+    grpc_port: int = Field(d.GRPC_PORT, ge=0, le=65535, description="gRPC port (0: any free one)")
     model: Path = Field(DEFAULT_MODEL, description="checkpoint to serve (default: the shipped "
                         "model trained on all five scenes)")
     device: Literal["auto", "cpu", "cuda"] = Field("auto", description="where the model runs")
     threads: int = Field(0, ge=0, description="torch CPU threads (0: torch's default)")
-    session_ttl_s: float = Field(30.0, gt=0, description="idle seconds before a session is "
-                                 "released")
-    max_sessions: int = Field(1000, ge=1, description="open sessions at most")
-    max_agents: int = Field(128, ge=1, description="pedestrians per window or session at most")
-    batch_wait_ms: float = Field(2.0, ge=0, description="how long a job waits for company")
-    max_batch_agents: int = Field(2048, ge=1, description="agents per model batch at most")
-    queue_max: int = Field(4096, ge=1, description="jobs waiting for the model at most; beyond "
-                           "that requests get 503 / UNAVAILABLE")
-    track_coast_s: float = Field(1.2, ge=0, le=30, description="seconds a missing track "
-                                 "coasts on its prediction before it is dropped")
-    samples_max: int = Field(20, ge=0, description="sampled futures per request at most")
-    max_body_bytes: int = Field(1 << 20, ge=1024, description="largest request body (REST and "
-                                "gRPC messages)")
-    grace_s: float = Field(5.0, ge=0, le=300, description="seconds to finish requests on "
-                           "shutdown")
-    drain_delay_s: float = Field(1.0, ge=0, le=60, description="seconds on shutdown between "
-                                 "failing readiness (gRPC health NOT_SERVING) and refusing new "
-                                 "work, for proxies to stop sending any")
+    session_ttl_s: float = Field(
+        d.SESSION_TTL_S, gt=0, description="idle seconds before a session is released")
+    max_sessions: int = Field(d.MAX_SESSIONS, ge=1, description="open sessions at most")
+    max_agents: int = Field(
+        d.MAX_AGENTS, ge=1, description="pedestrians per window or session at most")
+    batch_wait_ms: float = Field(
+        d.BATCH_WAIT_MS, ge=0, description="how long a job waits for company")
+    max_batch_agents: int = Field(
+        d.MAX_BATCH_AGENTS, ge=1, description="agents per model batch at most")
+    queue_max: int = Field(d.QUEUE_MAX, ge=1, description="jobs waiting for the model at most; "
+                           "beyond that requests get 503 / UNAVAILABLE")
+    track_coast_s: float = Field(d.TRACK_COAST_S, ge=0, le=30, description="seconds a missing "
+                                 "track coasts on its prediction before it is dropped")
+    samples_max: int = Field(
+        d.SAMPLES_MAX, ge=0, description="sampled futures per request at most")
+    max_body_bytes: int = Field(d.MAX_BODY_BYTES, ge=1024, description="largest request body "
+                                "(REST and gRPC messages)")
+    grace_s: float = Field(
+        d.GRACE_S, ge=0, le=300, description="seconds to finish requests on shutdown")
+    drain_delay_s: float = Field(d.DRAIN_DELAY_S, ge=0, le=60, description="seconds on shutdown "
+                                 "between failing readiness (gRPC health NOT_SERVING) and "
+                                 "refusing new work, for proxies to stop sending any")
     log_level: str = Field("info", description="uvicorn log level")
 
 

@@ -6,8 +6,8 @@ from pathlib import Path
 
 import pytest
 
-from model.data import DataRoot, packaged_dir
-from model.download import expected_files
+from sattn.model.data import DataRoot, packaged_dir
+from sattn.model.download import expected_files
 
 
 @pytest.fixture(autouse=True)

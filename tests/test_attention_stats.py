@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from model.attention_stats import Pairs, binned_mean, pair_features, spearman, summarize
+from sattn.model.attention_stats import Pairs, binned_mean, pair_features, spearman, summarize
 
 
 def test_pair_features_of_a_hand_built_scene() -> None:

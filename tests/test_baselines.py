@@ -5,8 +5,8 @@ from __future__ import annotations
 import pytest
 import torch
 
-from model.baselines import IndependentLSTM, SocialLSTM, build_model, grid_cells, social_pool
-from model.network import ModelConfig, SocialAttention
+from sattn.model.baselines import IndependentLSTM, SocialLSTM, build_model, grid_cells, social_pool
+from sattn.model.network import ModelConfig, SocialAttention
 
 SMALL = dict(embed=8, node_hidden=6)
 

@@ -7,7 +7,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from model.data import (
+from sattn.model.data import (
     FOLDS,
     DataRoot,
     Scene,
@@ -19,7 +19,7 @@ from model.data import (
     packaged_dir,
     split_windows,
 )
-from model.download import expected_files
+from sattn.model.download import expected_files
 
 ROOT = Path(__file__).resolve().parents[1]
 SHARED = ROOT.parent / "shared" / "data" / "eth_ucy"  # the standard-layout source, where present

@@ -11,9 +11,9 @@ from pathlib import Path
 
 import pytest
 
-from model.cli import main
-from model.data import MANIFEST, packaged_dir
-from model.download import check_layout, expected_files
+from sattn.cli import main
+from sattn.model.data import MANIFEST, packaged_dir
+from sattn.model.download import check_layout, expected_files
 
 ROOT = Path(__file__).resolve().parents[1]
 

@@ -9,12 +9,12 @@ import numpy as np
 import pytest
 import torch
 
-from model.checkpoint import save_checkpoint
-from model.cli import main
-from model.data import split_windows
-from model.evaluate import evaluate_windows
-from model.metrics import ade_fde, constant_velocity
-from model.network import ModelConfig, SocialAttention
+from sattn.cli import main
+from sattn.model.checkpoint import save_checkpoint
+from sattn.model.data import split_windows
+from sattn.model.evaluate import evaluate_windows
+from sattn.model.metrics import ade_fde, constant_velocity
+from sattn.model.network import ModelConfig, SocialAttention
 
 TINY = ModelConfig(embed=8, edge_hidden=16, node_hidden=16, attn_dim=8)
 

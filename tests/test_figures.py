@@ -9,11 +9,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from model.attention_stats import Pairs
-from model.checkpoint import default_checkpoint
-from model.cli import main
-from model.data import OBS_LEN, split_windows
-from model.figures import pick_scene
+from sattn.cli import main
+from sattn.model.attention_stats import Pairs
+from sattn.model.checkpoint import default_checkpoint
+from sattn.model.data import OBS_LEN, split_windows
+from sattn.model.figures import pick_scene
 
 pytest.importorskip("matplotlib")
 
@@ -93,7 +93,7 @@ def test_attention_stats_command(tmp_path: Path, capsys: pytest.CaptureFixture[s
 
 
 def test_the_cli_names_every_case() -> None:
-    from model.cli import CASE_NAMES
-    from model.figures import CASES
+    from sattn.cli import CASE_NAMES
+    from sattn.model.figures import CASES
 
     assert tuple(CASES) == CASE_NAMES

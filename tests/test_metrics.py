@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from model.metrics import ade_fde, best_of_k, constant_velocity
+from sattn.model.metrics import ade_fde, best_of_k, constant_velocity
 
 
 def test_ade_fde_hand_computed() -> None:

@@ -8,8 +8,8 @@ from typing import Any
 import pytest
 import torch
 
-from model.baselines import build_model
-from model.network import CrowdModel, ModelConfig, SocialAttention, gaussian_nll
+from sattn.model.baselines import build_model
+from sattn.model.network import CrowdModel, ModelConfig, SocialAttention, gaussian_nll
 
 torch.set_default_dtype(torch.float32)
 SMALL = dict(embed=8, edge_hidden=12, node_hidden=10, attn_dim=6)

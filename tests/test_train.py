@@ -7,10 +7,10 @@ from pathlib import Path
 import pytest
 import torch
 
-from model.checkpoint import load_checkpoint, load_model
-from model.data import collate, split_windows
-from model.network import SocialAttention
-from model.train import TrainArgs, augment, train, window_loss
+from sattn.model.checkpoint import load_checkpoint, load_model
+from sattn.model.data import collate, split_windows
+from sattn.model.network import SocialAttention
+from sattn.model.train import TrainArgs, augment, train, window_loss
 
 TINY = {"embed": 8, "edge_hidden": 16, "node_hidden": 16, "attn_dim": 8}
 

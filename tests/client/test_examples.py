@@ -10,7 +10,7 @@ from pathlib import Path
 
 import pytest
 
-from model.data import data_dir
+from sattn.model.data import data_dir
 
 ROOT = Path(__file__).resolve().parents[2]
 

@@ -10,12 +10,12 @@ from typing import Any
 import grpc
 import httpx
 import pytest
-from sattn_client._proto import predictor_pb2_grpc as pb_grpc
+from sattn_client.proto import predictor_pb2_grpc as pb_grpc
 
-from model.checkpoint import default_checkpoint
-from service.engine import Engine
-from service.server import Service
-from service.settings import Settings
+from sattn.model.checkpoint import default_checkpoint
+from sattn.service.engine import Engine
+from sattn.service.server import Service
+from sattn.service.settings import Settings
 
 
 class Running:

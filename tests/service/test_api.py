@@ -12,9 +12,9 @@ import grpc
 import numpy as np
 from grpc_health.v1 import health_pb2, health_pb2_grpc
 from grpc_reflection.v1alpha import reflection_pb2, reflection_pb2_grpc
-from sattn_client._convert import prediction_from_pb, session_from_pb, update_from_pb
-from sattn_client._json import prediction_from_json
-from sattn_client._proto import predictor_pb2 as pb
+from sattn_client.convert_json import prediction_from_json
+from sattn_client.convert_pb import prediction_from_pb, session_from_pb, update_from_pb
+from sattn_client.proto import predictor_pb2 as pb
 from sattn_client.types import Prediction
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -150,8 +150,8 @@ def test_generated_code_matches_the_proto():
 
 def test_a_baseline_checkpoint_serves_windows_and_sessions():
     """SATTN_MODEL may name a baseline: no attention (all weights 0), sessions step the same."""
-    from model.checkpoint import default_checkpoint
-    from service.engine import Engine
+    from sattn.model.checkpoint import default_checkpoint
+    from sattn.service.engine import Engine
 
     from .conftest import Running, settings
 

@@ -7,7 +7,7 @@ import asyncio
 import grpc
 import httpx
 import pytest
-from sattn_client._proto import predictor_pb2 as pb
+from sattn_client.proto import predictor_pb2 as pb
 
 GOOD = {"agents": [{"id": "p1", "positions": [[0.0, 0.0], [0.4, 0.0]]}]}
 
@@ -174,7 +174,7 @@ def test_queue_full_over_grpc_is_unavailable(make_server):
 
     async def burst() -> list[grpc.StatusCode]:
         async with grpc.aio.insecure_channel(s.target) as ch:
-            from sattn_client._proto import predictor_pb2_grpc as pb_grpc
+            from sattn_client.proto import predictor_pb2_grpc as pb_grpc
 
             stub = pb_grpc.PredictorStub(ch)
 

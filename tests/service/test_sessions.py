@@ -7,7 +7,7 @@ import time
 
 import grpc
 import numpy as np
-from sattn_client._proto import predictor_pb2 as pb
+from sattn_client.proto import predictor_pb2 as pb
 
 
 def frame(t: float, dets: dict[str, tuple[float, float]], samples: int = 0) -> dict:
@@ -107,7 +107,7 @@ def test_many_sessions_from_concurrent_clients_are_batched(make_server):
 
     def client(i: int) -> None:
         with grpc.insecure_channel(s.target) as ch:
-            from sattn_client._proto import predictor_pb2_grpc as pb_grpc
+            from sattn_client.proto import predictor_pb2_grpc as pb_grpc
 
             frames = [pb.Frame(t=0.1 * k, detections=[
                 pb.Detection(id=f"p{j}", x=0.1 * k + j, y=float(i)) for j in range(4)])

@@ -15,10 +15,10 @@ import grpc
 from google.protobuf.message import DecodeError
 from google.rpc import error_details_pb2, status_pb2
 
-from . import _convert as cv
-from . import _json as js
-from ._proto import predictor_pb2 as pb
+from . import convert_json as js
+from . import convert_pb as cv
 from .errors import SattnError, Unavailable, error_for_code
+from .proto import predictor_pb2 as pb
 from .types import DT, OBS_LEN, AgentWindow, Detection, Frame, Window
 
 __all__ = ["CHANNEL_OPTIONS", "Budget", "DetectionLike", "History", "Target", "WindowLike",

@@ -12,9 +12,9 @@ import grpc
 import httpx
 
 from . import _wire as w
-from ._convert import frame_to_pb, update_from_pb
-from ._proto import predictor_pb2_grpc as pb_grpc
+from .convert_pb import frame_to_pb, update_from_pb
 from .errors import FailedPrecondition, NotFound, SattnError, Unavailable
+from .proto import predictor_pb2_grpc as pb_grpc
 from .types import Frame, Prediction, SessionInfo, SessionUpdate
 
 __all__ = ["AsyncClient", "AsyncSession"]

@@ -9,19 +9,21 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from .data import FOLDS, OBS_LEN
-from .network import ARCHS, CrowdModel
+from .defaults import OBS_LEN, TrainArgs
+from .model.data import FOLDS
+from .model.network import ARCHS, CrowdModel
 
 # the scene cases of plot-attention (model/figures.py), named here so that --help needs no plotting
 CASE_NAMES = ("close-dynamic", "stationary-near-moving-far", "uniform-far", "fail-far-moving",
               "fail-uniform", "fail-far-stationary")
+TRAIN = TrainArgs(fold="", out="")  # the training flags' defaults
 DATA_HELP = "ETH/UCY root, standard or compact (default $SATTN_DATA, else the packaged copy)"
 
 __all__ = ["main"]
 
 
 def _train(a: argparse.Namespace) -> int:
-    from .train import TrainArgs, train
+    from .model.train import train
 
     model = json.loads(a.model_config) if a.model_config else {}
     args = TrainArgs(
@@ -43,8 +45,8 @@ def _run_path(fold: str, arch: str) -> str:
 
 
 def _evaluate(a: argparse.Namespace) -> int:
-    from .checkpoint import load_checkpoint
-    from .evaluate import evaluate_folds, parse_folds
+    from .model.checkpoint import load_checkpoint
+    from .model.evaluate import evaluate_folds, parse_folds
 
     archs = a.arch or [
         load_checkpoint(a.model)["config"].get("arch", "social-attention") if a.model
@@ -55,7 +57,7 @@ def _evaluate(a: argparse.Namespace) -> int:
 
 
 def _scene_model(fold: str, path: str | None) -> CrowdModel:
-    from .checkpoint import default_checkpoint, load_model
+    from .model.checkpoint import default_checkpoint, load_model
 
     model = load_model(path or default_checkpoint(fold))
     if model.cfg.arch != "social-attention":
@@ -64,9 +66,9 @@ def _scene_model(fold: str, path: str | None) -> CrowdModel:
 
 
 def _plot_attention(a: argparse.Namespace) -> int:
-    from .attention_stats import collect_pairs
-    from .data import split_windows
-    from .figures import pick_scene, plot_scene
+    from .model.attention_stats import collect_pairs
+    from .model.data import split_windows
+    from .model.figures import pick_scene, plot_scene
 
     if a.agent is not None and a.window is None:
         raise ValueError("--agent needs --window")
@@ -94,9 +96,9 @@ def _plot_attention(a: argparse.Namespace) -> int:
 
 
 def _attention_stats(a: argparse.Namespace) -> int:
-    from .attention_stats import collect_pairs, format_summaries, summarize
-    from .data import split_windows
-    from .evaluate import parse_folds
+    from .model.attention_stats import collect_pairs, format_summaries, summarize
+    from .model.data import split_windows
+    from .model.evaluate import parse_folds
 
     summaries = {}
     for fold in parse_folds(a.fold):
@@ -110,7 +112,7 @@ def _attention_stats(a: argparse.Namespace) -> int:
         Path(a.json).write_text(json.dumps(
             {"protocol": a.protocol, "stride": a.stride, "folds": summaries}, indent=2) + "\n")
     if a.plot:
-        from .figures import plot_stats
+        from .model.figures import plot_stats
 
         plot_stats(summaries, a.plot)
     return 0
@@ -118,7 +120,7 @@ def _attention_stats(a: argparse.Namespace) -> int:
 
 def _best_scenes(pairs: Any) -> dict[str, dict[str, Any] | None]:
     """Per scene case of plot-attention, the window and pedestrian that fit it best."""
-    from .figures import CASES, pick_scene
+    from .model.figures import CASES, pick_scene
 
     out: dict[str, dict[str, Any] | None] = {}
     for case in CASES:
@@ -131,7 +133,7 @@ def _best_scenes(pairs: Any) -> dict[str, dict[str, Any] | None]:
 
 
 def _data(a: argparse.Namespace) -> int:
-    from .download import check_layout, download
+    from .model.download import check_layout, download
 
     if a.action == "download":
         download(a.dest, a.url)
@@ -141,22 +143,22 @@ def _data(a: argparse.Namespace) -> int:
 
 
 def _bench(a: argparse.Namespace) -> int:
-    from .bench import run_bench
+    from .model.bench import run_bench
 
     run_bench(agents=a.agents, batches=a.batches, repeats=a.repeats, threads=a.threads)
     return 0
 
 
 def _serve(a: argparse.Namespace) -> int:
-    from service.server import serve
-    from service.settings import settings_from_flags
+    from .service.server import serve
+    from .service.settings import settings_from_flags
 
     serve(settings_from_flags(a))
     return 0
 
 
 def _bench_load(a: argparse.Namespace) -> int:
-    from service.load import run_load
+    from .service.load import run_load
 
     run_load(sessions=a.sessions, agents=a.agents, seconds=a.seconds, rate_hz=a.rate,
              batching=a.batching, device=a.device, threads=a.threads)
@@ -168,34 +170,36 @@ def build_parser() -> argparse.ArgumentParser:
     sub = p.add_subparsers(dest="cmd", required=True)
 
     t = sub.add_parser("train", help="train a model on one leave-one-out fold")
-    t.add_argument("--arch", choices=ARCHS, default="social-attention",
+    t.add_argument("--arch", choices=ARCHS, default=TRAIN.arch,
                    help="Social Attention, or the paper's baselines Social LSTM and LSTM")
     t.add_argument("--fold", choices=(*FOLDS, "all"), required=True,
                    help="a leave-one-out fold, or all: every scene's train split (serving)")
     t.add_argument("--out", help="checkpoint path (default runs/FOLD.pt, runs/ARCH/FOLD.pt)")
-    t.add_argument("--epochs", type=int, default=100)
-    t.add_argument("--stride", type=int, default=1, help="steps between training windows")
-    t.add_argument("--batch", type=int, default=8)
-    t.add_argument("--lr", type=float, default=1e-3)
-    t.add_argument("--lr-schedule", choices=("constant", "cosine"), default="constant")
-    t.add_argument("--clip", type=float, default=10.0, help="gradient norm clip")
-    t.add_argument("--seed", type=int, default=0)
+    t.add_argument("--epochs", type=int, default=TRAIN.epochs)
+    t.add_argument("--stride", type=int, default=TRAIN.stride,
+                   help="steps between training windows")
+    t.add_argument("--batch", type=int, default=TRAIN.batch)
+    t.add_argument("--lr", type=float, default=TRAIN.lr)
+    t.add_argument("--lr-schedule", choices=("constant", "cosine"), default=TRAIN.lr_schedule)
+    t.add_argument("--clip", type=float, default=TRAIN.clip, help="gradient norm clip")
+    t.add_argument("--seed", type=int, default=TRAIN.seed)
     t.add_argument("--bf16", action="store_true", help="bf16 autocast")
     t.add_argument("--no-augment", action="store_true", help="no rotation/flip augmentation")
     t.add_argument("--teacher-forcing", action="store_true",
                    help="feed ground truth on the predicted steps too (the paper's training)")
     t.add_argument("--all-steps", action="store_true",
                    help="loss on all 19 transitions, not only the 12 predicted ones")
-    t.add_argument("--ema", type=float, default=0.0,
+    t.add_argument("--ema", type=float, default=TRAIN.ema,
                    help="evaluate and keep an exponential moving average of the weights (decay)")
-    t.add_argument("--ade-weight", type=float, default=0.0,
+    t.add_argument("--ade-weight", type=float, default=TRAIN.ade_weight,
                    help="add this times the mean's displacement error (m) to the NLL")
     t.add_argument("--paper", action="store_true",
                    help="the paper's variant: absolute node positions, m/sqrt(d) scores")
     t.add_argument("--model-config", help='JSON of ModelConfig fields, e.g. {"input_scale": 2}')
-    t.add_argument("--val-stride", type=int, default=1)
-    t.add_argument("--max-windows", type=int, default=0, help="first N training windows only")
-    t.add_argument("--threads", type=int, default=0, help="torch threads (0: default)")
+    t.add_argument("--val-stride", type=int, default=TRAIN.val_stride)
+    t.add_argument("--max-windows", type=int, default=TRAIN.max_windows,
+                   help="first N training windows only")
+    t.add_argument("--threads", type=int, default=TRAIN.threads, help="torch threads (0: default)")
     t.add_argument("--data", help=DATA_HELP)
     t.add_argument("--resume", action="store_true", help="continue from OUT.resume.pt")
     t.set_defaults(fn=_train)
@@ -277,7 +281,7 @@ def build_parser() -> argparse.ArgumentParser:
     bl.add_argument("--threads", type=int, default=0)
     bl.set_defaults(fn=_bench_load)
 
-    from service.settings import add_settings_flags
+    from .service.settings import add_settings_flags
 
     sv = sub.add_parser("serve", help="serve predictions over REST and gRPC (settings: SATTN_*)")
     add_settings_flags(sv)

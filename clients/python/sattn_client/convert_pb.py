@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from ._proto import predictor_pb2 as pb
+from .proto import predictor_pb2 as pb
 from .types import (
     AgentPrediction,
     AgentWindow,

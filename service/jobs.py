@@ -1,0 +1,52 @@
+"""The jobs the batcher runs and the forecasts they give: numpy arrays, no torch."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+__all__ = ["Forecast", "Job", "StepJob", "WindowJob"]
+
+
+@dataclass
+class WindowJob:
+    """A whole observation window, from an empty state."""
+
+    positions: np.ndarray  # (T, N, 2) metres, oldest first; the last step is the present
+    present: np.ndarray  # (T, N) bool
+    samples: int = 0
+
+    @property
+    def agents(self) -> int:
+        return int(self.positions.shape[1])
+
+
+@dataclass
+class StepJob:
+    """One 0.4 s step of a session's crowd, from the state its previous step left."""
+
+    state: Any  # the previous Forecast.state, or None for the first step
+    index: np.ndarray  # (N,) int: each agent's slot in that state, -1 for one that just joined
+    positions: np.ndarray  # (N, 2) metres at this step
+    samples: int = 0
+
+    @property
+    def agents(self) -> int:
+        return int(self.positions.shape[0])
+
+
+Job = WindowJob | StepJob
+
+
+@dataclass
+class Forecast:
+    """The next 12 steps of every agent of a job (all present at the job's last step)."""
+
+    state: Any  # the crowd state after the job's last step (for the session's next step)
+    mean: np.ndarray  # (12, N, 2) metres
+    sigma: np.ndarray  # (12, N, 2) metres
+    rho: np.ndarray  # (12, N)
+    attention: np.ndarray  # (N, N) weights of agent v over neighbour u at the present
+    samples: np.ndarray  # (K, 12, N, 2) metres
