@@ -83,6 +83,11 @@ class Predictor:
         with self._counted():
             return self.store.get(session_id).info()
 
+    def peek_session(self, session_id: str) -> SessionInfo | None:
+        """The session as it is, without using it; None for an unknown one."""
+        s = self.store.find(session_id)
+        return None if s is None else s.info()
+
     def delete_session(self, session_id: str) -> None:
         with self._counted():
             self.store.get(session_id)  # NotFound for an unknown one

@@ -16,7 +16,7 @@ from google.protobuf import any_pb2, duration_pb2
 from google.protobuf.message import DecodeError, Message
 from google.rpc import code_pb2, error_details_pb2, status_pb2
 from grpc_health.v1 import health, health_pb2, health_pb2_grpc
-from grpc_reflection.v1alpha import reflection
+from grpc_reflection.v1alpha import reflection, reflection_pb2
 from grpc_status import rpc_status
 from sattn_client.convert_pb import (
     frame_from_pb,
@@ -35,6 +35,7 @@ __all__ = ["SERVICE", "add_services", "rich_status", "set_serving"]
 _SERVICE = pb.DESCRIPTOR.services_by_name["Predictor"]
 SERVICE = _SERVICE.full_name  # "sattn.v1.Predictor"
 DOMAIN = "sattn"
+REFLECTION_V1 = "grpc.reflection.v1.ServerReflection"
 
 T = TypeVar("T")
 
@@ -147,12 +148,23 @@ class PredictorServicer:
                 current = sid
                 yield update_to_pb(update)
             except SattnError as err:
-                yield pb.SessionUpdate(session_id=sid, t=t, error=pb.Error(
-                    code=err.code, message=err.message, field=err.field or ""))
+                yield self._refused(sid, t, pb.Error(code=err.code, message=err.message,
+                                                     field=err.field or ""))
             except Exception as err:  # a failure of the model: this frame only
                 self.core.metrics.errors.labels(kind="INTERNAL").inc()
-                yield pb.SessionUpdate(session_id=sid, t=t, error=pb.Error(
+                yield self._refused(sid, t, pb.Error(
                     code="INTERNAL", message=f"internal error: {type(err).__name__}"))
+
+    def _refused(self, sid: str, t: float, error: pb.Error) -> pb.SessionUpdate:
+        """The update of a refused frame: the error, and the unchanged session's steps and
+        latest prediction (when it exists)."""
+        m = pb.SessionUpdate(session_id=sid, t=t, error=error)
+        info = self.core.peek_session(sid) if sid else None
+        if info is not None:
+            m.steps = info.steps
+            if info.prediction is not None:
+                m.prediction.CopyFrom(prediction_to_pb(info.prediction))
+        return m
 
 
 def _handler(servicer: PredictorServicer) -> grpc.GenericRpcHandler:
@@ -175,8 +187,17 @@ def add_services(server: grpc.aio.Server, core: Predictor) -> health.aio.HealthS
     checks = health.aio.HealthServicer()
     health_pb2_grpc.add_HealthServicer_to_server(checks, server)
     names = (SERVICE, health_pb2.DESCRIPTOR.services_by_name["Health"].full_name,
-             reflection.SERVICE_NAME)
-    reflection.enable_server_reflection(names, server)
+             reflection.SERVICE_NAME, REFLECTION_V1)
+    # Reflection v1 (what current grpcurl and Postman ask for) has the messages of v1alpha
+    # under another package name: one servicer answers both.
+    reflecting = reflection.aio.ReflectionServicer(names)
+    for name in (reflection.SERVICE_NAME, REFLECTION_V1):
+        server.add_generic_rpc_handlers((grpc.method_handlers_generic_handler(name, {
+            "ServerReflectionInfo": grpc.stream_stream_rpc_method_handler(
+                reflecting.ServerReflectionInfo,
+                request_deserializer=reflection_pb2.ServerReflectionRequest.FromString,
+                response_serializer=reflection_pb2.ServerReflectionResponse.SerializeToString),
+        }),))
     return checks
 
 

@@ -89,7 +89,8 @@ class TrackOut(BaseModel):
 
 class SessionOut(BaseModel):
     session_id: str
-    t0: float = Field(description="seconds, the latest step (0 before the first frame)")
+    t0: float | None = Field(description="seconds, the latest step (null before the first "
+                             "frame)")
     steps: int
     tracks: list[TrackOut]
     prediction: PredictionOut | None

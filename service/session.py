@@ -91,7 +91,7 @@ class Session:
         tracks = tuple(
             Track(i, (float(p[0]), float(p[1])), c.seen[i].t, c.seen[i].t < self.t0 - EPS)
             for i, p in zip(c.slots, c.positions, strict=True))
-        return SessionInfo(self.id, self.t0, c.steps, tracks, c.prediction)
+        return SessionInfo(self.id, self.t0 if c.steps else None, c.steps, tracks, c.prediction)
 
     def update(self) -> SessionUpdate:
         c = self.crowd

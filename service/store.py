@@ -52,6 +52,10 @@ class SessionStore:
         self.metrics.sessions.set(len(self._sessions))
         return s
 
+    def find(self, session_id: str) -> Session | None:
+        """The live session, or None; its last use is left as it was."""
+        return self._sessions.get(session_id)
+
     def get(self, session_id: str) -> Session:
         """The live session, marked as used now; NotFound for an unknown or released one."""
         s = self._sessions.get(session_id)

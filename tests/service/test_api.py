@@ -88,6 +88,10 @@ def test_grpc_session_lifecycle(server):
     s = server.grpc.CreateSession(pb.CreateSessionRequest(), timeout=10)
     info = session_from_pb(server.grpc.GetSession(pb.GetSessionRequest(session_id=s.session_id)))
     assert info.steps == 0 and info.tracks == () and info.prediction is None
+    assert info.t0 is None  # no frame yet: told apart from a first frame at t = 0
+    assert not server.grpc.GetSession(pb.GetSessionRequest(session_id=s.session_id),
+                                      timeout=10).HasField("t0")
+    assert server.http.get(f"/v1/sessions/{s.session_id}").json()["t0"] is None
     server.grpc.DeleteSession(pb.DeleteSessionRequest(session_id=s.session_id), timeout=10)
     try:
         server.grpc.GetSession(pb.GetSessionRequest(session_id=s.session_id), timeout=10)
@@ -108,6 +112,9 @@ def test_stream_answers_every_frame_and_survives_a_bad_one(server):
     assert bad.code == "INVALID_ARGUMENT" and "detections[0].x" in bad.message
     assert [u.steps for u in updates if not u.error.code] == [1, 1, 1, 1, 2, 2, 2, 3, 3]
     assert abs(updates[9].prediction.t0 - 0.8) < 1e-9
+    # the refused frame's update still carries the unchanged session's steps and prediction
+    assert bad.field == "detections[0].x" and updates[5].steps == updates[4].steps == 2
+    assert updates[5].prediction == updates[4].prediction
 
 
 def test_health_readiness_and_reflection(server):
@@ -122,6 +129,16 @@ def test_health_readiness_and_reflection(server):
     names = {s.name for r in refl.ServerReflectionInfo(iter([req]), timeout=10)
              for s in r.list_services_response.service}
     assert {"sattn.v1.Predictor", "grpc.health.v1.Health"} <= names
+    # reflection v1 too (what current grpcurl and Postman ask for): the same messages
+    v1 = server.channel.stream_stream(
+        "/grpc.reflection.v1.ServerReflection/ServerReflectionInfo",
+        request_serializer=reflection_pb2.ServerReflectionRequest.SerializeToString,
+        response_deserializer=reflection_pb2.ServerReflectionResponse.FromString)
+    reqs = [req, reflection_pb2.ServerReflectionRequest(file_containing_symbol="sattn.v1.Frame")]
+    listed, found = list(v1(iter(reqs), timeout=10))
+    assert {"sattn.v1.Predictor", "grpc.reflection.v1.ServerReflection"} <= {
+        s.name for s in listed.list_services_response.service}
+    assert found.file_descriptor_response.file_descriptor_proto
     assert "/v1/predict" in server.http.get("/openapi.json").json()["paths"]
     assert server.http.get("/docs").status_code == 200
 

@@ -68,7 +68,8 @@ def session_from_json(d: dict[str, Any]) -> SessionInfo:
     tracks = tuple(Track(str(t["id"]), _pt(t["position"]), float(t["last_seen"]),
                          bool(t["coasting"])) for t in d["tracks"])
     p = d.get("prediction")
-    return SessionInfo(str(d["session_id"]), float(d["t0"]), int(d["steps"]), tracks,
+    t0 = None if d.get("t0") is None else float(d["t0"])
+    return SessionInfo(str(d["session_id"]), t0, int(d["steps"]), tracks,
                        prediction_from_json(p) if p else None)
 
 

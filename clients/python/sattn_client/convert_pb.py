@@ -76,7 +76,7 @@ def session_to_pb(s: SessionInfo) -> pb.Session:
 def session_from_pb(m: pb.Session) -> SessionInfo:
     tracks = tuple(Track(t.id, _pt(t.position), t.last_seen, t.coasting) for t in m.tracks)
     pred = prediction_from_pb(m.prediction) if m.HasField("prediction") else None
-    return SessionInfo(m.session_id, m.t0, m.steps, tracks, pred)
+    return SessionInfo(m.session_id, m.t0 if m.HasField("t0") else None, m.steps, tracks, pred)
 
 
 def update_to_pb(u: SessionUpdate) -> pb.SessionUpdate:

@@ -124,10 +124,11 @@ class Track:
 
 @dataclass(frozen=True)
 class SessionInfo:
-    """A session: its latest step time t0 (s), steps taken, tracks and latest prediction."""
+    """A session: its latest step time t0 (s; None before its first frame), steps taken, tracks
+    and latest prediction (None before its first frame)."""
 
     session_id: str
-    t0: float
+    t0: float | None
     steps: int
     tracks: tuple[Track, ...]
     prediction: Prediction | None

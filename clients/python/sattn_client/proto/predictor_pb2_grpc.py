@@ -27,7 +27,13 @@ if _version_not_supported:
 
 
 class PredictorStub:
-    """Predicts where each pedestrian will be over the next 4.8 s, with uncertainty, and which
+    """Limits (the server's defaults; each is a SATTN_* setting, and a request beyond one is
+    refused naming the field): MAX_AGENTS = 128 pedestrians per window or frame; SAMPLES_MAX =
+    20 sampled futures; messages of at most MAX_BODY_BYTES = 1 MiB; ids of 1 to 128 characters;
+    positions within 10 km (|x|, |y| <= 1e4 m) and times within 4e9 s of 0 (|t| <= 4e9);
+    MAX_SESSIONS = 1000 open sessions; a session idle for SESSION_TTL_S = 30 s is released.
+
+    Predicts where each pedestrian will be over the next 4.8 s, with uncertainty, and which
     neighbours each one attends to. A session resamples a stream of detections onto the model's
     0.4 s grid and keeps the crowd's recurrent state between steps.
     """
@@ -71,7 +77,13 @@ class PredictorStub:
 
 
 class PredictorServicer:
-    """Predicts where each pedestrian will be over the next 4.8 s, with uncertainty, and which
+    """Limits (the server's defaults; each is a SATTN_* setting, and a request beyond one is
+    refused naming the field): MAX_AGENTS = 128 pedestrians per window or frame; SAMPLES_MAX =
+    20 sampled futures; messages of at most MAX_BODY_BYTES = 1 MiB; ids of 1 to 128 characters;
+    positions within 10 km (|x|, |y| <= 1e4 m) and times within 4e9 s of 0 (|t| <= 4e9);
+    MAX_SESSIONS = 1000 open sessions; a session idle for SESSION_TTL_S = 30 s is released.
+
+    Predicts where each pedestrian will be over the next 4.8 s, with uncertainty, and which
     neighbours each one attends to. A session resamples a stream of detections onto the model's
     0.4 s grid and keeps the crowd's recurrent state between steps.
     """
@@ -85,14 +97,19 @@ class PredictorServicer:
         raise NotImplementedError('Method not implemented!')
 
     def CreateSession(self, request, context):
-        """A new, empty session. RESOURCE_EXHAUSTED when MAX_SESSIONS are open.
+        """Errors of every call come in the rich error model (google.rpc.Status details: ErrorInfo
+        with reason = the code and domain "sattn", BadRequest naming the field, RetryInfo), and a
+        request that is not a valid message is INVALID_ARGUMENT (field "request").
+        A new, empty session. RESOURCE_EXHAUSTED when MAX_SESSIONS are open (RetryInfo: when the
+        oldest idle session expires).
         """
         context.set_code(grpc.StatusCode.UNIMPLEMENTED)
         context.set_details('Method not implemented!')
         raise NotImplementedError('Method not implemented!')
 
     def GetSession(self, request, context):
-        """The session's tracks and latest prediction. NOT_FOUND for an unknown or expired session.
+        """The session's tracks and latest prediction. NOT_FOUND for an unknown or expired session,
+        INVALID_ARGUMENT for an empty session_id (as in DeleteSession and PushFrame).
         """
         context.set_code(grpc.StatusCode.UNIMPLEMENTED)
         context.set_details('Method not implemented!')
@@ -117,8 +134,10 @@ class PredictorServicer:
     def StreamFrames(self, request_iterator, context):
         """Frames in, one update out per frame, in order. The first frame may leave session_id empty
         to create a session (its id comes back in every update); later frames may leave it empty
-        to mean the stream's session. A bad frame gets its error inside its update (field error)
-        and the stream goes on.
+        to mean the stream's session. A bad frame gets its error inside its update (field error,
+        with the session's unchanged steps and latest prediction) and the stream goes on. A
+        session outlives the stream that opened it: another stream or call may go on with its id,
+        and it is released after SESSION_TTL_S idle (or by DeleteSession).
         """
         context.set_code(grpc.StatusCode.UNIMPLEMENTED)
         context.set_details('Method not implemented!')
@@ -166,7 +185,13 @@ def add_PredictorServicer_to_server(servicer, server):
 
  # This class is part of an EXPERIMENTAL API.
 class Predictor:
-    """Predicts where each pedestrian will be over the next 4.8 s, with uncertainty, and which
+    """Limits (the server's defaults; each is a SATTN_* setting, and a request beyond one is
+    refused naming the field): MAX_AGENTS = 128 pedestrians per window or frame; SAMPLES_MAX =
+    20 sampled futures; messages of at most MAX_BODY_BYTES = 1 MiB; ids of 1 to 128 characters;
+    positions within 10 km (|x|, |y| <= 1e4 m) and times within 4e9 s of 0 (|t| <= 4e9);
+    MAX_SESSIONS = 1000 open sessions; a session idle for SESSION_TTL_S = 30 s is released.
+
+    Predicts where each pedestrian will be over the next 4.8 s, with uncertainty, and which
     neighbours each one attends to. A session resamples a stream of detections onto the model's
     0.4 s grid and keeps the crowd's recurrent state between steps.
     """
