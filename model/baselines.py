@@ -19,14 +19,17 @@ from torch import Tensor, nn
 from .network import (
     CrowdModel,
     CrowdState,
+    Frame,
     LSTMCell,
     ModelConfig,
+    ModesHead,
     SocialAttention,
     StepOutput,
     _full,
     gaussian_head,
     motion,
     start_at_constant_velocity,
+    update_heading,
 )
 
 __all__ = ["IndependentLSTM", "SocialLSTM", "build_model", "grid_cells"]
@@ -59,6 +62,7 @@ class IndependentLSTM(CrowdModel):
         self.cell = LSTMCell(cfg.embed, cfg.node_hidden)
         self.head = nn.Linear(cfg.node_hidden, 5)
         start_at_constant_velocity(cfg, self.head)
+        self.modes_head = ModesHead(cfg) if cfg.head == "modes" else None
 
     def social(self, state: CrowdState, pos: Tensor, present: Tensor, h: Tensor) -> Tensor | None:
         """What v hears of its neighbours (B, N, E); none for the independent LSTM."""
@@ -71,16 +75,19 @@ class IndependentLSTM(CrowdModel):
         cfg, s = self.cfg, self.cfg.input_scale
         b, n, _ = pos.shape
         pos, keep, vel = motion(state, pos, present)
+        heading = update_heading(state.heading, vel, keep)
+        frame = Frame.of(heading) if cfg.agent_frame else None
         m, km = present[..., None].float(), keep[..., None].float()  # (B, N, 1)
         h, c = state.node_h * km, state.node_c * km  # newcomers start from zero
-        x_v = vel if cfg.node_input == "velocity" else pos
+        own = frame.into(vel) if frame is not None else vel
+        x_v = own if cfg.node_input == "velocity" else pos
         e = F.relu(self.embed(x_v * s))  # (B, N, E)
         a = self.social(state, pos, present, h)
         h, c = self.cell(e if a is None else torch.cat([e, a.to(e.dtype)], -1), h, c)  # (B, N, Hn)
         h, c = h * m, c * m
-        mean, sigma, rho = gaussian_head(cfg, _full(self.head(h)), pos, vel, present)
+        mean, sigma, rho = gaussian_head(cfg, _full(self.head(h)), pos, vel, present, frame)
         new = CrowdState(h, c, state.temporal_h, state.temporal_c, state.edge_h, state.edge_c,
-                         pos, vel, present)  # edge and temporal states are (..., 0)
+                         pos, vel, present, heading)  # edge and temporal states are (..., 0)
         attention = torch.zeros(b, n, n, device=pos.device, dtype=mean.dtype)  # nobody attends
         return new, StepOutput(mean, sigma, rho, attention, present)
 

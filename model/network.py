@@ -20,7 +20,10 @@ __all__ = [
     "ARCHS",
     "CrowdModel",
     "CrowdState",
+    "Frame",
     "ModelConfig",
+    "Modes",
+    "ModesHead",
     "Rollout",
     "SocialAttention",
     "StepOutput",
@@ -54,6 +57,13 @@ class ModelConfig:
     sigma_min: float = 0.005  # metres
     grid_cells: int = 4  # Social LSTM: cells per side of the pooling grid
     grid_size: float = 8.0  # Social LSTM: side of the square grid, metres, centred on the agent
+    agent_frame: bool = False  # inputs in each pedestrian's own frame, outputs rotated back
+    head: Literal["rollout", "modes"] = "rollout"  # the paper's rollout, or K modes at once
+    modes: int = 20  # K, the modes head's anchored futures
+    anchor_bins: int = 4  # speed bins of the anchors
+    mode_hidden: int = 256
+    most_likely: Literal["best", "top", "mean"] = "best"  # the modes head's most-likely future:
+    # its deterministic output, the most probable mode, or the mixture's mean (chosen on val)
 
     @classmethod
     def paper(cls) -> ModelConfig:
@@ -87,6 +97,7 @@ class CrowdState:
     pos: Tensor  # (B, N, 2) last position, metres
     vel: Tensor  # (B, N, 2) last displacement, metres per step
     present: Tensor  # (B, N) bool, present at the last step
+    heading: Tensor  # (B, N, 2) average displacement, metres per step (see update_heading)
 
     @classmethod
     def empty(
@@ -97,6 +108,7 @@ class CrowdState:
         return cls(
             z(b, n, hn), z(b, n, hn), z(b, n, h), z(b, n, h), z(b, n, n, h), z(b, n, n, h),
             z(b, n, 2), z(b, n, 2), torch.zeros(b, n, dtype=torch.bool, device=device),
+            z(b, n, 2),
         )
 
     def _map(self, fn: Any) -> CrowdState:
@@ -119,7 +131,7 @@ class CrowdState:
         return CrowdState(
             a(self.node_h), a(self.node_c), a(self.temporal_h), a(self.temporal_c),
             _take_pairs(self.edge_h, index), _take_pairs(self.edge_c, index),
-            a(self.pos), a(self.vel), a(self.present) & valid,
+            a(self.pos), a(self.vel), a(self.present) & valid, a(self.heading),
         )
 
     def crowd(self, b: int, n: int) -> CrowdState:
@@ -241,11 +253,108 @@ class NodeRNN(nn.Module):
         return _full(self.head(h)), h, c  # (B, N, 5)
 
 
+@dataclass
+class Modes:
+    """K futures of each agent, all at once: a probability, and per step a mean and Gaussian;
+    with a deterministic most-likely future."""
+
+    logits: Tensor  # (B, K, N) the modes' scores
+    prob: Tensor  # (B, K, N) softmax of the scores over K
+    mean: Tensor  # (B, K, S, N, 2) metres
+    sigma: Tensor  # (B, K, S, N, 2) metres
+    rho: Tensor  # (B, K, S, N)
+    best: Tensor  # (B, S, N, 2) metres, the deterministic output
+
+    def most_likely(self, which: str) -> Tensor:
+        """(B, S, N, 2): the deterministic output ("best"), the most probable mode ("top"), or
+        the probability-weighted mean of the modes ("mean")."""
+        if which == "best":
+            return self.best
+        if which == "mean":
+            return (self.prob[:, :, None, :, None] * self.mean).sum(1)
+        b, k, s, n, _ = self.mean.shape
+        top = self.prob.argmax(1)  # (B, N)
+        idx = top[:, None, None, :, None].expand(b, 1, s, n, 2)
+        return self.mean.gather(1, idx)[:, 0]
+
+
+class ModesHead(nn.Module):
+    """From the present node state: K anchored futures refined, scored, with a Gaussian per
+    step, and a deterministic future; computed in the agent frame, returned in the world.
+
+    Anchors (speed bins of K residual futures over constant velocity, in the agent frame, from
+    the fold's training windows) are buffers: the checkpoint carries them."""
+
+    anchor_edges: Tensor  # (bins + 1,) metres per step
+    anchor_centres: Tensor  # (bins, K, S, 2) metres, agent frame
+
+    def __init__(self, cfg: ModelConfig, horizon: int = 12) -> None:
+        super().__init__()
+        k, s, hid = cfg.modes, horizon, cfg.mode_hidden
+        self.k, self.s = k, s
+        self.mlp = nn.Sequential(nn.Linear(cfg.node_hidden + 3, hid), nn.ReLU(),
+                                 nn.Linear(hid, hid), nn.ReLU())
+        self.score = nn.Linear(hid, k)
+        self.refine = nn.Linear(hid, k * s * 5)  # per mode and step: dx, dy, log sx, log sy, rho
+        self.deterministic = nn.Linear(hid, s * 2)
+        for lin in (self.refine, self.deterministic):  # a fresh head: the anchors, and CV
+            nn.init.zeros_(lin.weight)
+            nn.init.zeros_(lin.bias)
+        with torch.no_grad():  # sigmas start at 0.3 m
+            self.refine.bias.view(k, s, 5)[..., 2:4] = math.log(0.3)
+        self.register_buffer("anchor_edges", torch.zeros(cfg.anchor_bins + 1))
+        self.register_buffer("anchor_centres", torch.zeros(cfg.anchor_bins, k, s, 2))
+        self.sigma_min = cfg.sigma_min
+
+    def set_anchors(self, edges: Tensor, centres: Tensor) -> None:
+        """edges (bins+1,) metres per step, centres (bins, K, S, 2) metres in the agent frame."""
+        self.anchor_edges.copy_(edges)
+        self.anchor_centres.copy_(centres)
+
+    def forward(self, state: CrowdState, frame: Frame, scale: float) -> Modes:
+        b, n, _ = state.pos.shape
+        k, s = self.k, self.s
+        own = frame.into(state.vel)  # (B, N, 2) metres per step, agent frame
+        speed = state.vel.norm(dim=-1)  # (B, N)
+        x = torch.cat([state.node_h, own * scale, speed[..., None] * scale], -1)
+        z = self.mlp(x)  # (B, N, hid)
+        logits = _full(self.score(z))  # (B, N, K)
+        r = _full(self.refine(z)).view(b, n, k, s, 5)
+        bins = torch.bucketize(speed.contiguous(), self.anchor_edges[1:-1].contiguous())
+        anchors = self.anchor_centres[bins]  # (B, N, K, S, 2)
+        steps = torch.arange(1, s + 1, device=own.device, dtype=own.dtype)  # (S,)
+        cv = steps[:, None] * own[:, :, None, :]  # (B, N, S, 2) constant velocity, agent frame
+        mean_a = cv[:, :, None] + anchors + r[..., :2] / scale  # (B, N, K, S, 2)
+        sigma_a = torch.exp(r[..., 2:4].clamp(-12, 6)) / scale + self.sigma_min
+        rho_a = 0.99 * torch.tanh(r[..., 4])  # (B, N, K, S)
+        best_a = cv + _full(self.deterministic(z)).view(b, n, s, 2) / scale  # (B, N, S, 2)
+        pos = state.pos[:, :, None, None]  # (B, N, 1, 1, 2)
+        mean = pos + frame.out_of(mean_a)
+        sigma, rho = frame.gaussian_out_of(sigma_a, rho_a)
+        best = state.pos[:, :, None] + frame.out_of(best_a)  # (B, N, S, 2)
+        m = state.present.to(mean.dtype)
+        mean, best = mean * m[:, :, None, None, None], best * m[:, :, None, None]
+        return Modes(  # agents last: (B, K, [S,] N, ...)
+            logits.permute(0, 2, 1), torch.softmax(logits, -1).permute(0, 2, 1),
+            mean.permute(0, 2, 3, 1, 4), sigma.permute(0, 2, 3, 1, 4), rho.permute(0, 2, 3, 1),
+            best.permute(0, 2, 1, 3))
+
+
 class CrowdModel(nn.Module):
     """What every architecture shares: a `step` over one 0.4 s observation of a crowd, and
-    observing a window and rolling out from it on top of that step."""
+    observing a window and rolling out from it on top of that step (or, with the modes head,
+    predicting K futures at once from the present)."""
 
     cfg: ModelConfig
+    modes_head: ModesHead | None  # set by each architecture
+
+    def modes(self, state: CrowdState) -> Modes:
+        """K futures of every agent from the state at the present (the modes head)."""
+        if self.modes_head is None:
+            raise ValueError("this model has the rollout head; it predicts no modes")
+        frame = (Frame.of(state.heading) if self.cfg.agent_frame
+                 else Frame.world(state.heading.shape[:2], state.heading.device))
+        return self.modes_head(state, frame, self.cfg.input_scale)
 
     def initial_state(
         self, batch: int, agents: int, device: torch.device | str | None = None
@@ -325,10 +434,82 @@ def motion(state: CrowdState, pos: Tensor, present: Tensor) -> tuple[Tensor, Ten
     return pos, keep, vel
 
 
+# The agent frame: origin at the pedestrian, x along its heading. The heading is an exponential
+# average of its displacements (half the weight on the latest step), a vector that turns with
+# the scene, so that everything computed in the frame is rotation-equivariant by construction.
+# A pedestrian that has not moved more than STILL_M per step on average has no heading: it
+# hears its neighbours by distance only, and its outputs stay in the world frame.
+HEADING_DECAY = 0.5
+STILL_M = 1e-4  # metres per step
+
+
+def update_heading(prev: Tensor, vel: Tensor, keep: Tensor) -> Tensor:
+    """The average displacement (B, N, 2) after this step's vel; newcomers start afresh."""
+    return torch.where(keep[..., None], HEADING_DECAY * prev + (1 - HEADING_DECAY) * vel, vel)
+
+
+@dataclass
+class Frame:
+    """Each agent's frame: cos and sin (B, N) of its heading, and whether it has one."""
+
+    cos: Tensor
+    sin: Tensor
+    has: Tensor  # (B, N) bool
+
+    @classmethod
+    def world(cls, shape: torch.Size, device: torch.device) -> Frame:
+        """The world frame for every agent (no rotation)."""
+        return cls(torch.ones(shape, device=device), torch.zeros(shape, device=device),
+                   torch.ones(shape, dtype=torch.bool, device=device))
+
+    @classmethod
+    def of(cls, heading: Tensor) -> Frame:
+        norm = heading.norm(dim=-1)  # (B, N)
+        has = norm > STILL_M
+        safe = torch.where(has, norm, torch.ones_like(norm))
+        one, zero = torch.ones_like(norm), torch.zeros_like(norm)
+        return cls(torch.where(has, heading[..., 0] / safe, one),
+                   torch.where(has, heading[..., 1] / safe, zero), has)
+
+    def into(self, x: Tensor) -> Tensor:
+        """World vectors (B, N, ..., 2) into each agent's frame (for the edges (B, N, N, 2) of
+        agent v, v's frame); an agent without heading gets (length, 0)."""
+        c, s, has = self.cos, self.sin, self.has
+        while c.dim() < x.dim() - 1:
+            c, s, has = c[..., None], s[..., None], has[..., None]
+        rot = torch.stack([c * x[..., 0] + s * x[..., 1], -s * x[..., 0] + c * x[..., 1]], -1)
+        flat = torch.stack([x.norm(dim=-1), torch.zeros_like(x[..., 0])], -1)
+        return torch.where(has[..., None], rot, flat)
+
+    def out_of(self, x: Tensor) -> Tensor:
+        """Vectors (B, N, ..., 2) in each agent's frame back to the world."""
+        c, s = self._expand(x)
+        return torch.stack([c * x[..., 0] - s * x[..., 1], s * x[..., 0] + c * x[..., 1]], -1)
+
+    def gaussian_out_of(self, sigma: Tensor, rho: Tensor) -> tuple[Tensor, Tensor]:
+        """A Gaussian's sigma (B, N, ..., 2), rho (B, N, ...) in the agent frame, in the world."""
+        c, s = self._expand(sigma)
+        sx, sy = sigma[..., 0], sigma[..., 1]
+        cxy = rho * sx * sy
+        vxx = c * c * sx * sx - 2 * c * s * cxy + s * s * sy * sy
+        vyy = s * s * sx * sx + 2 * c * s * cxy + c * c * sy * sy
+        vxy = c * s * (sx * sx - sy * sy) + (c * c - s * s) * cxy
+        wx, wy = vxx.clamp(min=1e-12).sqrt(), vyy.clamp(min=1e-12).sqrt()
+        return torch.stack([wx, wy], -1), (vxy / (wx * wy)).clamp(-0.99, 0.99)
+
+    def _expand(self, x: Tensor) -> tuple[Tensor, Tensor]:
+        c, s = self.cos, self.sin
+        while c.dim() < x.dim() - 1:
+            c, s = c[..., None], s[..., None]
+        return c, s
+
+
 def gaussian_head(
-    cfg: ModelConfig, out: Tensor, pos: Tensor, vel: Tensor, present: Tensor
+    cfg: ModelConfig, out: Tensor, pos: Tensor, vel: Tensor, present: Tensor,
+    frame: Frame | None = None,
 ) -> tuple[Tensor, Tensor, Tensor]:
-    """The 5 head outputs (B, N, 5) -> next-position mean (B, N, 2) metres, sigma, rho."""
+    """The 5 head outputs (B, N, 5) -> next-position mean (B, N, 2) metres, sigma, rho; with a
+    frame, the outputs are in each agent's frame and are rotated back."""
     s = cfg.input_scale
     if cfg.residual:  # predict the change from the last velocity
         base = pos + vel
@@ -336,9 +517,13 @@ def gaussian_head(
         base = pos
     else:  # the paper: predict the absolute position
         base = torch.zeros_like(pos)
-    mean = (base + out[..., :2] / s) * present[..., None]  # (B, N, 2)
+    delta = out[..., :2] / s
     sigma = torch.exp(out[..., 2:4].clamp(-12, 6)) / s + cfg.sigma_min
     rho = 0.99 * torch.tanh(out[..., 4])
+    if frame is not None:
+        delta = frame.out_of(delta)
+        sigma, rho = frame.gaussian_out_of(sigma, rho)
+    mean = (base + delta) * present[..., None]  # (B, N, 2)
     return mean, sigma, rho
 
 
@@ -363,6 +548,7 @@ class SocialAttention(CrowdModel):
         self.attention = Attention(cfg)
         self.node = NodeRNN(cfg)
         start_at_constant_velocity(cfg, self.node.head)
+        self.modes_head = ModesHead(cfg) if cfg.head == "modes" else None
 
     def step(
         self, state: CrowdState, pos: Tensor, present: Tensor
@@ -371,12 +557,15 @@ class SocialAttention(CrowdModel):
         cfg, s = self.cfg, self.cfg.input_scale
         b, n, _ = pos.shape
         pos, keep, vel = motion(state, pos, present)  # keep: continuing agents keep their state
+        heading = update_heading(state.heading, vel, keep)
+        frame = Frame.of(heading) if cfg.agent_frame else None
         eye = torch.eye(n, dtype=torch.bool, device=pos.device)
         pair = present[:, :, None] & present[:, None, :] & ~eye  # (B, N, N)
 
         # spatial edgeRNN over all (v, u); pairs that were not both present restart from zero.
         # Non-pair entries carry values that no attention weight ever reads.
         rel = (pos[:, None, :, :] - pos[:, :, None, :]) * s  # (B, N, N, 2) pos_u - pos_v
+        rel = frame.into(rel) if frame is not None else rel  # in v's frame
         eh, ec = state.edge_h, state.edge_c  # (B, N, N, H)
         if not (torch.equal(keep, present) and torch.equal(keep, state.present)):
             kp = (keep[:, :, None] & keep[:, None, :] & ~eye)[..., None]  # (B, N, N, 1)
@@ -386,17 +575,18 @@ class SocialAttention(CrowdModel):
         # temporal edgeRNN
         m = present[..., None].float()  # (B, N, 1)
         km = keep[..., None].float()
-        th, tc = self.temporal(vel * s, state.temporal_h * km, state.temporal_c * km)  # (B, N, H)
+        own = frame.into(vel) if frame is not None else vel  # (B, N, 2)
+        th, tc = self.temporal(own * s, state.temporal_h * km, state.temporal_c * km)  # (B, N, H)
         th, tc = th * m, tc * m
 
         # attention and nodeRNN
         agg, w = self.attention(th, edge_h, pair)  # (B, N, H), (B, N, N)
-        x_v = vel if cfg.node_input == "velocity" else pos
+        x_v = own if cfg.node_input == "velocity" else pos
         out, nh, nc = self.node(x_v * s, th, agg, state.node_h * km, state.node_c * km)
         nh, nc = nh * m, nc * m
 
-        mean, sigma, rho = gaussian_head(cfg, out, pos, vel, present)
-        new = CrowdState(nh, nc, th, tc, edge_h, edge_c, pos, vel, present)
+        mean, sigma, rho = gaussian_head(cfg, out, pos, vel, present, frame)
+        new = CrowdState(nh, nc, th, tc, edge_h, edge_c, pos, vel, present, heading)
         return new, StepOutput(mean, sigma, rho, w, present)
 
 
