@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import logging
 from collections.abc import Callable, Iterator
 
 from sattn_client.errors import SattnError, Unavailable
@@ -18,6 +19,8 @@ from .settings import Settings
 from .store import SessionStore
 
 __all__ = ["Predictor"]
+
+log = logging.getLogger("sattn")
 
 
 class Predictor:
@@ -55,7 +58,9 @@ class Predictor:
 
     @contextlib.contextmanager
     def _counted(self) -> Iterator[None]:
-        """Count rejected requests by kind; refuse new work while draining."""
+        """Count rejected requests by kind; refuse new work while draining. Any other failure
+        (the model's) is logged and becomes an INTERNAL SattnError, answered like the others
+        (a 500 that keeps the connection open)."""
         try:
             if self.draining:
                 raise Unavailable("the server is shutting down")
@@ -63,6 +68,10 @@ class Predictor:
         except SattnError as err:
             self.metrics.errors.labels(kind=err.code).inc()
             raise
+        except Exception as err:
+            log.exception("internal error")
+            self.metrics.errors.labels(kind="INTERNAL").inc()
+            raise SattnError(f"internal error: {type(err).__name__}") from err
 
     async def predict(self, window: Window, api: str = "rest") -> Prediction:
         with self._counted():

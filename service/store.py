@@ -8,7 +8,8 @@ import uuid
 from collections import OrderedDict
 from collections.abc import Callable
 
-from sattn_client.errors import NotFound, ResourceExhausted
+from sattn_client.errors import InvalidArgument, NotFound, ResourceExhausted
+from sattn_client.types import MAX_ID_CHARS
 
 from . import memory
 from .metrics import Metrics
@@ -58,6 +59,9 @@ class SessionStore:
 
     def get(self, session_id: str) -> Session:
         """The live session, marked as used now; NotFound for an unknown or released one."""
+        if len(session_id) > MAX_ID_CHARS:  # (and no message repeats a huge id)
+            raise InvalidArgument(f"session_id: {len(session_id)} characters, more than "
+                                  f"MAX_ID_CHARS = {MAX_ID_CHARS}", "session_id")
         s = self._sessions.get(session_id)
         if s is None:
             why = self._released.get(session_id)
