@@ -141,7 +141,8 @@ async def _http_error(request: Request, err: Exception) -> Response:
         err.status_code, "INVALID_ARGUMENT")
     detail = {404: f"no route {request.url.path!r}",
               405: f"{request.method} is not allowed on {request.url.path!r}",
-              400: "body: could not be read as JSON (not UTF-8, or nested too deeply)",
+              400: "body: could not be read as JSON (not UTF-8, nested too deeply, or a number "
+                   "with too many digits)",
               }.get(err.status_code, str(err.detail))
     field = "body" if err.status_code == 400 else None
     return problem(err.status_code, detail, code, field, dict(err.headers or {}) or None)
