@@ -27,6 +27,7 @@ __all__ = [
     "Rollout",
     "SocialAttention",
     "StepOutput",
+    "draw_gaussian",
     "gaussian_nll",
     "sample_gaussian",
 ]
@@ -608,11 +609,11 @@ class Rollout:
                         dtype=_full(self.mean).dtype)
         e = lambda t: t[:, None].expand(b, k, *t.shape[1:])  # noqa: E731
         mean, sigma, rho = e(_full(self.mean)), e(_full(self.sigma)), e(_full(self.rho))
-        pts = _draw(mean, sigma, rho, z.expand(b, k, s, n, 2))
+        pts = draw_gaussian(mean, sigma, rho, z.expand(b, k, s, n, 2))
         return Rollout(pts, mean, sigma, rho, e(self.attention))
 
 
-def _draw(mean: Tensor, sigma: Tensor, rho: Tensor, z: Tensor) -> Tensor:
+def draw_gaussian(mean: Tensor, sigma: Tensor, rho: Tensor, z: Tensor) -> Tensor:
     """Bivariate Gaussian draws (..., 2) from standard-normal z (..., 2)."""
     sx, sy = sigma.unbind(-1)
     x = mean[..., 0] + sx * z[..., 0]
@@ -623,7 +624,7 @@ def _draw(mean: Tensor, sigma: Tensor, rho: Tensor, z: Tensor) -> Tensor:
 def sample_gaussian(out: StepOutput, generator: torch.Generator | None = None) -> Tensor:
     """One draw (B, N, 2) metres from each agent's bivariate Gaussian."""
     z = torch.randn(out.mean.shape, generator=generator, device=out.mean.device)
-    return _draw(out.mean, out.sigma, out.rho, z)
+    return draw_gaussian(out.mean, out.sigma, out.rho, z)
 
 
 def gaussian_nll(target: Tensor, mean: Tensor, sigma: Tensor, rho: Tensor) -> Tensor:

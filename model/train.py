@@ -1,4 +1,5 @@
-"""Training: NLL on teacher-forced observed steps and on the model's own 12-step rollout."""
+"""Training: NLL on teacher-forced observed steps and on the model's own 12-step rollout, or
+(the modes head) winner-takes-all on the 12 future steps from the observed 8."""
 
 from __future__ import annotations
 
@@ -19,6 +20,7 @@ from .baselines import build_model
 from .checkpoint import save_checkpoint
 from .data import OBS_LEN, Batch, Window, collate, split_windows
 from .evaluate import autocast, evaluate_windows
+from .modes_train import batch_modes_loss, fit_model_anchors
 from .network import CrowdModel, ModelConfig, gaussian_nll
 
 __all__ = ["TrainArgs", "augment", "train", "window_loss"]
@@ -113,6 +115,8 @@ def train(args: TrainArgs, resume: bool = False) -> dict[str, Any]:
     if args.max_windows:
         windows = windows[: args.max_windows]
     val = split_windows(args.fold, "val", "sgan", args.val_stride, args.data)
+    if cfg.head == "modes":  # anchors from this fold's training futures only
+        fit_model_anchors(model, windows, args.seed)
     ema = {k: t.detach().clone() for k, t in model.state_dict().items()}  # with --ema
     probe = build_model(cfg).eval()
     log: list[dict[str, Any]] = []
@@ -142,7 +146,8 @@ def train(args: TrainArgs, resume: bool = False) -> dict[str, Any]:
             if args.augment:
                 b = augment(b, gen)
             with autocast(args.bf16, torch.device("cpu")):
-                loss = window_loss(model, b, args.rollout, args.ade_weight, args.all_steps)
+                loss = (batch_modes_loss(model, b) if cfg.head == "modes" else
+                        window_loss(model, b, args.rollout, args.ade_weight, args.all_steps))
             opt.zero_grad(set_to_none=True)
             loss.backward()
             torch.nn.utils.clip_grad_norm_(model.parameters(), args.clip)
@@ -158,11 +163,17 @@ def train(args: TrainArgs, resume: bool = False) -> dict[str, Any]:
         row = {"epoch": epoch, "loss": sum(losses) / max(len(losses), 1), "lr": _lr(args, epoch),
                "val_ade": v["model"]["ade"], "val_fde": v["model"]["fde"],
                "val_cv_ade": v["cv"]["ade"], "wall_s": round(time.perf_counter() - t0, 1)}
+        row.update({f"val_{k}": v["model"][k] for k in v["model"] if k.startswith(
+            ("ade_", "fde_"))})  # the modes head's three most-likely candidates
         log.append(row)
         print(json.dumps(row), file=sys.stderr, flush=True)
+        which = cfg.most_likely
+        if cfg.head == "modes":  # the most-likely output with the least val ADE
+            which = min(("best", "top", "mean"), key=lambda w: row[f"val_ade_{w}"])
+            row["val_ade"], row["val_fde"] = row[f"val_ade_{which}"], row[f"val_fde_{which}"]
         if row["val_ade"] < best["ade"]:
             best = {"ade": row["val_ade"], "fde": row["val_fde"], "epoch": epoch,
-                    "cv_ade": v["cv"]["ade"], "cv_fde": v["cv"]["fde"]}
+                    "cv_ade": v["cv"]["ade"], "cv_fde": v["cv"]["fde"], "most_likely": which}
             best_state = {k: t.detach().clone() for k, t in probe.state_dict().items()}
         _save(args, model, best_state, best, log, cfg)
         tmp = Path(f"{rpath}.tmp")
@@ -176,6 +187,8 @@ def train(args: TrainArgs, resume: bool = False) -> dict[str, Any]:
 def _save(args: TrainArgs, model: CrowdModel, best_state: dict[str, torch.Tensor] | None,
           best: dict[str, Any], log: list[dict[str, Any]], cfg: ModelConfig) -> None:
     """Write the best epoch so far as the checkpoint at args.out."""
+    if cfg.head == "modes" and "most_likely" in best:
+        cfg = ModelConfig.from_dict({**cfg.to_dict(), "most_likely": best["most_likely"]})
     snap = build_model(cfg)
     snap.load_state_dict(best_state if best_state is not None else model.state_dict())
     meta = {k: v for k, v in asdict(args).items() if k not in ("out", "data")}

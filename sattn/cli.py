@@ -25,7 +25,8 @@ __all__ = ["main"]
 def _train(a: argparse.Namespace) -> int:
     from .model.train import train
 
-    model = json.loads(a.model_config) if a.model_config else {}
+    model = {"head": a.head, **({"agent_frame": True} if a.agent_frame else {}),
+             **(json.loads(a.model_config) if a.model_config else {})}
     args = TrainArgs(
         fold=a.fold, out=a.out or _run_path(a.fold, a.arch), arch=a.arch, epochs=a.epochs,
         stride=a.stride,
@@ -195,6 +196,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="add this times the mean's displacement error (m) to the NLL")
     t.add_argument("--paper", action="store_true",
                    help="the paper's variant: absolute node positions, m/sqrt(d) scores")
+    t.add_argument("--head", choices=("rollout", "modes"), default="rollout",
+                   help="the paper's step-by-step rollout, or K anchored modes at once")
+    t.add_argument("--agent-frame", action="store_true",
+                   help="inputs in each pedestrian's own frame (rotation-equivariant)")
     t.add_argument("--model-config", help='JSON of ModelConfig fields, e.g. {"input_scale": 2}')
     t.add_argument("--val-stride", type=int, default=TRAIN.val_stride)
     t.add_argument("--max-windows", type=int, default=TRAIN.max_windows,

@@ -28,11 +28,11 @@ class Predictor:
 
     def __init__(
         self, run: Callable[[list[Job]], list[Forecast]], settings: Settings,
-        warm_up: Callable[[], None] | None = None,
+        warm_up: Callable[[], None] | None = None, modes_max: int = 0,
     ) -> None:
         self.settings = s = settings
         self.metrics = Metrics()
-        self.limits = Limits(s.max_agents, s.samples_max, s.track_coast_s)
+        self.limits = Limits(s.max_agents, s.samples_max, s.track_coast_s, modes_max)
         self.store = SessionStore(self.limits, s.max_sessions, s.session_ttl_s, self.metrics)
         self.batcher = Batcher(run, s.batch_wait_ms / 1000, s.max_batch_agents, s.queue_max,
                                self.metrics)
@@ -75,7 +75,8 @@ class Predictor:
 
     async def predict(self, window: Window, api: str = "rest") -> Prediction:
         with self._counted():
-            job = window_job(window, self.limits.max_agents, self.limits.samples_max)
+            job = window_job(window, self.limits.max_agents, self.limits.samples_max,
+                             self.limits.modes_max)
             self.metrics.windows.labels(api=api).inc()
             ids = [a.id for a in window.agents]
             if not ids:

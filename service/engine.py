@@ -15,7 +15,7 @@ import torch
 
 from ..defaults import PRED_LEN as HORIZON
 from ..model.checkpoint import load_model
-from ..model.network import CrowdModel, CrowdState, Rollout, StepOutput
+from ..model.network import CrowdModel, CrowdState, Rollout, StepOutput, draw_gaussian
 from .jobs import Forecast, Job, StepJob, WindowJob
 
 __all__ = ["Engine", "Forecast", "Job", "StepJob", "WindowJob", "pick_device"]
@@ -96,9 +96,16 @@ class Engine:
             CrowdState.cat(states), self._tensor(pos), self._tensor(present))
         return self._forecasts(jobs, state, last, keep_state=True)
 
+    @property
+    def modes_max(self) -> int:
+        """How many modes a request may ask for: the model's K (0 without the modes head)."""
+        return self.model.cfg.modes if self.model.modes_head is not None else 0
+
     def _forecasts(
         self, jobs: list[Any], state: CrowdState, last: StepOutput, keep_state: bool
     ) -> list[Forecast]:
+        if self.model.modes_head is not None:
+            return self._mode_forecasts(jobs, state, last, keep_state)
         ml = self.model.rollout(state, last, HORIZON)  # (B, S, N, ...)
         mean, sigma = ml.mean.float().cpu().numpy(), ml.sigma.float().cpu().numpy()
         rho, attn = ml.rho.float().cpu().numpy(), last.attention.float().cpu().numpy()
@@ -114,6 +121,46 @@ class Engine:
             result.append(Forecast(
                 state.crowd(b, n) if keep_state else None, mean[b, :, :n], sigma[b, :, :n],
                 rho[b, :, :n], attn[b, :n, :n], samples))
+        return result
+
+    def _mode_forecasts(
+        self, jobs: list[Any], state: CrowdState, last: StepOutput, keep_state: bool
+    ) -> list[Forecast]:
+        """The modes head: the most-likely future the checkpoint chose on val, with the top
+        mode's Gaussians; modes most probable first; samples drawn from the mixture."""
+        m = self.model.modes(state)  # (B, K, [S,] N, ...)
+        b_, k, s, n_, _ = m.mean.shape
+        order = m.prob.argsort(1, descending=True)  # (B, K, N)
+        prob = m.prob.gather(1, order)
+        o4 = order[:, :, None, :, None].expand(b_, k, s, n_, 2)
+        mean, sigma = m.mean.gather(1, o4), m.sigma.gather(1, o4)
+        rho = m.rho.gather(1, order[:, :, None, :].expand(b_, k, s, n_))
+        ml = m.most_likely(self.model.cfg.most_likely)  # (B, S, N, 2)
+        np_ = lambda t: t.float().cpu().numpy()  # noqa: E731
+        ml_n, prob_n, mean_n, sigma_n, rho_n = map(np_, (ml, prob, mean, sigma, rho))
+        attn = np_(last.attention)
+        result = []
+        for b, j in enumerate(jobs):
+            n = j.agents
+            samples = np.zeros((0, HORIZON, n, 2), np.float32)
+            if j.samples:  # a mode per future and agent by its probability, then its Gaussians
+                pick = torch.multinomial(prob[b, :, :n].T.float(), j.samples, replacement=True,
+                                         generator=self.generator).T  # (K', n)
+                agent = torch.arange(n, device=pick.device)[None, :]
+                mm = mean[b].movedim(2, 1)[pick, agent]  # (K', n, S, 2)
+                ss = sigma[b].movedim(2, 1)[pick, agent]
+                rr = rho[b].movedim(2, 1)[pick, agent]  # (K', n, S)
+                z = torch.randn(j.samples, n, 1, 2, generator=self.generator,
+                                device=mm.device, dtype=mm.dtype).expand_as(mm)
+                samples = np_(draw_gaussian(mm, ss, rr, z).permute(0, 2, 1, 3))  # (K', S, n, 2)
+            top = slice(0, j.modes)
+            result.append(Forecast(
+                state.crowd(b, n) if keep_state else None, ml_n[b, :, :n], sigma_n[b, 0, :, :n],
+                rho_n[b, 0, :, :n], attn[b, :n, :n], samples,
+                prob_n[b, top, :n] if j.modes else None,
+                mean_n[b, top, :, :n] if j.modes else None,
+                sigma_n[b, top, :, :n] if j.modes else None,
+                rho_n[b, top, :, :n] if j.modes else None))
         return result
 
     def _tensor(self, a: np.ndarray) -> torch.Tensor:

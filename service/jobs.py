@@ -17,6 +17,7 @@ class WindowJob:
     positions: np.ndarray  # (T, N, 2) metres, oldest first; the last step is the present
     present: np.ndarray  # (T, N) bool
     samples: int = 0
+    modes: int = 0  # the most probable modes wanted
 
     @property
     def agents(self) -> int:
@@ -31,6 +32,7 @@ class StepJob:
     index: np.ndarray  # (N,) int: each agent's slot in that state, -1 for one that just joined
     positions: np.ndarray  # (N, 2) metres at this step
     samples: int = 0
+    modes: int = 0
 
     @property
     def agents(self) -> int:
@@ -50,3 +52,7 @@ class Forecast:
     rho: np.ndarray  # (12, N)
     attention: np.ndarray  # (N, N) weights of agent v over neighbour u at the present
     samples: np.ndarray  # (K, 12, N, 2) metres
+    mode_p: np.ndarray | None = None  # (M, N) the M most probable modes' probabilities
+    mode_mean: np.ndarray | None = None  # (M, 12, N, 2) metres
+    mode_sigma: np.ndarray | None = None  # (M, 12, N, 2) metres
+    mode_rho: np.ndarray | None = None  # (M, 12, N)

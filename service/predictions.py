@@ -12,16 +12,26 @@ from sattn_client.types import (
     MAX_ID_CHARS,
     OBS_LEN,
     AgentPrediction,
+    Mode,
     Prediction,
     Window,
 )
 
 from .jobs import Forecast, WindowJob
 
-__all__ = ["check_coord", "check_forecast", "check_id", "to_prediction", "window_job"]
+__all__ = ["check_coord", "check_forecast", "check_id", "check_modes", "to_prediction",
+           "window_job"]
 
 
-def window_job(w: Window, max_agents: int, samples_max: int) -> WindowJob:
+def check_modes(modes: int, modes_max: int) -> None:
+    """0 to the model's K modes (none for a model without the modes head)."""
+    if not 0 <= modes <= modes_max:
+        why = (f"must be between 0 and the model's {modes_max} modes" if modes_max
+               else "must be 0: the model served has no modes head")
+        raise InvalidArgument(f"modes: {why}, not {modes}", "modes")
+
+
+def window_job(w: Window, max_agents: int, samples_max: int, modes_max: int = 0) -> WindowJob:
     """The window as arrays (8, N, 2), right-aligned in time; raises naming the field at fault."""
     if len(w.agents) > max_agents:
         raise InvalidArgument(
@@ -29,6 +39,7 @@ def window_job(w: Window, max_agents: int, samples_max: int) -> WindowJob:
     if not 0 <= w.samples <= samples_max:
         raise InvalidArgument(
             f"samples: must be between 0 and {samples_max}, not {w.samples}", "samples")
+    check_modes(w.modes, modes_max)
     n = len(w.agents)
     pos = np.zeros((OBS_LEN, n, 2), np.float32)
     present = np.zeros((OBS_LEN, n), bool)
@@ -54,7 +65,7 @@ def window_job(w: Window, max_agents: int, samples_max: int) -> WindowJob:
             row = OBS_LEN - t + k
             pos[row, a_i] = p
             present[row, a_i] = True
-    return WindowJob(pos, present, w.samples)
+    return WindowJob(pos, present, w.samples, w.modes)
 
 
 def _coord_ok(v: float) -> bool:
@@ -87,7 +98,8 @@ def check_id(agent_id: str, ids: set[str], where: str) -> None:
 
 def check_forecast(f: Forecast, where: str) -> None:
     """Refuse a forecast with a number that is not finite (the model's inputs were too odd)."""
-    arrays = (f.mean, f.sigma, f.rho, f.attention, f.samples)
+    arrays = [f.mean, f.sigma, f.rho, f.attention, f.samples]
+    arrays += [a for a in (f.mode_p, f.mode_mean, f.mode_sigma, f.mode_rho) if a is not None]
     if not all(np.isfinite(a).all() for a in arrays):
         raise InvalidArgument(f"{where}: the model's prediction from these positions is not "
                               "finite; the request was refused and changed nothing", where)
@@ -99,11 +111,21 @@ def to_prediction(ids: list[str], f: Forecast, t0: float) -> Prediction:
     mean, sigma, rho = f.mean.tolist(), f.sigma.tolist(), f.rho.tolist()  # (S, N, ...)
     samples = f.samples.tolist()  # (K, S, N, 2)
     attn = f.attention.tolist()  # (N, N)
+    modes: list[list[Mode]] = [[] for _ in ids]
+    if f.mode_p is not None:
+        assert f.mode_mean is not None and f.mode_sigma is not None and f.mode_rho is not None
+        mp, mm = f.mode_p.tolist(), f.mode_mean.tolist()  # (M, N), (M, S, N, 2)
+        ms, mr = f.mode_sigma.tolist(), f.mode_rho.tolist()
+        for j in range(len(mp)):
+            for v in range(len(ids)):
+                modes[v].append(Mode(mp[j][v], tuple((q[v][0], q[v][1]) for q in mm[j]),
+                                     tuple((q[v][0], q[v][1]) for q in ms[j]),
+                                     tuple(r[v] for r in mr[j])))
     agents = []
     for v, i in enumerate(ids):
         agents.append(AgentPrediction(
             i, times, tuple((m[v][0], m[v][1]) for m in mean),
             tuple((s[v][0], s[v][1]) for s in sigma), tuple(r[v] for r in rho),
             tuple(tuple((p[v][0], p[v][1]) for p in smp) for smp in samples),
-            {u: attn[v][k] for k, u in enumerate(ids) if k != v}))
+            {u: attn[v][k] for k, u in enumerate(ids) if k != v}, tuple(modes[v])))
     return Prediction(t0, DT, tuple(agents))

@@ -64,7 +64,7 @@ health = APIRouter(tags=["health"])
 @predict.post("/v1/predict", response_model=PredictionOut, responses=_ERRORS)
 async def post_predict(body: WindowIn, core: Core) -> Response:
     """Predict the next 4.8 s of every pedestrian of one observation window (no session)."""
-    window = window_from_agents([a.model_dump() for a in body.agents], body.samples)
+    window = window_from_agents([a.model_dump() for a in body.agents], body.samples, body.modes)
     return JSONResponse(prediction_to_json(await core.predict(window)))
 
 
@@ -90,7 +90,7 @@ async def delete_session(session_id: str, core: Core) -> Response:
 async def post_frame(session_id: str, body: FrameIn, core: Core) -> Response:
     """One frame of detections; the latest prediction (a new one every completed 0.4 s step)."""
     frame = Frame(body.t, detections_from_json([d.model_dump() for d in body.detections]),
-                  body.samples)
+                  body.samples, body.modes)
     return JSONResponse(update_to_json(await core.push(session_id, frame)))
 
 

@@ -22,7 +22,8 @@ Samples = Annotated[int, Field(strict=True, ge=0, description="sampled futures p
                                "(0 to SAMPLES_MAX, 20 unless configured)")]
 
 __all__ = [
-    "AgentIn", "AgentOut", "CreatedOut", "DetectionIn", "FrameIn", "PredictionOut", "SessionOut",
+    "AgentIn", "AgentOut", "CreatedOut", "DetectionIn", "FrameIn", "ModeOut", "PredictionOut",
+    "SessionOut",
     "TrackOut", "UpdateOut", "WindowIn",
 ]
 
@@ -39,9 +40,15 @@ class AgentIn(_In):
         "present (not null); null where the pedestrian was not seen")
 
 
+Modes = Annotated[int, Field(strict=True, ge=0, description="the most probable modes per "
+                             "pedestrian in the answer (0 to the model's K; 0 for a model "
+                             "without the modes head)")]
+
+
 class WindowIn(_In):
     agents: list[AgentIn] = Field(description="at most MAX_AGENTS (128 unless configured)")
     samples: Samples = 0
+    modes: Modes = 0
 
 
 class DetectionIn(_In):
@@ -56,6 +63,14 @@ class FrameIn(_In):
     detections: list[DetectionIn] = Field(description="at most MAX_AGENTS (128 unless "
                                           "configured)")
     samples: Samples = 0
+    modes: Modes = 0
+
+
+class ModeOut(BaseModel):
+    p: float = Field(description="probability (a pedestrian's K modes sum to 1)")
+    mean: list[tuple[float, float]] = Field(description="12 positions, metres")
+    sigma: list[tuple[float, float]] = Field(description="12 standard deviations (x, y), m")
+    rho: list[float] = Field(description="12 correlations of x and y")
 
 
 class AgentOut(BaseModel):
@@ -66,6 +81,7 @@ class AgentOut(BaseModel):
     rho: list[float] = Field(description="12 correlations of x and y")
     samples: list[list[tuple[float, float]]] = Field(description="K futures of 12 points, m")
     attention: dict[str, float] = Field(description="neighbour id -> attention weight now")
+    modes: list[ModeOut] = Field(description="the most probable modes first, as many as asked")
 
 
 class PredictionOut(BaseModel):

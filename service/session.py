@@ -29,7 +29,7 @@ from sattn_client.types import (
 
 from .. import defaults
 from .jobs import Forecast, StepJob
-from .predictions import check_coord, check_id, to_prediction
+from .predictions import check_coord, check_id, check_modes, to_prediction
 
 __all__ = ["Draft", "Limits", "Session"]
 
@@ -41,6 +41,7 @@ class Limits:
     max_agents: int = defaults.MAX_AGENTS
     samples_max: int = defaults.SAMPLES_MAX
     coast_s: float = defaults.TRACK_COAST_S
+    modes_max: int = 0  # the served model's K (0: no modes head)
 
 
 @dataclass(frozen=True)
@@ -116,6 +117,7 @@ def check_frame(frame: Frame, limits: Limits) -> None:
     if not 0 <= frame.samples <= limits.samples_max:
         raise InvalidArgument(
             f"samples: must be between 0 and {limits.samples_max}, not {frame.samples}", "samples")
+    check_modes(frame.modes, limits.modes_max)
     if len(frame.detections) > limits.max_agents:
         raise InvalidArgument(f"detections: {len(frame.detections)} detections, more than "
                               f"MAX_AGENTS = {limits.max_agents}", "detections")
@@ -184,7 +186,7 @@ class Draft:
         index = np.array([slot.get(i, -1) for i in ids], np.int64)
         positions = np.asarray(xy, np.float64).reshape(-1, 2)
         self._pending = (ids, positions, g)
-        return StepJob(c.state, index, positions, self.frame.samples)
+        return StepJob(c.state, index, positions, self.frame.samples, self.frame.modes)
 
     def apply(self, forecast: Forecast | None) -> None:
         """Take the pending step with its forecast (None for a step without agents)."""

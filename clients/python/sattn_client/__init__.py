@@ -27,6 +27,7 @@ from .types import (
     AgentWindow,
     Detection,
     Frame,
+    Mode,
     Point,
     Prediction,
     SessionInfo,
@@ -37,7 +38,8 @@ from .types import (
 
 __all__ = [
     "DT", "HORIZON", "OBS_LEN", "AgentPrediction", "AgentWindow", "AsyncClient", "AsyncSession",
-    "Client", "Detection", "FailedPrecondition", "Frame", "InvalidArgument", "NotFound", "Point",
+    "Client", "Detection", "FailedPrecondition", "Frame", "InvalidArgument", "Mode", "NotFound",
+    "Point",
     "Prediction", "ResourceExhausted", "SattnError", "Session", "SessionInfo", "SessionUpdate",
     "Track", "Unavailable", "Window",
 ]

@@ -43,13 +43,13 @@ class Target:
         return self.scheme == "grpc"
 
 
-def to_window(window: WindowLike, samples: int = 0) -> Window:
+def to_window(window: WindowLike, samples: int = 0, modes: int = 0) -> Window:
     """{"p1": [[x, y], None, ...], ...} (or a Window) as a Window."""
     if isinstance(window, Window):
         return window
     return Window(tuple(AgentWindow(str(i), tuple(
         None if p is None else (float(p[0]), float(p[1])) for p in ps))
-        for i, ps in window.items()), samples)
+        for i, ps in window.items()), samples, modes)
 
 
 def _detection(d: DetectionLike) -> Detection:
@@ -61,9 +61,10 @@ def _detection(d: DetectionLike) -> Detection:
     return Detection(str(i), float(x), float(y))
 
 
-def to_frame(t: float, detections: Iterable[DetectionLike], samples: int = 0) -> Frame:
+def to_frame(t: float, detections: Iterable[DetectionLike], samples: int = 0,
+             modes: int = 0) -> Frame:
     """A frame at t seconds from Detection objects, {"id", "x", "y"} dicts or (id, x, y)."""
-    return Frame(float(t), tuple(_detection(d) for d in detections), samples)
+    return Frame(float(t), tuple(_detection(d) for d in detections), samples, modes)
 
 
 # -- REST ------------------------------------------------------------------------------------

@@ -82,10 +82,10 @@ class AsyncClient:
             except Unavailable as err:
                 await self._wait(budget, err)
 
-    async def predict(self, window: w.WindowLike, samples: int = 0) -> Prediction:
+    async def predict(self, window: w.WindowLike, samples: int = 0, modes: int = 0) -> Prediction:
         """As Client.predict."""
         return await self._call(
-            "predict", window=w.to_window(window, samples))
+            "predict", window=w.to_window(window, samples, modes))
 
     async def create_session(self) -> str:
         return await self._call("create")
@@ -97,9 +97,9 @@ class AsyncClient:
         await self._call("delete", session_id=session_id)
 
     async def push(self, session_id: str, t: float, detections: Iterable[w.DetectionLike],
-                   samples: int = 0) -> SessionUpdate:
+                   samples: int = 0, modes: int = 0) -> SessionUpdate:
         return await self._call(
-            "push", session_id=session_id, frame=w.to_frame(t, detections, samples))
+            "push", session_id=session_id, frame=w.to_frame(t, detections, samples, modes))
 
     async def session(self, session_id: str | None = None) -> AsyncSession:
         """A new session; `async with await client.session() as s:` deletes it at the end."""
@@ -129,8 +129,8 @@ class AsyncSession:
         return await self.client.get_session(self.session_id)
 
     async def push(self, t: float, detections: Iterable[w.DetectionLike],
-                   samples: int = 0) -> SessionUpdate:
-        return await self._push(w.to_frame(t, detections, samples))
+                   samples: int = 0, modes: int = 0) -> SessionUpdate:
+        return await self._push(w.to_frame(t, detections, samples, modes))
 
     async def _push(self, frame: Frame) -> SessionUpdate:
         try:

@@ -96,10 +96,10 @@ class Client:
             except Unavailable as err:
                 self._wait(budget, err)
 
-    def predict(self, window: w.WindowLike, samples: int = 0) -> Prediction:
+    def predict(self, window: w.WindowLike, samples: int = 0, modes: int = 0) -> Prediction:
         """Predict one window: {"p1": [[x, y], ...], ...}, up to 8 positions (m) 0.4 s apart,
         oldest first, the last at the present, None where not seen."""
-        return self._call("predict", window=w.to_window(window, samples))
+        return self._call("predict", window=w.to_window(window, samples, modes))
 
     def create_session(self) -> str:
         return self._call("create")
@@ -111,10 +111,10 @@ class Client:
         self._call("delete", session_id=session_id)
 
     def push(self, session_id: str, t: float, detections: Iterable[w.DetectionLike],
-             samples: int = 0) -> SessionUpdate:
+             samples: int = 0, modes: int = 0) -> SessionUpdate:
         """One frame into a session, without healing (see Session.push)."""
         return self._call(
-            "push", session_id=session_id, frame=w.to_frame(t, detections, samples))
+            "push", session_id=session_id, frame=w.to_frame(t, detections, samples, modes))
 
     def session(self, session_id: str | None = None) -> Session:
         """A new session (or one that exists); as a context manager it is deleted at the end."""
@@ -199,9 +199,9 @@ class Session:
         return self.client.get_session(self.session_id)
 
     def push(self, t: float, detections: Iterable[w.DetectionLike],
-             samples: int = 0) -> SessionUpdate:
+             samples: int = 0, modes: int = 0) -> SessionUpdate:
         """One frame at t seconds: detections as (id, x, y), {"id", "x", "y"} or Detection."""
-        return self._push(w.to_frame(t, detections, samples))
+        return self._push(w.to_frame(t, detections, samples, modes))
 
     def _push(self, frame: Frame) -> SessionUpdate:
         try:

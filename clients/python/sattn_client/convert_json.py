@@ -9,6 +9,7 @@ from .types import (
     AgentWindow,
     Detection,
     Frame,
+    Mode,
     Point,
     Prediction,
     SessionInfo,
@@ -31,19 +32,22 @@ def _pt(p: Any) -> Point:
 def window_to_json(w: Window) -> dict[str, Any]:
     return {"agents": [{"id": a.id, "positions": [list(p) if p is not None else None
                                                   for p in a.positions]} for a in w.agents],
-            "samples": w.samples}
+            "samples": w.samples, "modes": w.modes}
 
 
 def frame_to_json(f: Frame) -> dict[str, Any]:
     return {"t": f.t, "detections": [{"id": d.id, "x": d.x, "y": d.y} for d in f.detections],
-            "samples": f.samples}
+            "samples": f.samples, "modes": f.modes}
 
 
 def prediction_to_json(p: Prediction) -> dict[str, Any]:
     return {"t0": p.t0, "dt": p.dt, "agents": [
         {"id": a.id, "t": list(a.t), "mean": [list(q) for q in a.mean],
          "sigma": [list(q) for q in a.sigma], "rho": list(a.rho),
-         "samples": [[list(q) for q in s] for s in a.samples], "attention": dict(a.attention)}
+         "samples": [[list(q) for q in s] for s in a.samples], "attention": dict(a.attention),
+         "modes": [{"p": md.p, "mean": [list(q) for q in md.mean],
+                    "sigma": [list(q) for q in md.sigma], "rho": list(md.rho)}
+                   for md in a.modes]}
         for a in p.agents]}
 
 
@@ -53,7 +57,10 @@ def prediction_from_json(d: dict[str, Any]) -> Prediction:
             str(a["id"]), tuple(float(x) for x in a["t"]), tuple(_pt(q) for q in a["mean"]),
             tuple(_pt(q) for q in a["sigma"]), tuple(float(r) for r in a["rho"]),
             tuple(tuple(_pt(q) for q in s) for s in a.get("samples", ())),
-            {str(k): float(v) for k, v in a.get("attention", {}).items()})
+            {str(k): float(v) for k, v in a.get("attention", {}).items()},
+            tuple(Mode(float(md["p"]), tuple(_pt(q) for q in md["mean"]),
+                       tuple(_pt(q) for q in md["sigma"]), tuple(float(r) for r in md["rho"]))
+                  for md in a.get("modes", ())))
         for a in d["agents"]))
 
 
@@ -88,6 +95,6 @@ def detections_from_json(items: list[dict[str, Any]]) -> tuple[Detection, ...]:
     return tuple(Detection(str(i["id"]), float(i["x"]), float(i["y"])) for i in items)
 
 
-def window_from_agents(agents: list[dict[str, Any]], samples: int) -> Window:
+def window_from_agents(agents: list[dict[str, Any]], samples: int, modes: int = 0) -> Window:
     return Window(tuple(AgentWindow(str(a["id"]), tuple(
-        None if p is None else _pt(p) for p in a["positions"])) for a in agents), samples)
+        None if p is None else _pt(p) for p in a["positions"])) for a in agents), samples, modes)

@@ -8,6 +8,7 @@ from .types import (
     AgentWindow,
     Detection,
     Frame,
+    Mode,
     Point,
     Prediction,
     SessionInfo,
@@ -27,23 +28,26 @@ def _pt(p: pb.Point) -> Point:
 
 
 def window_to_pb(w: Window) -> pb.PredictRequest:
-    return pb.PredictRequest(samples=w.samples, agents=[pb.AgentWindow(id=a.id, positions=[
-        pb.Observation(missing=True) if p is None else pb.Observation(x=p[0], y=p[1])
-        for p in a.positions]) for a in w.agents])
+    return pb.PredictRequest(samples=w.samples, modes=w.modes, agents=[pb.AgentWindow(
+        id=a.id, positions=[pb.Observation(missing=True) if p is None
+                            else pb.Observation(x=p[0], y=p[1]) for p in a.positions])
+        for a in w.agents])
 
 
 def window_from_pb(m: pb.PredictRequest) -> Window:
     return Window(tuple(AgentWindow(a.id, tuple(
-        None if o.missing else (o.x, o.y) for o in a.positions)) for a in m.agents), m.samples)
+        None if o.missing else (o.x, o.y) for o in a.positions)) for a in m.agents), m.samples,
+        m.modes)
 
 
 def frame_to_pb(f: Frame, session_id: str = "") -> pb.Frame:
-    return pb.Frame(session_id=session_id, t=f.t, samples=f.samples, detections=[
+    return pb.Frame(session_id=session_id, t=f.t, samples=f.samples, modes=f.modes, detections=[
         pb.Detection(id=d.id, x=d.x, y=d.y) for d in f.detections])
 
 
 def frame_from_pb(m: pb.Frame) -> Frame:
-    return Frame(m.t, tuple(Detection(d.id, d.x, d.y) for d in m.detections), m.samples)
+    return Frame(m.t, tuple(Detection(d.id, d.x, d.y) for d in m.detections), m.samples,
+                 m.modes)
 
 
 def _points(ps: tuple[Point, ...]) -> list[pb.Point]:
@@ -54,14 +58,18 @@ def prediction_to_pb(p: Prediction) -> pb.Prediction:
     return pb.Prediction(t0=p.t0, dt=p.dt, agents=[pb.AgentPrediction(
         id=a.id, t=a.t, mean=_points(a.mean), sigma=_points(a.sigma), rho=a.rho,
         samples=[pb.Trajectory(points=_points(s)) for s in a.samples],
-        attention=dict(a.attention)) for a in p.agents])
+        attention=dict(a.attention), modes=[pb.Mode(
+            p=md.p, mean=_points(md.mean), sigma=_points(md.sigma), rho=md.rho)
+            for md in a.modes]) for a in p.agents])
 
 
 def prediction_from_pb(m: pb.Prediction) -> Prediction:
     return Prediction(m.t0, m.dt, tuple(AgentPrediction(
         a.id, tuple(a.t), tuple(_pt(q) for q in a.mean), tuple(_pt(q) for q in a.sigma),
         tuple(a.rho), tuple(tuple(_pt(q) for q in s.points) for s in a.samples),
-        dict(a.attention)) for a in m.agents))
+        dict(a.attention), tuple(Mode(md.p, tuple(_pt(q) for q in md.mean),
+                                      tuple(_pt(q) for q in md.sigma), tuple(md.rho))
+                                 for md in a.modes)) for a in m.agents))
 
 
 def session_to_pb(s: SessionInfo) -> pb.Session:

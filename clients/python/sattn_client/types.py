@@ -15,7 +15,7 @@ if TYPE_CHECKING:
 
 __all__ = [
     "DT", "HORIZON", "MAX_COORD_M", "MAX_ID_CHARS", "MAX_TIME_S", "OBS_LEN", "AgentPrediction",
-    "AgentWindow", "Detection", "Frame", "Point",
+    "AgentWindow", "Detection", "Frame", "Mode", "Point",
     "Prediction", "SessionInfo", "SessionUpdate", "Track", "Window",
 ]
 
@@ -42,11 +42,13 @@ class Detection:
 
 @dataclass(frozen=True)
 class Frame:
-    """The detections of one instant t (seconds); `samples` sampled futures wanted."""
+    """The detections of one instant t (seconds); `samples` sampled futures and the `modes` most
+    probable modes wanted in the prediction."""
 
     t: float
     detections: tuple[Detection, ...]
     samples: int = 0
+    modes: int = 0
 
 
 @dataclass(frozen=True)
@@ -63,6 +65,18 @@ class Window:
 
     agents: tuple[AgentWindow, ...]
     samples: int = 0
+    modes: int = 0
+
+
+@dataclass(frozen=True)
+class Mode:
+    """One of a pedestrian's possible futures: its probability p, and per step (12, 0.4 s apart,
+    the prediction's times) the mean (m), sigma (m) and rho of a bivariate Gaussian."""
+
+    p: float
+    mean: tuple[Point, ...]
+    sigma: tuple[Point, ...]
+    rho: tuple[float, ...]
 
 
 @dataclass(frozen=True)
@@ -76,6 +90,7 @@ class AgentPrediction:
     rho: tuple[float, ...]  # correlation of x and y
     samples: tuple[tuple[Point, ...], ...] = ()  # K futures of 12 points
     attention: Mapping[str, float] = field(default_factory=dict)  # neighbour id -> weight
+    modes: tuple[Mode, ...] = ()  # the most probable modes first, when asked for
 
     def as_numpy(self) -> dict[str, np.ndarray]:
         """Arrays: t (12,), mean and sigma (12, 2), rho (12,), samples (K, 12, 2)."""

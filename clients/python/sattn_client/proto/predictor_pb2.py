@@ -25,7 +25,7 @@ _sym_db = _symbol_database.Default()
 
 
 
-DESCRIPTOR = _descriptor_pool.Default().AddSerializedFile(b'\n\x18sattn/v1/predictor.proto\x12\x08sattn.v1\"\x1d\n\x05Point\x12\t\n\x01x\x18\x01 \x01(\x01\x12\t\n\x01y\x18\x02 \x01(\x01\"4\n\x0bObservation\x12\t\n\x01x\x18\x01 \x01(\x01\x12\t\n\x01y\x18\x02 \x01(\x01\x12\x0f\n\x07missing\x18\x03 \x01(\x08\"C\n\x0b\x41gentWindow\x12\n\n\x02id\x18\x01 \x01(\t\x12(\n\tpositions\x18\x02 \x03(\x0b\x32\x15.sattn.v1.Observation\"H\n\x0ePredictRequest\x12%\n\x06\x61gents\x18\x01 \x03(\x0b\x32\x15.sattn.v1.AgentWindow\x12\x0f\n\x07samples\x18\x02 \x01(\r\"-\n\nTrajectory\x12\x1f\n\x06points\x18\x01 \x03(\x0b\x32\x0f.sattn.v1.Point\"\x8a\x02\n\x0f\x41gentPrediction\x12\n\n\x02id\x18\x01 \x01(\t\x12\t\n\x01t\x18\x02 \x03(\x01\x12\x1d\n\x04mean\x18\x03 \x03(\x0b\x32\x0f.sattn.v1.Point\x12\x1e\n\x05sigma\x18\x04 \x03(\x0b\x32\x0f.sattn.v1.Point\x12\x0b\n\x03rho\x18\x05 \x03(\x01\x12%\n\x07samples\x18\x06 \x03(\x0b\x32\x14.sattn.v1.Trajectory\x12;\n\tattention\x18\x07 \x03(\x0b\x32(.sattn.v1.AgentPrediction.AttentionEntry\x1a\x30\n\x0e\x41ttentionEntry\x12\x0b\n\x03key\x18\x01 \x01(\t\x12\r\n\x05value\x18\x02 \x01(\x01:\x02\x38\x01\"O\n\nPrediction\x12\n\n\x02t0\x18\x01 \x01(\x01\x12\n\n\x02\x64t\x18\x02 \x01(\x01\x12)\n\x06\x61gents\x18\x03 \x03(\x0b\x32\x19.sattn.v1.AgentPrediction\"-\n\tDetection\x12\n\n\x02id\x18\x01 \x01(\t\x12\t\n\x01x\x18\x02 \x01(\x01\x12\t\n\x01y\x18\x03 \x01(\x01\"`\n\x05\x46rame\x12\x12\n\nsession_id\x18\x01 \x01(\t\x12\t\n\x01t\x18\x02 \x01(\x01\x12\'\n\ndetections\x18\x03 \x03(\x0b\x32\x13.sattn.v1.Detection\x12\x0f\n\x07samples\x18\x04 \x01(\r\"[\n\x05Track\x12\n\n\x02id\x18\x01 \x01(\t\x12!\n\x08position\x18\x02 \x01(\x0b\x32\x0f.sattn.v1.Point\x12\x11\n\tlast_seen\x18\x03 \x01(\x01\x12\x10\n\x08\x63oasting\x18\x04 \x01(\x08\"5\n\x05\x45rror\x12\x0c\n\x04\x63ode\x18\x01 \x01(\t\x12\x0f\n\x07message\x18\x02 \x01(\t\x12\r\n\x05\x66ield\x18\x03 \x01(\t\"\x87\x01\n\rSessionUpdate\x12\x12\n\nsession_id\x18\x01 \x01(\t\x12\t\n\x01t\x18\x02 \x01(\x01\x12\r\n\x05steps\x18\x03 \x01(\x04\x12(\n\nprediction\x18\x04 \x01(\x0b\x32\x14.sattn.v1.Prediction\x12\x1e\n\x05\x65rror\x18\x05 \x01(\x0b\x32\x0f.sattn.v1.Error\"\x8f\x01\n\x07Session\x12\x12\n\nsession_id\x18\x01 \x01(\t\x12\x0f\n\x02t0\x18\x02 \x01(\x01H\x00\x88\x01\x01\x12\r\n\x05steps\x18\x03 \x01(\x04\x12\x1f\n\x06tracks\x18\x04 \x03(\x0b\x32\x0f.sattn.v1.Track\x12(\n\nprediction\x18\x05 \x01(\x0b\x32\x14.sattn.v1.PredictionB\x05\n\x03_t0\"\x16\n\x14\x43reateSessionRequest\"\'\n\x11GetSessionRequest\x12\x12\n\nsession_id\x18\x01 \x01(\t\"*\n\x14\x44\x65leteSessionRequest\x12\x12\n\nsession_id\x18\x01 \x01(\t\"\x17\n\x15\x44\x65leteSessionResponse2\x8f\x03\n\tPredictor\x12\x39\n\x07Predict\x12\x18.sattn.v1.PredictRequest\x1a\x14.sattn.v1.Prediction\x12\x42\n\rCreateSession\x12\x1e.sattn.v1.CreateSessionRequest\x1a\x11.sattn.v1.Session\x12<\n\nGetSession\x12\x1b.sattn.v1.GetSessionRequest\x1a\x11.sattn.v1.Session\x12P\n\rDeleteSession\x12\x1e.sattn.v1.DeleteSessionRequest\x1a\x1f.sattn.v1.DeleteSessionResponse\x12\x35\n\tPushFrame\x12\x0f.sattn.v1.Frame\x1a\x17.sattn.v1.SessionUpdate\x12<\n\x0cStreamFrames\x12\x0f.sattn.v1.Frame\x1a\x17.sattn.v1.SessionUpdate(\x01\x30\x01\x42!\n\x0bio.sattn.v1P\x01Z\x10sattn/v1;sattnv1b\x06proto3')
+DESCRIPTOR = _descriptor_pool.Default().AddSerializedFile(b'\n\x18sattn/v1/predictor.proto\x12\x08sattn.v1\"\x1d\n\x05Point\x12\t\n\x01x\x18\x01 \x01(\x01\x12\t\n\x01y\x18\x02 \x01(\x01\"4\n\x0bObservation\x12\t\n\x01x\x18\x01 \x01(\x01\x12\t\n\x01y\x18\x02 \x01(\x01\x12\x0f\n\x07missing\x18\x03 \x01(\x08\"C\n\x0b\x41gentWindow\x12\n\n\x02id\x18\x01 \x01(\t\x12(\n\tpositions\x18\x02 \x03(\x0b\x32\x15.sattn.v1.Observation\"W\n\x0ePredictRequest\x12%\n\x06\x61gents\x18\x01 \x03(\x0b\x32\x15.sattn.v1.AgentWindow\x12\x0f\n\x07samples\x18\x02 \x01(\r\x12\r\n\x05modes\x18\x03 \x01(\r\"-\n\nTrajectory\x12\x1f\n\x06points\x18\x01 \x03(\x0b\x32\x0f.sattn.v1.Point\"]\n\x04Mode\x12\t\n\x01p\x18\x01 \x01(\x01\x12\x1d\n\x04mean\x18\x02 \x03(\x0b\x32\x0f.sattn.v1.Point\x12\x1e\n\x05sigma\x18\x03 \x03(\x0b\x32\x0f.sattn.v1.Point\x12\x0b\n\x03rho\x18\x04 \x03(\x01\"\xa9\x02\n\x0f\x41gentPrediction\x12\n\n\x02id\x18\x01 \x01(\t\x12\t\n\x01t\x18\x02 \x03(\x01\x12\x1d\n\x04mean\x18\x03 \x03(\x0b\x32\x0f.sattn.v1.Point\x12\x1e\n\x05sigma\x18\x04 \x03(\x0b\x32\x0f.sattn.v1.Point\x12\x0b\n\x03rho\x18\x05 \x03(\x01\x12%\n\x07samples\x18\x06 \x03(\x0b\x32\x14.sattn.v1.Trajectory\x12;\n\tattention\x18\x07 \x03(\x0b\x32(.sattn.v1.AgentPrediction.AttentionEntry\x12\x1d\n\x05modes\x18\x08 \x03(\x0b\x32\x0e.sattn.v1.Mode\x1a\x30\n\x0e\x41ttentionEntry\x12\x0b\n\x03key\x18\x01 \x01(\t\x12\r\n\x05value\x18\x02 \x01(\x01:\x02\x38\x01\"O\n\nPrediction\x12\n\n\x02t0\x18\x01 \x01(\x01\x12\n\n\x02\x64t\x18\x02 \x01(\x01\x12)\n\x06\x61gents\x18\x03 \x03(\x0b\x32\x19.sattn.v1.AgentPrediction\"-\n\tDetection\x12\n\n\x02id\x18\x01 \x01(\t\x12\t\n\x01x\x18\x02 \x01(\x01\x12\t\n\x01y\x18\x03 \x01(\x01\"o\n\x05\x46rame\x12\x12\n\nsession_id\x18\x01 \x01(\t\x12\t\n\x01t\x18\x02 \x01(\x01\x12\'\n\ndetections\x18\x03 \x03(\x0b\x32\x13.sattn.v1.Detection\x12\x0f\n\x07samples\x18\x04 \x01(\r\x12\r\n\x05modes\x18\x05 \x01(\r\"[\n\x05Track\x12\n\n\x02id\x18\x01 \x01(\t\x12!\n\x08position\x18\x02 \x01(\x0b\x32\x0f.sattn.v1.Point\x12\x11\n\tlast_seen\x18\x03 \x01(\x01\x12\x10\n\x08\x63oasting\x18\x04 \x01(\x08\"5\n\x05\x45rror\x12\x0c\n\x04\x63ode\x18\x01 \x01(\t\x12\x0f\n\x07message\x18\x02 \x01(\t\x12\r\n\x05\x66ield\x18\x03 \x01(\t\"\x87\x01\n\rSessionUpdate\x12\x12\n\nsession_id\x18\x01 \x01(\t\x12\t\n\x01t\x18\x02 \x01(\x01\x12\r\n\x05steps\x18\x03 \x01(\x04\x12(\n\nprediction\x18\x04 \x01(\x0b\x32\x14.sattn.v1.Prediction\x12\x1e\n\x05\x65rror\x18\x05 \x01(\x0b\x32\x0f.sattn.v1.Error\"\x8f\x01\n\x07Session\x12\x12\n\nsession_id\x18\x01 \x01(\t\x12\x0f\n\x02t0\x18\x02 \x01(\x01H\x00\x88\x01\x01\x12\r\n\x05steps\x18\x03 \x01(\x04\x12\x1f\n\x06tracks\x18\x04 \x03(\x0b\x32\x0f.sattn.v1.Track\x12(\n\nprediction\x18\x05 \x01(\x0b\x32\x14.sattn.v1.PredictionB\x05\n\x03_t0\"\x16\n\x14\x43reateSessionRequest\"\'\n\x11GetSessionRequest\x12\x12\n\nsession_id\x18\x01 \x01(\t\"*\n\x14\x44\x65leteSessionRequest\x12\x12\n\nsession_id\x18\x01 \x01(\t\"\x17\n\x15\x44\x65leteSessionResponse2\x8f\x03\n\tPredictor\x12\x39\n\x07Predict\x12\x18.sattn.v1.PredictRequest\x1a\x14.sattn.v1.Prediction\x12\x42\n\rCreateSession\x12\x1e.sattn.v1.CreateSessionRequest\x1a\x11.sattn.v1.Session\x12<\n\nGetSession\x12\x1b.sattn.v1.GetSessionRequest\x1a\x11.sattn.v1.Session\x12P\n\rDeleteSession\x12\x1e.sattn.v1.DeleteSessionRequest\x1a\x1f.sattn.v1.DeleteSessionResponse\x12\x35\n\tPushFrame\x12\x0f.sattn.v1.Frame\x1a\x17.sattn.v1.SessionUpdate\x12<\n\x0cStreamFrames\x12\x0f.sattn.v1.Frame\x1a\x17.sattn.v1.SessionUpdate(\x01\x30\x01\x42!\n\x0bio.sattn.v1P\x01Z\x10sattn/v1;sattnv1b\x06proto3')
 
 _globals = globals()
 _builder.BuildMessageAndEnumDescriptors(DESCRIPTOR, _globals)
@@ -42,35 +42,37 @@ if not _descriptor._USE_C_DESCRIPTORS:
   _globals['_AGENTWINDOW']._serialized_start=123
   _globals['_AGENTWINDOW']._serialized_end=190
   _globals['_PREDICTREQUEST']._serialized_start=192
-  _globals['_PREDICTREQUEST']._serialized_end=264
-  _globals['_TRAJECTORY']._serialized_start=266
-  _globals['_TRAJECTORY']._serialized_end=311
-  _globals['_AGENTPREDICTION']._serialized_start=314
-  _globals['_AGENTPREDICTION']._serialized_end=580
-  _globals['_AGENTPREDICTION_ATTENTIONENTRY']._serialized_start=532
-  _globals['_AGENTPREDICTION_ATTENTIONENTRY']._serialized_end=580
-  _globals['_PREDICTION']._serialized_start=582
-  _globals['_PREDICTION']._serialized_end=661
-  _globals['_DETECTION']._serialized_start=663
-  _globals['_DETECTION']._serialized_end=708
-  _globals['_FRAME']._serialized_start=710
-  _globals['_FRAME']._serialized_end=806
-  _globals['_TRACK']._serialized_start=808
-  _globals['_TRACK']._serialized_end=899
-  _globals['_ERROR']._serialized_start=901
-  _globals['_ERROR']._serialized_end=954
-  _globals['_SESSIONUPDATE']._serialized_start=957
-  _globals['_SESSIONUPDATE']._serialized_end=1092
-  _globals['_SESSION']._serialized_start=1095
-  _globals['_SESSION']._serialized_end=1238
-  _globals['_CREATESESSIONREQUEST']._serialized_start=1240
-  _globals['_CREATESESSIONREQUEST']._serialized_end=1262
-  _globals['_GETSESSIONREQUEST']._serialized_start=1264
-  _globals['_GETSESSIONREQUEST']._serialized_end=1303
-  _globals['_DELETESESSIONREQUEST']._serialized_start=1305
-  _globals['_DELETESESSIONREQUEST']._serialized_end=1347
-  _globals['_DELETESESSIONRESPONSE']._serialized_start=1349
-  _globals['_DELETESESSIONRESPONSE']._serialized_end=1372
-  _globals['_PREDICTOR']._serialized_start=1375
-  _globals['_PREDICTOR']._serialized_end=1774
+  _globals['_PREDICTREQUEST']._serialized_end=279
+  _globals['_TRAJECTORY']._serialized_start=281
+  _globals['_TRAJECTORY']._serialized_end=326
+  _globals['_MODE']._serialized_start=328
+  _globals['_MODE']._serialized_end=421
+  _globals['_AGENTPREDICTION']._serialized_start=424
+  _globals['_AGENTPREDICTION']._serialized_end=721
+  _globals['_AGENTPREDICTION_ATTENTIONENTRY']._serialized_start=673
+  _globals['_AGENTPREDICTION_ATTENTIONENTRY']._serialized_end=721
+  _globals['_PREDICTION']._serialized_start=723
+  _globals['_PREDICTION']._serialized_end=802
+  _globals['_DETECTION']._serialized_start=804
+  _globals['_DETECTION']._serialized_end=849
+  _globals['_FRAME']._serialized_start=851
+  _globals['_FRAME']._serialized_end=962
+  _globals['_TRACK']._serialized_start=964
+  _globals['_TRACK']._serialized_end=1055
+  _globals['_ERROR']._serialized_start=1057
+  _globals['_ERROR']._serialized_end=1110
+  _globals['_SESSIONUPDATE']._serialized_start=1113
+  _globals['_SESSIONUPDATE']._serialized_end=1248
+  _globals['_SESSION']._serialized_start=1251
+  _globals['_SESSION']._serialized_end=1394
+  _globals['_CREATESESSIONREQUEST']._serialized_start=1396
+  _globals['_CREATESESSIONREQUEST']._serialized_end=1418
+  _globals['_GETSESSIONREQUEST']._serialized_start=1420
+  _globals['_GETSESSIONREQUEST']._serialized_end=1459
+  _globals['_DELETESESSIONREQUEST']._serialized_start=1461
+  _globals['_DELETESESSIONREQUEST']._serialized_end=1503
+  _globals['_DELETESESSIONRESPONSE']._serialized_start=1505
+  _globals['_DELETESESSIONRESPONSE']._serialized_end=1528
+  _globals['_PREDICTOR']._serialized_start=1531
+  _globals['_PREDICTOR']._serialized_end=1930
 # @@protoc_insertion_point(module_scope)

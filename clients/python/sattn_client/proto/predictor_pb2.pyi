@@ -34,12 +34,14 @@ class AgentWindow(_message.Message):
     def __init__(self, id: _Optional[str] = ..., positions: _Optional[_Iterable[_Union[Observation, _Mapping]]] = ...) -> None: ...
 
 class PredictRequest(_message.Message):
-    __slots__ = ("agents", "samples")
+    __slots__ = ("agents", "samples", "modes")
     AGENTS_FIELD_NUMBER: _ClassVar[int]
     SAMPLES_FIELD_NUMBER: _ClassVar[int]
+    MODES_FIELD_NUMBER: _ClassVar[int]
     agents: _containers.RepeatedCompositeFieldContainer[AgentWindow]
     samples: int
-    def __init__(self, agents: _Optional[_Iterable[_Union[AgentWindow, _Mapping]]] = ..., samples: _Optional[int] = ...) -> None: ...
+    modes: int
+    def __init__(self, agents: _Optional[_Iterable[_Union[AgentWindow, _Mapping]]] = ..., samples: _Optional[int] = ..., modes: _Optional[int] = ...) -> None: ...
 
 class Trajectory(_message.Message):
     __slots__ = ("points",)
@@ -47,8 +49,20 @@ class Trajectory(_message.Message):
     points: _containers.RepeatedCompositeFieldContainer[Point]
     def __init__(self, points: _Optional[_Iterable[_Union[Point, _Mapping]]] = ...) -> None: ...
 
+class Mode(_message.Message):
+    __slots__ = ("p", "mean", "sigma", "rho")
+    P_FIELD_NUMBER: _ClassVar[int]
+    MEAN_FIELD_NUMBER: _ClassVar[int]
+    SIGMA_FIELD_NUMBER: _ClassVar[int]
+    RHO_FIELD_NUMBER: _ClassVar[int]
+    p: float
+    mean: _containers.RepeatedCompositeFieldContainer[Point]
+    sigma: _containers.RepeatedCompositeFieldContainer[Point]
+    rho: _containers.RepeatedScalarFieldContainer[float]
+    def __init__(self, p: _Optional[float] = ..., mean: _Optional[_Iterable[_Union[Point, _Mapping]]] = ..., sigma: _Optional[_Iterable[_Union[Point, _Mapping]]] = ..., rho: _Optional[_Iterable[float]] = ...) -> None: ...
+
 class AgentPrediction(_message.Message):
-    __slots__ = ("id", "t", "mean", "sigma", "rho", "samples", "attention")
+    __slots__ = ("id", "t", "mean", "sigma", "rho", "samples", "attention", "modes")
     class AttentionEntry(_message.Message):
         __slots__ = ("key", "value")
         KEY_FIELD_NUMBER: _ClassVar[int]
@@ -63,6 +77,7 @@ class AgentPrediction(_message.Message):
     RHO_FIELD_NUMBER: _ClassVar[int]
     SAMPLES_FIELD_NUMBER: _ClassVar[int]
     ATTENTION_FIELD_NUMBER: _ClassVar[int]
+    MODES_FIELD_NUMBER: _ClassVar[int]
     id: str
     t: _containers.RepeatedScalarFieldContainer[float]
     mean: _containers.RepeatedCompositeFieldContainer[Point]
@@ -70,7 +85,8 @@ class AgentPrediction(_message.Message):
     rho: _containers.RepeatedScalarFieldContainer[float]
     samples: _containers.RepeatedCompositeFieldContainer[Trajectory]
     attention: _containers.ScalarMap[str, float]
-    def __init__(self, id: _Optional[str] = ..., t: _Optional[_Iterable[float]] = ..., mean: _Optional[_Iterable[_Union[Point, _Mapping]]] = ..., sigma: _Optional[_Iterable[_Union[Point, _Mapping]]] = ..., rho: _Optional[_Iterable[float]] = ..., samples: _Optional[_Iterable[_Union[Trajectory, _Mapping]]] = ..., attention: _Optional[_Mapping[str, float]] = ...) -> None: ...
+    modes: _containers.RepeatedCompositeFieldContainer[Mode]
+    def __init__(self, id: _Optional[str] = ..., t: _Optional[_Iterable[float]] = ..., mean: _Optional[_Iterable[_Union[Point, _Mapping]]] = ..., sigma: _Optional[_Iterable[_Union[Point, _Mapping]]] = ..., rho: _Optional[_Iterable[float]] = ..., samples: _Optional[_Iterable[_Union[Trajectory, _Mapping]]] = ..., attention: _Optional[_Mapping[str, float]] = ..., modes: _Optional[_Iterable[_Union[Mode, _Mapping]]] = ...) -> None: ...
 
 class Prediction(_message.Message):
     __slots__ = ("t0", "dt", "agents")
@@ -93,16 +109,18 @@ class Detection(_message.Message):
     def __init__(self, id: _Optional[str] = ..., x: _Optional[float] = ..., y: _Optional[float] = ...) -> None: ...
 
 class Frame(_message.Message):
-    __slots__ = ("session_id", "t", "detections", "samples")
+    __slots__ = ("session_id", "t", "detections", "samples", "modes")
     SESSION_ID_FIELD_NUMBER: _ClassVar[int]
     T_FIELD_NUMBER: _ClassVar[int]
     DETECTIONS_FIELD_NUMBER: _ClassVar[int]
     SAMPLES_FIELD_NUMBER: _ClassVar[int]
+    MODES_FIELD_NUMBER: _ClassVar[int]
     session_id: str
     t: float
     detections: _containers.RepeatedCompositeFieldContainer[Detection]
     samples: int
-    def __init__(self, session_id: _Optional[str] = ..., t: _Optional[float] = ..., detections: _Optional[_Iterable[_Union[Detection, _Mapping]]] = ..., samples: _Optional[int] = ...) -> None: ...
+    modes: int
+    def __init__(self, session_id: _Optional[str] = ..., t: _Optional[float] = ..., detections: _Optional[_Iterable[_Union[Detection, _Mapping]]] = ..., samples: _Optional[int] = ..., modes: _Optional[int] = ...) -> None: ...
 
 class Track(_message.Message):
     __slots__ = ("id", "position", "last_seen", "coasting")

@@ -1,0 +1,101 @@
+"""Training the modes head: anchors from a fold's training futures, and the winner-takes-all
+loss. Shapes: B windows, T steps, N agents, K modes, S = 12 predicted steps; metres."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+import torch
+from torch import Tensor
+
+from ..defaults import OBS_LEN, PRED_LEN
+from .data import Batch, Window, collate
+from .network import CrowdModel, Frame, Modes, gaussian_nll, update_heading
+
+__all__ = ["agent_frame_futures", "batch_modes_loss", "fit_model_anchors", "modes_loss"]
+
+
+def _present_frames(pos: Tensor, present: Tensor) -> tuple[Tensor, Tensor, Frame]:
+    """The last observed position and displacement (B, N, 2) and the agent frame at the
+    present, by the network's own rules (motion, update_heading) over the observed steps."""
+    b, t, n, _ = pos.shape
+    last = torch.zeros(b, n, 2, dtype=pos.dtype)
+    was = torch.zeros(b, n, dtype=torch.bool)
+    heading = torch.zeros(b, n, 2, dtype=pos.dtype)
+    vel = torch.zeros_like(heading)
+    for i in range(t):
+        p, keep = pos[:, i], present[:, i] & was
+        vel = torch.where(keep[..., None], p - last, torch.zeros_like(p))
+        heading = update_heading(heading, vel, keep)
+        last = torch.where(present[:, i, :, None], p, last)
+        was = present[:, i]
+    return last, vel, Frame.of(heading)
+
+
+def agent_frame_futures(windows: Sequence[Window], chunk: int = 256
+                        ) -> tuple[np.ndarray, np.ndarray]:
+    """Residual futures over constant velocity in the agent frame (A, S, 2), and speeds (A,)
+    metres per step, of every scored agent present at the present and at all 12 future steps."""
+    res, speeds = [], []
+    for i in range(0, len(windows), chunk):
+        b = collate(windows[i:i + chunk])
+        pos, present = b.positions.double(), b.present
+        last, vel, frame = _present_frames(pos[:, :OBS_LEN], present[:, :OBS_LEN])
+        fut = pos[:, OBS_LEN:OBS_LEN + PRED_LEN].permute(0, 2, 1, 3)  # (B, N, S, 2)
+        steps = torch.arange(1, PRED_LEN + 1, dtype=pos.dtype)[:, None]
+        cv = last[:, :, None] + steps * vel[:, :, None]  # (B, N, S, 2)
+        r = frame.into(fut - last[:, :, None]) - frame.into(cv - last[:, :, None])
+        ok = (b.scored & present[:, OBS_LEN - 1]
+              & present[:, OBS_LEN:OBS_LEN + PRED_LEN].all(1) & frame.has)  # (B, N)
+        res.append(r[ok].numpy())
+        speeds.append(vel.norm(dim=-1)[ok].numpy())
+    return np.concatenate(res), np.concatenate(speeds)
+
+
+def fit_model_anchors(model: CrowdModel, windows: Sequence[Window], seed: int = 0) -> None:
+    """Fit the modes head's anchors on the training windows (k-means of the residual futures
+    per speed bin, with y-flipped copies) and store them in the model."""
+    from .anchors import fit_anchors
+
+    head = model.modes_head
+    if head is None:
+        raise ValueError("the model has no modes head")
+    res, speeds = agent_frame_futures(windows)
+    bins = model.cfg.anchor_bins
+    edges = np.quantile(speeds, np.linspace(0, 1, bins + 1)[1:-1]) if bins > 1 else []
+    anchors = fit_anchors(res, speeds, k=model.cfg.modes,
+                          bins=(0.0, *map(float, edges), float("inf")), seed=seed)
+    head.set_anchors(torch.as_tensor(anchors.edges, dtype=head.anchor_edges.dtype),
+                     torch.as_tensor(anchors.centres, dtype=head.anchor_centres.dtype))
+
+
+def modes_loss(modes: Modes, truth: Tensor, valid: Tensor) -> Tensor:
+    """Winner-takes-all: the mode closest to the true future (mean displacement) gets the
+    Gaussian NLL and its displacement error, the scores a cross-entropy toward it, and the
+    deterministic output its ADE + FDE; averaged over the agents with a whole future.
+    truth (B, S, N, 2), valid (B, N)."""
+    err = (modes.mean - truth[:, None]).norm(dim=-1)  # (B, K, S, N)
+    ade = err.mean(2)  # (B, K, N)
+    win = ade.argmin(1)  # (B, N)
+    b, k, s, n, _ = modes.mean.shape
+    idx = win[:, None, None, :, None].expand(b, 1, s, n, 2)
+    mean, sigma = modes.mean.gather(1, idx)[:, 0], modes.sigma.gather(1, idx)[:, 0]  # (B, S, N, 2)
+    rho = modes.rho.gather(1, win[:, None, None, :].expand(b, 1, s, n))[:, 0]  # (B, S, N)
+    nll = gaussian_nll(truth, mean, sigma, rho).mean(1)  # (B, N)
+    reg = ade.gather(1, win[:, None])[:, 0]  # (B, N)
+    ce = torch.nn.functional.cross_entropy(modes.logits.float(), win, reduction="none")
+    best_err = (modes.best - truth).norm(dim=-1)  # (B, S, N)
+    det = best_err.mean(1) + best_err[:, -1]
+    per_agent = nll + reg + ce + det  # (B, N)
+    return (per_agent * valid).sum() / valid.sum().clamp(min=1)
+
+
+def batch_modes_loss(model: CrowdModel, b: Batch) -> Tensor:
+    """Observe the first 8 steps (teacher-forced), predict the modes, score them on the 12."""
+    pos, present = b.positions, b.present
+    state, _ = model.observe(pos[:, :OBS_LEN], present[:, :OBS_LEN])
+    modes = model.modes(state)
+    valid = present[:, OBS_LEN - 1] & present[:, OBS_LEN:OBS_LEN + PRED_LEN].all(1)
+    return modes_loss(modes, pos[:, OBS_LEN:OBS_LEN + PRED_LEN], valid)
+
