@@ -1,10 +1,27 @@
-"""Displacement metrics in metres: pure functions over numpy arrays."""
+"""Displacement, likelihood and calibration metrics in metres: pure functions over numpy arrays.
+
+A agents, K modes or samples, S future steps; positions in metres, log-likelihoods in nats.
+"""
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
-__all__ = ["ade_fde", "best_of_k", "constant_velocity"]
+__all__ = [
+    "ELLIPSE_CALIBRATED",
+    "ade_fde",
+    "best_of_k",
+    "best_of_k_field",
+    "constant_velocity",
+    "ellipse_shares",
+    "gaussian_log_density",
+    "mixture_nll",
+]
+
+# Shares of a bivariate Gaussian's draws inside its 1- and 2-sigma ellipses: 1 - exp(-r^2 / 2).
+ELLIPSE_CALIBRATED = {1: 1 - math.exp(-0.5), 2: 1 - math.exp(-2.0)}  # 0.393, 0.865
 
 
 def ade_fde(
@@ -31,6 +48,85 @@ def best_of_k(
     ade, fde = ade.reshape(a, k), fde.reshape(a, k)
     best = ade.argmin(-1)[:, None]  # (A, 1)
     return np.take_along_axis(ade, best, -1)[:, 0], np.take_along_axis(fde, best, -1)[:, 0]
+
+
+def best_of_k_field(
+    samples: np.ndarray, truth: np.ndarray, valid: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """samples (A, K, S, 2) -> per agent the least ADE (A,) and, separately, the least FDE (A,)
+    over K: the field's best-of-K (the two minima may come from different samples)."""
+    a, k = samples.shape[:2]
+    rep = lambda x: np.repeat(x[:, None], k, axis=1).reshape(a * k, *x.shape[1:])  # noqa: E731
+    ade, fde = ade_fde(samples.reshape(a * k, *samples.shape[2:]), rep(truth), rep(valid))
+    return ade.reshape(a, k).min(-1), fde.reshape(a, k).min(-1)
+
+
+def _mahalanobis2(
+    truth: np.ndarray, mean: np.ndarray, sigma: np.ndarray, rho: np.ndarray
+) -> np.ndarray:
+    """Squared Mahalanobis distance (...) of truth (..., 2) under the bivariate Gaussian."""
+    d = (truth - mean) / sigma  # (..., 2)
+    z = d[..., 0] ** 2 + d[..., 1] ** 2 - 2 * rho * d[..., 0] * d[..., 1]
+    return z / (1 - rho**2)
+
+
+def gaussian_log_density(
+    truth: np.ndarray, mean: np.ndarray, sigma: np.ndarray, rho: np.ndarray
+) -> np.ndarray:
+    """log N(truth; mean, sigma, rho) (...) nats for points (..., 2) metres, sigma (..., 2) > 0,
+    |rho| < 1."""
+    log_norm = np.log(2 * math.pi * sigma[..., 0] * sigma[..., 1]) + 0.5 * np.log(1 - rho**2)
+    return -0.5 * _mahalanobis2(truth, mean, sigma, rho) - log_norm
+
+
+def mixture_nll(
+    truth: np.ndarray,
+    p: np.ndarray,
+    mean: np.ndarray,
+    sigma: np.ndarray,
+    rho: np.ndarray,
+    valid: np.ndarray,
+) -> np.ndarray:
+    """Negative log-likelihood per valid step (A,), nats, of each whole true future (A, S, 2)
+    under a mixture of K modes: p (A, K) mode probabilities (summing to 1), each mode a product
+    over the valid steps (A, S) of bivariate Gaussians mean, sigma (A, K, S, 2), rho (A, K, S).
+
+    -log sum_k p_k prod_s N(truth_s; mode k, step s), by log-sum-exp over the modes, divided by
+    each agent's number of valid steps (so one mode gives the mean per-step Gaussian NLL).
+    """
+    n = valid.sum(-1)  # (A,)
+    if (n == 0).any():
+        raise ValueError("every agent needs at least one valid future step")
+    logp = gaussian_log_density(truth[:, None], mean, sigma, rho)  # (A, K, S)
+    with np.errstate(divide="ignore"):
+        log_mode = np.log(p) + np.where(valid[:, None], logp, 0.0).sum(-1)  # (A, K)
+    top = log_mode.max(-1, keepdims=True)  # (A, 1)
+    lse = top[:, 0] + np.log(np.exp(log_mode - top).sum(-1))  # (A,)
+    return -lse / n
+
+
+def ellipse_shares(
+    truth: np.ndarray,
+    mean: np.ndarray,
+    sigma: np.ndarray,
+    rho: np.ndarray,
+    valid: np.ndarray,
+    steps: tuple[int, ...] = (2, 5, 11),
+) -> dict[int, dict[int, float]]:
+    """Calibration: {step index: {1: share, 2: share}} of the valid true positions (A, S, 2)
+    inside the 1-sigma and 2-sigma ellipses (squared Mahalanobis distance <= 1 and <= 4) of
+    that step's bivariate Gaussian mean, sigma (A, S, 2), rho (A, S).
+
+    Step indices count from 0: 2, 5 and 11 are 1.2, 2.4 and 4.8 s ahead. A calibrated Gaussian
+    gives ELLIPSE_CALIBRATED (39.3 % and 86.5 %); a step with no valid truth gives NaN.
+    """
+    m2 = _mahalanobis2(truth, mean, sigma, rho)  # (A, S)
+    out: dict[int, dict[int, float]] = {}
+    for s in steps:
+        v = valid[:, s]
+        n = int(v.sum())
+        out[s] = {r: float((m2[v, s] <= r * r).sum() / n) if n else math.nan for r in (1, 2)}
+    return out
 
 
 def constant_velocity(obs: np.ndarray, obs_valid: np.ndarray, steps: int = 12) -> np.ndarray:
