@@ -208,8 +208,9 @@ def kmeans(
 @dataclass(frozen=True, eq=False)
 class Anchors:
     """Per speed bin, k agent-frame residual futures: edges (B+1,) m/step, centres (B, k, S, 2)
-    metres, in the agent frame of `heading`. Bin b holds speeds in [edges[b], edges[b+1]);
-    speeds outside the edges fall in the outer bins. Within a bin the centres are sorted by
+    metres, in the agent frame of `heading`. Bin b holds speeds in (edges[b], edges[b+1]], as
+    torch.bucketize(speed, edges[1:-1]) bins them (a speed on an inner edge is in the lower
+    bin); speeds outside the edges fall in the outer bins. Within a bin the centres are sorted by
     their share of the training futures, largest first."""
 
     edges: np.ndarray
@@ -217,16 +218,14 @@ class Anchors:
     heading: Heading = "observed"
 
     def __post_init__(self) -> None:
-        edges = np.array(self.edges, dtype=np.float64)
-        centres = np.array(self.centres, dtype=np.float64)
+        edges = np.array(self.edges, dtype=np.float64)  # own copies (left writable: torch warns
+        centres = np.array(self.centres, dtype=np.float64)  # on read-only arrays)
         if edges.ndim != 1 or len(edges) < 2 or not (np.diff(edges) > 0).all():
             raise ValueError(f"edges must be (B+1,) increasing, got {edges}")
         if centres.ndim != 4 or centres.shape[0] != len(edges) - 1 or centres.shape[-1] != 2:
             raise ValueError(f"centres must be ({len(edges) - 1}, k, S, 2), got {centres.shape}")
         if self.heading not in get_args(Heading):
             raise ValueError(f"heading must be one of {get_args(Heading)}, got {self.heading!r}")
-        edges.flags.writeable = False
-        centres.flags.writeable = False
         object.__setattr__(self, "edges", edges)
         object.__setattr__(self, "centres", centres)
 
@@ -236,7 +235,7 @@ class Anchors:
 
     def bin_of(self, speeds: np.ndarray) -> np.ndarray:
         """speeds (A,) m/step -> bin index (A,) int."""
-        b = np.searchsorted(self.edges, np.asarray(speeds, dtype=np.float64), side="right") - 1
+        b = np.searchsorted(self.edges, np.asarray(speeds, dtype=np.float64), side="left") - 1
         return np.clip(b, 0, len(self.edges) - 2)
 
     def for_speeds(self, speeds: np.ndarray) -> np.ndarray:

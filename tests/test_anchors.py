@@ -200,10 +200,14 @@ def test_for_speeds_picks_bins_at_the_edges() -> None:
     edges = np.array(BINS)
     centres = np.arange(len(edges) - 1, dtype=float)[:, None, None, None] * np.ones((1, 3, 12, 2))
     a = Anchors(edges, centres)
-    speeds = np.array([0.0, 0.0999, 0.1, 0.2999, 0.3, 0.6, 7.0, -0.5])
-    np.testing.assert_array_equal(a.bin_of(speeds), [0, 0, 1, 1, 2, 3, 3, 0])
-    np.testing.assert_array_equal(a.for_speeds(speeds)[:, 0, 0, 0], [0, 0, 1, 1, 2, 3, 3, 0])
-    assert a.for_speeds(speeds).shape == (8, 3, 12, 2)
+    speeds = np.array([0.0, 0.0999, 0.1, 0.1001, 0.3, 0.3001, 0.6, 0.6001, 7.0, -0.5])
+    bins = [0, 0, 0, 1, 1, 2, 2, 3, 3, 0]  # an inner edge belongs to the bin below it
+    np.testing.assert_array_equal(a.bin_of(speeds), bins)
+    np.testing.assert_array_equal(a.for_speeds(speeds)[:, 0, 0, 0], bins)
+    assert a.for_speeds(speeds).shape == (10, 3, 12, 2)
+    # the modes head (network.py) bins by torch.bucketize over the inner edges: the same bins
+    inner = torch.as_tensor(edges[1:-1])
+    np.testing.assert_array_equal(torch.bucketize(torch.as_tensor(speeds), inner).numpy(), bins)
 
 
 def test_anchors_round_trip_a_torch_checkpoint_and_are_frozen() -> None:
@@ -217,8 +221,10 @@ def test_anchors_round_trip_a_torch_checkpoint_and_are_frozen() -> None:
     assert b.heading == "last" and math.isinf(b.edges[-1])
     with pytest.raises(dataclasses.FrozenInstanceError):
         a.edges = np.zeros(2)  # type: ignore[misc]
-    with pytest.raises(ValueError):
-        a.centres[0, 0, 0, 0] = 1.0
+    given = np.zeros((4, 1, 12, 2))
+    c = Anchors(np.array(BINS), given)
+    given[:] = 1.0
+    assert (c.centres == 0).all()  # holds its own copy
     with pytest.raises(ValueError):
         Anchors(np.array([0.0, 0.5, 0.2]), np.zeros((2, 1, 12, 2)))  # edges must increase
     with pytest.raises(ValueError):
