@@ -7,6 +7,7 @@ import json
 import os
 import sys
 from collections.abc import Iterator, Sequence
+from dataclasses import dataclass
 from functools import partial
 from pathlib import Path
 from typing import Any, Literal
@@ -16,8 +17,15 @@ import torch
 from tqdm import tqdm
 
 from .checkpoint import default_checkpoint, load_model
-from .data import FOLDS, OBS_LEN, PRED_LEN, Protocol, Window, collate, split_windows
-from .metrics import ade_fde, best_of_k, constant_velocity
+from .data import FOLDS, OBS_LEN, PRED_LEN, STEP_S, Protocol, Window, collate, split_windows
+from .metrics import (
+    ade_fde,
+    best_of_k,
+    best_of_k_field,
+    constant_velocity,
+    ellipse_shares,
+    mixture_nll,
+)
 from .network import ARCHS, CrowdModel
 
 __all__ = ["evaluate_folds", "evaluate_windows", "format_table", "size_batches"]
@@ -84,6 +92,8 @@ def evaluate_windows(
     gen = torch.Generator(device=device).manual_seed(seed)
     cols: dict[str, list[np.ndarray]] = {k: [] for k in ("ade", "fde", "min_ade", "min_fde")}
     cv_cols: dict[str, list[np.ndarray]] = {"ade": [], "fde": []}
+    gauss: dict[str, list[np.ndarray]] = {k: [] for k in ("truth", "mean", "sigma", "rho",
+                                                          "valid")}
     per_window = max(samples, 1) if sampling == "feedback" else 1
     batches = list(size_batches([observable(w) for w in windows],
                                 max(max_edges // per_window, 1)))
@@ -93,14 +103,10 @@ def evaluate_windows(
         pos, present = b.positions.to(device), b.present.to(device)
         with autocast(bf16, device):
             state, out = model.observe(pos[:, :OBS_LEN], present[:, :OBS_LEN])
-            # roll out only the agents present now (scored agents always are)
+            # predict only the agents present now (scored agents always are)
             index, keep = present_first(out.present)
             state, out = state.take(index, keep), out.take(index, keep)
-            ml = model.rollout(state, out, PRED_LEN)
-            smp = None
-            if samples:
-                smp = (ml.sample(samples, gen) if sampling == "marginal"
-                       else model.rollout(state, out, PRED_LEN, samples, gen, "feedback"))
+            f = _forecast(model, state, out, samples, gen, sampling)
         # the same agents, in the same order, from the ground truth
         index = index.cpu()
         t_len = b.positions.shape[1]
@@ -111,22 +117,95 @@ def evaluate_windows(
             raise AssertionError("a scored agent is not present at the last observed step")
         agents = partial(_scored_agents, scored=scored)
         truth, valid = agents(gt[:, OBS_LEN:]), agents(seen[:, OBS_LEN:]) > 0  # (A, S, 2), (A, S)
-        ade, fde = ade_fde(agents(ml.positions), truth, valid)
+        ade, fde = ade_fde(agents(f.positions), truth, valid)
         cols["ade"].append(ade)
         cols["fde"].append(fde)
-        if smp is not None:
-            s = smp.positions.float().cpu().numpy().transpose(0, 3, 1, 2, 4)[scored]  # (A, K, S, 2)
-            made, mfde = best_of_k(s, truth, valid)
+        for name, alt in f.alternatives.items():  # the modes head's other most-likely outputs
+            a_ade, a_fde = ade_fde(agents(alt), truth, valid)
+            cols.setdefault(f"ade_{name}", []).append(a_ade)
+            cols.setdefault(f"fde_{name}", []).append(a_fde)
+        mean, sigma, rho = (agents(t) for t in (f.mean, f.sigma, f.rho))  # (A, S, ...)
+        for k, v in (("truth", truth), ("mean", mean), ("sigma", sigma), ("rho", rho),
+                     ("valid", valid)):
+            gauss[k].append(v)
+        if f.mixture is not None:  # the modes: (B, K, M), (B, K, S, M, ...)
+            p, mm, ms, mr = (t.float().cpu().numpy() for t in f.mixture)
+            cols.setdefault("nll", []).append(mixture_nll(
+                truth, p.transpose(0, 2, 1)[scored], mm.transpose(0, 3, 1, 2, 4)[scored],
+                ms.transpose(0, 3, 1, 2, 4)[scored], mr.transpose(0, 3, 1, 2)[scored], valid))
+        else:  # the rollout's per-step Gaussians, a mixture of one
+            cols.setdefault("nll", []).append(mixture_nll(
+                truth, np.ones((len(ade), 1)), mean[:, None], sigma[:, None], rho[:, None],
+                valid))
+        if f.samples is not None:
+            smp = f.samples.float().cpu().numpy().transpose(0, 3, 1, 2, 4)[scored]  # (A, K, S, 2)
+            made, mfde = best_of_k(smp, truth, valid)
             cols["min_ade"].append(made)
             cols["min_fde"].append(mfde)
+            fade, ffde = best_of_k_field(smp, truth, valid)
+            cols.setdefault("min_ade_field", []).append(fade)
+            cols.setdefault("min_fde_field", []).append(ffde)
         obs, obs_valid = agents(gt[:, :OBS_LEN]), agents(seen[:, :OBS_LEN]) > 0
         cv_ade, cv_fde = ade_fde(constant_velocity(obs, obs_valid, PRED_LEN), truth, valid)
         cv_cols["ade"].append(cv_ade)
         cv_cols["fde"].append(cv_fde)
     n = int(sum(len(a) for a in cols["ade"]))
     res = {k: float(np.concatenate(v).mean()) for k, v in cols.items() if v}
+    g = {k: np.concatenate(v) for k, v in gauss.items()}
+    shares = ellipse_shares(g["truth"], g["mean"], g["sigma"], g["rho"], g["valid"],
+                            CALIBRATION_STEPS)
+    res.update(_calibration_keys(shares))
     cv = {k: float(np.concatenate(v).mean()) for k, v in cv_cols.items()}
     return {"model": {**res, "n_peds": n}, "cv": {**cv, "n_peds": n}}
+
+
+CALIBRATION_STEPS = (2, 5, 11)  # 1.2, 2.4 and 4.8 s ahead
+
+
+@dataclass
+class _Forecast:
+    """What one batch's model predicts for its present agents (B, ..., M, ...)."""
+
+    positions: torch.Tensor  # (B, S, M, 2) the most-likely future
+    mean: torch.Tensor  # (B, S, M, 2) its Gaussian per step (the top mode's, for modes)
+    sigma: torch.Tensor
+    rho: torch.Tensor  # (B, S, M)
+    samples: torch.Tensor | None  # (B, K, S, M, 2) the K futures for best-of-K
+    mixture: tuple[torch.Tensor, ...] | None  # the modes: prob, mean, sigma, rho
+    alternatives: dict[str, torch.Tensor]  # other most-likely candidates (modes head), by name
+
+
+def _forecast(model: CrowdModel, state: Any, out: Any, samples: int, gen: torch.Generator,
+              sampling: Literal["marginal", "feedback"]) -> _Forecast:
+    if model.modes_head is None:
+        ml = model.rollout(state, out, PRED_LEN)
+        smp = None
+        if samples:
+            smp = (ml.sample(samples, gen) if sampling == "marginal"
+                   else model.rollout(state, out, PRED_LEN, samples, gen, "feedback")).positions
+        return _Forecast(ml.positions, ml.mean, ml.sigma, ml.rho, smp, None, {})
+    modes = model.modes(state)
+    b, k, s, n, _ = modes.mean.shape
+    top = modes.prob.argmax(1)  # (B, M)
+    pick = lambda t, d: t.gather(1, top[:, None, None, :, None].expand(b, 1, s, n, d)  # noqa: E731
+                                 if d else top[:, None, None, :].expand(b, 1, s, n))[:, 0]
+    smp = None
+    if samples:  # the modes, most probable first; more than K: draws from the mixture
+        if samples > k:
+            raise ValueError(f"samples {samples} > the model's {k} modes")
+        order = modes.prob.argsort(1, descending=True)[:, :samples]  # (B, K', M)
+        smp = modes.mean.gather(1, order[:, :, None, :, None].expand(b, samples, s, n, 2))
+    alts = {w: modes.most_likely(w) for w in ("best", "top", "mean")}
+    return _Forecast(modes.most_likely(model.cfg.most_likely), pick(modes.mean, 2),
+                     pick(modes.sigma, 2), pick(modes.rho, 0), smp,
+                     (modes.prob, modes.mean, modes.sigma, modes.rho), alts)
+
+
+def _calibration_keys(shares: dict[int, dict[int, float]]) -> dict[str, float]:
+    """ellipse_shares' result as flat keys: in1_1.2s, in2_1.2s, ... (fractions of the true
+    positions inside the 1- and 2-sigma ellipses, that many seconds ahead)."""
+    return {f"in{r}_{(step + 1) * STEP_S:.1f}s": share
+            for step, by_r in shares.items() for r, share in by_r.items()}
 
 
 def fold_mean(folds: dict[str, dict[str, dict[str, float]]]) -> dict[str, dict[str, float]]:
@@ -139,14 +218,19 @@ def fold_mean(folds: dict[str, dict[str, dict[str, float]]]) -> dict[str, dict[s
 
 
 def format_table(result: dict[str, Any]) -> str:
-    """A Markdown table: one row per fold and model (each architecture, cv), and the fold mean."""
+    """A Markdown table: one row per fold and model (each architecture, cv), and the fold mean.
+    best-of-K: least ADE, and the FDE of that future (ours); FDE (field): the least FDE; NLL:
+    nats per step of the true future; 1-sigma 4.8 s: the share of true positions inside the
+    1-sigma ellipse 4.8 s ahead (0.393 when calibrated)."""
     k = result["samples"] or "K"
-    head = f"| fold | model | ADE | FDE | best-of-{k} ADE | best-of-{k} FDE | scored |"
-    lines = [head, "|---|---|---:|---:|---:|---:|---:|"]
+    head = (f"| fold | model | ADE | FDE | best-of-{k} ADE | best-of-{k} FDE | FDE (field) | "
+            "NLL | 1-sigma 4.8 s | scored |")
+    lines = [head, "|---|---|---:|---:|---:|---:|---:|---:|---:|---:|"]
     rows = [*result["folds"].items(), ("mean", result["mean"])]
+    keys = ("ade", "fde", "min_ade", "min_fde", "min_fde_field", "nll", "in1_4.8s")
     for fold, r in rows:
         for who, m in r.items():
-            cells = [f"{m[k]:.3f}" if k in m else "-" for k in ("ade", "fde", "min_ade", "min_fde")]
+            cells = [f"{m[k]:.3f}" if k in m else "-" for k in keys]
             n = str(m.get("n_peds", "-"))
             lines.append(f"| {fold} | {who} | " + " | ".join(cells) + f" | {n} |")
     return "\n".join(lines)

@@ -56,16 +56,15 @@ def agent_frame_futures(windows: Sequence[Window], chunk: int = 256
 def fit_model_anchors(model: CrowdModel, windows: Sequence[Window], seed: int = 0) -> None:
     """Fit the modes head's anchors on the training windows (k-means of the residual futures
     per speed bin, with y-flipped copies) and store them in the model."""
-    from .anchors import fit_anchors
+    from .anchors import BINS, fit_anchors
 
     head = model.modes_head
     if head is None:
         raise ValueError("the model has no modes head")
+    if model.cfg.anchor_bins != len(BINS) - 1:
+        raise ValueError(f"anchor_bins must be {len(BINS) - 1} (anchors.BINS: {BINS})")
     res, speeds = agent_frame_futures(windows)
-    bins = model.cfg.anchor_bins
-    edges = np.quantile(speeds, np.linspace(0, 1, bins + 1)[1:-1]) if bins > 1 else []
-    anchors = fit_anchors(res, speeds, k=model.cfg.modes,
-                          bins=(0.0, *map(float, edges), float("inf")), seed=seed)
+    anchors = fit_anchors(res, speeds, k=model.cfg.modes, bins=BINS, seed=seed)
     head.set_anchors(torch.as_tensor(anchors.edges, dtype=head.anchor_edges.dtype),
                      torch.as_tensor(anchors.centres, dtype=head.anchor_centres.dtype))
 

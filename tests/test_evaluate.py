@@ -51,11 +51,16 @@ def test_evaluate_command_writes_the_documented_json(tmp_path: Path) -> None:
     assert r["protocol"] == "sgan" and r["samples"] == 3
     assert list(r["folds"]["eth"]) == ["social-attention", "cv"]  # the checkpoint's arch
     m = r["folds"]["eth"]["social-attention"]
-    assert set(m) == {"ade", "fde", "min_ade", "min_fde", "n_peds"} and m["n_peds"] == 181
+    calibration = {f"in{r}_{t}s" for r in (1, 2) for t in ("1.2", "2.4", "4.8")}
+    model_keys = {"ade", "fde", "min_ade", "min_fde", "min_ade_field", "min_fde_field", "nll",
+                  *calibration}
+    assert set(m) == {*model_keys, "n_peds"} and m["n_peds"] == 181
+    assert m["min_ade_field"] == m["min_ade"] and m["min_fde_field"] <= m["min_fde"]
+    assert 0 <= m["in1_4.8s"] <= m["in2_4.8s"] <= 1
     assert m["min_ade"] > 0 and m["min_fde"] > 0
     assert r["mean"]["social-attention"]["ade"] == m["ade"]  # one fold: its mean is itself
     assert set(r["folds"]["eth"]["cv"]) == {"ade", "fde", "n_peds"}
-    assert set(r["mean"]["social-attention"]) == {"ade", "fde", "min_ade", "min_fde"}
+    assert set(r["mean"]["social-attention"]) == model_keys
     assert set(r["mean"]["cv"]) == {"ade", "fde"}
 
 
