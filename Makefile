@@ -20,9 +20,10 @@ evaluate:  # what RESULTS.md is written from
 	sattn evaluate --fold all --protocol paper --samples 20 --bf16 --json results/paper.json
 	$(PY) scripts/write_results.py
 
-bench:
-	sattn bench model
-	sattn bench load
+bench:  # what RESULTS.md's speed and load sections are written from
+	sattn bench model --json results/bench.json > results/bench.md
+	sattn bench load --json results/load.json > results/load.md
+	$(PY) scripts/write_results.py
 
 serve:  # REST on :8000, gRPC on :50051, the shipped all-scenes model (settings: SATTN_*)
 	sattn serve

@@ -1,19 +1,39 @@
 """Model speed: ms per step, per 12-step rollout and per 8+12 window, GFLOP/s against a same-run
-matmul of the spatial edgeRNN's shape, in fp32 and bf16."""
+matmul of the spatial edgeRNN's shape, in fp32 and bf16.
+
+`run_bench` prints a Markdown table and, given `json_path`, writes the same numbers as JSON
+({"torch", "threads", "cpu_capability", "rows": [...]}, one row per dtype, batch and agent
+count); `format_table` renders that JSON as the table, so the printed table and the one in
+RESULTS.md (scripts/write_results.py) are the same text.
+"""
 
 from __future__ import annotations
 
 import contextlib
+import json
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from functools import partial
+from pathlib import Path
 from typing import Any
 
 import torch
 
 from .network import ModelConfig, SocialAttention
 
-__all__ = ["run_bench", "step_flops"]
+__all__ = ["TARGETS", "TARGET_AGENTS", "format_head", "format_row", "format_table", "run_bench",
+           "step_flops"]
+
+# The speed targets RESULTS.md checks the bench against, at batch 1 and N = 20 agents: a whole
+# 8+12 window in fp32 and in bf16, and a streaming step plus its 12-step rollout in bf16 (ms,
+# at most); and, at N >= 20, the achieved rate as a share of the same-run matmul (%, at least).
+TARGETS = {"window_ms_fp32": 60.0, "window_ms_bf16": 25.0, "stream_ms_bf16": 15.0,
+           "pct_of_matmul": 60.0}
+TARGET_AGENTS = 20  # the N of the ms targets (batch 1) and the least N of the % target
+
+HEADER = ("| dtype | B | N | step ms | stream step+rollout ms | rollout(12) ms | window(8+12) ms "
+          "| window GFLOP | GFLOP/s | matmul GFLOP/s | % of matmul |")
+RULE = "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|"
 
 
 def step_flops(cfg: ModelConfig, batch: int, agents: int) -> float:
@@ -71,24 +91,47 @@ def _measure(
                 _time(window, repeats))
 
 
+def format_head(bench: Mapping[str, Any]) -> str:
+    """The line above the table: torch, threads, CPU capability."""
+    return (f"torch {bench['torch']}, {bench['threads']} threads, "
+            f"CPU capability {bench['cpu_capability']}")
+
+
+def format_row(row: Mapping[str, Any]) -> str:
+    """One table row from one row of the JSON."""
+    return (f"| {row['dtype']} | {row['batch']} | {row['agents']} | {row['step_ms']:.2f} "
+            f"| {row['stream_ms']:.1f} | {row['rollout_ms']:.1f} "
+            f"| {row['window_ms']:.1f} | {row['window_gflop']:.2f} | {row['gflops']:.0f} "
+            f"| {row['matmul_gflops']:.0f} | {row['pct_of_matmul']:.0f} % |")
+
+
+def format_table(bench: Mapping[str, Any]) -> str:
+    """The whole printed output (head line and table) from the JSON."""
+    return "\n".join([format_head(bench), HEADER, RULE,
+                      *(format_row(r) for r in bench["rows"])])
+
+
 def run_bench(
     agents: Sequence[int] = (5, 10, 20, 50),
     batches: Sequence[int] = (1, 32),
     repeats: int = 5,
     threads: int = 0,
-) -> list[dict[str, float]]:
-    """Print one table row per dtype, batch and agent count; return the rows."""
+    json_path: str | Path | None = None,
+) -> dict[str, Any]:
+    """Print one table row per dtype, batch and agent count; return (and, given json_path,
+    write) the numbers as {"torch", "threads", "cpu_capability", "rows"}."""
     if threads:
         torch.set_num_threads(threads)
     torch.manual_seed(0)
     model = SocialAttention(ModelConfig()).eval()
     cfg = model.cfg
-    rows: list[dict[str, float]] = []
-    print(f"torch {torch.__version__}, {torch.get_num_threads()} threads, "
-          f"CPU capability {torch.backends.cpu.get_cpu_capability()}")
-    print("| dtype | B | N | step ms | stream step+rollout ms | rollout(12) ms | window(8+12) ms "
-          "| window GFLOP | GFLOP/s | matmul GFLOP/s | % of matmul |")
-    print("|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
+    rows: list[dict[str, Any]] = []
+    bench: dict[str, Any] = {"torch": torch.__version__, "threads": torch.get_num_threads(),
+                             "cpu_capability": torch.backends.cpu.get_cpu_capability(),
+                             "rows": rows}
+    print(format_head(bench))
+    print(HEADER)
+    print(RULE)
     for bf16 in (False, True):
         dtype = torch.bfloat16 if bf16 else torch.float32
         for b in batches:
@@ -102,13 +145,13 @@ def run_bench(
                 mm_rate = 2 * a.shape[0] * a.shape[1] * w.shape[1] / t_mm / 1e9
                 flops = 19 * step_flops(cfg, b, n)  # 8 observed + 11 fed-back steps
                 rate = flops / t_win / 1e9
-                row = {"bf16": float(bf16), "batch": b, "agents": n, "step_ms": 1e3 * t_step,
-                       "stream_ms": 1e3 * t_stream, "rollout_ms": 1e3 * t_roll,
-                       "window_ms": 1e3 * t_win, "window_gflop": flops / 1e9, "gflops": rate,
-                       "matmul_gflops": mm_rate}
+                row = {"dtype": "bf16" if bf16 else "fp32", "batch": b, "agents": n,
+                       "step_ms": 1e3 * t_step, "stream_ms": 1e3 * t_stream,
+                       "rollout_ms": 1e3 * t_roll, "window_ms": 1e3 * t_win,
+                       "window_gflop": flops / 1e9, "gflops": rate, "matmul_gflops": mm_rate,
+                       "pct_of_matmul": 100 * rate / mm_rate}
                 rows.append(row)
-                print(f"| {'bf16' if bf16 else 'fp32'} | {b} | {n} | {row['step_ms']:.2f} "
-                      f"| {row['stream_ms']:.1f} | {row['rollout_ms']:.1f} "
-                      f"| {row['window_ms']:.1f} | {row['window_gflop']:.2f} | {rate:.0f} "
-                      f"| {mm_rate:.0f} | {100 * rate / mm_rate:.0f} % |", flush=True)
-    return rows
+                print(format_row(row), flush=True)
+    if json_path is not None:
+        Path(json_path).write_text(json.dumps(bench, indent=1) + "\n")
+    return bench

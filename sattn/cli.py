@@ -146,7 +146,8 @@ def _data(a: argparse.Namespace) -> int:
 def _bench(a: argparse.Namespace) -> int:
     from .model.bench import run_bench
 
-    run_bench(agents=a.agents, batches=a.batches, repeats=a.repeats, threads=a.threads)
+    run_bench(agents=a.agents, batches=a.batches, repeats=a.repeats, threads=a.threads,
+              json_path=a.json)
     return 0
 
 
@@ -162,7 +163,7 @@ def _bench_load(a: argparse.Namespace) -> int:
     from .service.load import run_load
 
     run_load(sessions=a.sessions, agents=a.agents, seconds=a.seconds, rate_hz=a.rate,
-             batching=a.batching, device=a.device, threads=a.threads)
+             batching=a.batching, device=a.device, threads=a.threads, json_path=a.json)
     return 0
 
 
@@ -274,6 +275,7 @@ def build_parser() -> argparse.ArgumentParser:
     bm.add_argument("--batches", type=int, nargs="+", default=[1, 32])
     bm.add_argument("--repeats", type=int, default=5)
     bm.add_argument("--threads", type=int, default=0)
+    bm.add_argument("--json", help="also write the numbers as JSON here (results/bench.json)")
     bm.set_defaults(fn=_bench)
     bl = bsub.add_parser("load", help="a server under S gRPC streams at 10 Hz, batching on and off")
     bl.add_argument("--sessions", type=int, nargs="+", default=[32, 64])
@@ -284,6 +286,7 @@ def build_parser() -> argparse.ArgumentParser:
     bl.add_argument("--batching", choices=("both", "on", "off"), default="both")
     bl.add_argument("--device", default="cpu")
     bl.add_argument("--threads", type=int, default=0)
+    bl.add_argument("--json", help="also write the numbers as JSON here (results/load.json)")
     bl.set_defaults(fn=_bench_load)
 
     from .service.settings import add_settings_flags

@@ -14,13 +14,15 @@ age at that cut-off, so that they raise the percentiles rather than vanish from 
 from __future__ import annotations
 
 import asyncio
+import json
 import math
 import os
 import sys
 import threading
 import time
 from collections.abc import AsyncIterator, Coroutine
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
 from typing import Any, TypeVar
 
 import grpc
@@ -36,7 +38,7 @@ from .metrics import Metrics
 from .server import Service
 from .settings import Settings
 
-__all__ = ["run_load"]
+__all__ = ["report_json", "run_load"]
 
 T = TypeVar("T")
 
@@ -135,8 +137,10 @@ class Background:
 
 
 def run_load(sessions: list[int], agents: list[int], seconds: float, rate_hz: float,
-             batching: str, device: str, threads: int) -> None:
-    """Run every (sessions, agents) pair with batching on and/or off; print a Markdown table."""
+             batching: str, device: str, threads: int,
+             json_path: str | Path | None = None) -> dict[str, Any]:
+    """Run every (sessions, agents) pair with batching on and/or off; print a Markdown table;
+    return (and, given json_path, write) the numbers as JSON (`report_json`)."""
     if len(sessions) != len(agents):
         raise ValueError(f"--agents: one per --sessions entry ({len(sessions)}), "
                          f"not {len(agents)}")
@@ -146,10 +150,15 @@ def run_load(sessions: list[int], agents: list[int], seconds: float, rate_hz: fl
         raise ValueError("--rate, --sessions and --agents must be positive")
     modes = ("on", "off") if batching == "both" else (batching,)
     cases = [Case(s, n, m) for s, n in zip(sessions, agents, strict=True) for m in modes]
+    start = time.perf_counter()
     engine = Engine.load(default_checkpoint("all"), device, threads)
     engine.warm_up()
     results = asyncio.run(_run_all(cases, engine, seconds, rate_hz))
     print(_report(results, engine, seconds, rate_hz))
+    out = report_json(results, engine, seconds, rate_hz, time.perf_counter() - start)
+    if json_path is not None:
+        Path(json_path).write_text(json.dumps(out, indent=1) + "\n")
+    return out
 
 
 async def _run_all(cases: list[Case], engine: Engine, seconds: float,
@@ -319,6 +328,29 @@ def _ratios(results: list[Result]) -> list[str]:
                          f"{off.steps_per_s:.1f} steps/s = "
                          f"{_ratio(on.steps_per_s, off.steps_per_s):.2f}x with batching")
     return lines
+
+
+def _finite(x: float) -> float | None:
+    """x, or None for NaN (JSON has no NaN)."""
+    return None if math.isnan(x) else x
+
+
+def report_json(results: list[Result], engine: Engine, seconds: float, rate_hz: float,
+                wall_s: float) -> dict[str, Any]:
+    """The table's numbers and the run's settings, for results/load.json."""
+    rows = []
+    for r in results:
+        nums = {k: (_finite(v) if isinstance(v, float) else v)
+                for k, v in asdict(r).items() if k != "case"}
+        rows.append({"sessions": r.case.sessions, "agents": r.case.agents,
+                     "batching": r.case.batching, **nums,
+                     "needed_steps_per_s": r.case.sessions / DT})
+    return {"torch": torch.__version__, "device": str(engine.device),
+            "torch_threads": torch.get_num_threads(), "cpu_count": os.cpu_count(),
+            "seconds": seconds, "warm_up_s": WARM_UP_S, "drain_s": DRAIN_S,
+            "rate_hz": rate_hz, "batch_wait_ms": BATCH_WAIT_MS,
+            "max_batch_agents_on": BATCH_AGENTS_ON, "target_p99_ms": TARGET_MS,
+            "wall_s": wall_s, "results": rows}
 
 
 def _report(results: list[Result], engine: Engine, seconds: float, rate_hz: float) -> str:
