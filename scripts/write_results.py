@@ -1,16 +1,26 @@
-"""Write RESULTS.md from the evaluate command's JSON files, the checkpoints and the bench output.
+"""Write RESULTS.md, and the README's marked result blocks, from the measurements' JSON files and
+the checkpoints.
 
     python scripts/write_results.py
 
 Reads results/sgan.json, results/paper.json (sattn evaluate ... --json), results/sgan_fp32.json
 (most-likely in fp32, for the bf16 check), results/variant_sgan.json and results/variant_paper.json
-(the paper's variant), results/bench.md (sattn bench model), and model/checkpoints/*.pt.
+(the paper's variant), each of them or its per-fold parts results/NAME-FOLD.json; the baselines'
+results/{sgan,paper}_baselines-FOLD.json, results/val_{marginal,feedback}.json,
+results/attention.json and results/gallery.json; results/bench.json (sattn bench model --json)
+and results/load.json (sattn bench load --json); and model/checkpoints/*.pt. Every verdict is
+computed from the numbers beside it. In README.md it rewrites what lies between
+`<!-- results:begin NAME -->` and `<!-- results:end NAME -->` (NAME: evaluate, training, bench,
+load) and nothing else.
 """
 
 from __future__ import annotations
 
 import json
+import re
 import sys
+import textwrap
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -18,6 +28,8 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
 from sattn.model.attention_stats import format_summaries  # noqa: E402
+from sattn.model.bench import TARGET_AGENTS, TARGETS  # noqa: E402
+from sattn.model.bench import format_table as bench_table  # noqa: E402
 from sattn.model.checkpoint import CHECKPOINT_DIR, load_checkpoint  # noqa: E402
 from sattn.model.data import FOLDS  # noqa: E402
 from sattn.model.evaluate import fold_mean  # noqa: E402
@@ -38,14 +50,39 @@ PAPER = {
          "fde": (3.74, 2.64, 0.52, 2.13, 3.92, 2.59)},
 }
 PAPER_SA = {m: dict(zip([*ROWS, "mean"], PAPER[SA][m], strict=True)) for m in ("ade", "fde")}
+# Published fold means on the sgan protocol (ADE/FDE, m), quoted for reference, not rerun here
+ANCHORS = {
+    "most-likely": (("constant velocity", 0.52, 1.14), ("Social-GAN's LSTM", 0.70, 1.52),
+                    ("Social-GAN's S-LSTM", 0.72, 1.54),
+                    ("Trajectron++ most-likely (leak fixed)", 0.52, 1.11),
+                    ("SingularTrajectory deterministic", 0.47, 0.90)),
+    "best-of-20": (("Social-GAN", 0.58, 1.18), ("Social-STGCNN", 0.44, 0.75),
+                   ("Trajectron++ (leak fixed)", 0.32, 0.55), ("SingularTrajectory", 0.21, 0.32)),
+    "other": (("Social Attention as re-evaluated by others", 1.41, 2.35),),
+}
+BF16_BAR_M = 0.01  # the most the bf16 fold-mean ADE may differ from fp32's
+README_BLOCK = re.compile(r"(<!-- results:begin (\w+) -->\n)(.*?)(<!-- results:end \2 -->)", re.S)
 
 
-def load(name: str) -> dict[str, Any] | None:
+def met(ok: bool) -> str:
+    return "met" if ok else "not met"
+
+
+def and_list(items: Sequence[str], sep: str = ", ") -> str:
+    """a, b and c."""
+    items = list(items)
+    if not items:
+        return ""
+    last = " and " if sep == ", " else f"{sep}and "
+    return items[0] if len(items) == 1 else sep.join(items[:-1]) + last + items[-1]
+
+
+def load(name: str, res: Path = RES) -> dict[str, Any] | None:
     """results/NAME.json, or the merge of per-fold runs results/NAME-*.json (same protocol)."""
-    p = RES / f"{name}.json"
+    p = res / f"{name}.json"
     if p.is_file():
         return dict(json.loads(p.read_text()))
-    parts = [json.loads(q.read_text()) for q in sorted(RES.glob(f"{name}-*.json"))]
+    parts = [json.loads(q.read_text()) for q in sorted(res.glob(f"{name}-*.json"))]
     if not parts:
         return None
     merged: dict[str, Any] = {**parts[0], "folds": {}}
@@ -84,6 +121,33 @@ def verdict_line(r: dict[str, Any]) -> str:
             f"{len(r['folds'])} folds ({', '.join(better) or 'none'}).")
 
 
+def anchors_line(sgan: dict[str, Any]) -> str:
+    """The published fold means, and where ours stand against each (below / above on both ADE
+    and FDE, or mixed)."""
+    quote = "; ".join(
+        f"{'best-of-20: ' if kind == 'best-of-20' else ''}"
+        + ", ".join(f"{name} {a:.2f}/{f:.2f}" for name, a, f in ANCHORS[kind])
+        for kind in ("most-likely", "best-of-20", "other"))
+    m = sgan["mean"][SA]
+    out = [f"For reference, published fold means on this protocol (ADE/FDE, not rerun here): "
+           f"{quote}."]
+    for what, keys, anchors in (
+            ("most-likely", ("ade", "fde"), ANCHORS["most-likely"] + ANCHORS["other"]),
+            ("best-of-20", ("min_ade", "min_fde"), ANCHORS["best-of-20"])):
+        a, f = m.get(keys[0]), m.get(keys[1])
+        if a is None or f is None:
+            continue
+        below = [n for n, pa, pf in anchors if a < pa and f < pf]
+        above = [n for n, pa, pf in anchors if a > pa and f > pf]
+        mixed = [n for n, _, _ in anchors if n not in below and n not in above]
+        parts = ([f"below {and_list(below)} on both ADE and FDE"] if below else []) + (
+            [f"above {and_list(above)} on both"] if above else []) + (
+            [f"lower on one of the two and not the other against {and_list(mixed)}"]
+            if mixed else [])
+        out.append(f"Our {what} fold mean, {a:.3f}/{f:.3f}, is {and_list(parts, '; ')}.")
+    return " ".join(out)
+
+
 def paper_table(sgan: dict[str, Any]) -> str:
     lines = ["| metric | set | paper's Social Attention (normalised px) | ours, sgan protocol (m) "
              "| constant velocity (m) |", "|---|---|---:|---:|---:|"]
@@ -98,15 +162,57 @@ def paper_table(sgan: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
-def training_table() -> str:
+def checkpoint_rows(root: Path = CHECKPOINT_DIR) -> list[dict[str, Any]]:
+    """Each shipped checkpoint's name (relative to root), config, fold, val, log and train_args."""
+    paths = sorted(root.glob("*.pt")) + sorted(root.glob("*/*.pt"))
+    out = []
+    for p in paths:
+        b = load_checkpoint(p)
+        out.append({"name": str(p.relative_to(root)),
+                    **{k: b.get(k) for k in ("config", "fold", "val", "log", "train_args")}})
+    return out
+
+
+def minutes(s: float) -> str:
+    m = s / 60
+    return f"{m:.1f} min" if m < 10 else f"{m:.0f} min"
+
+
+def training_times(rows: Sequence[dict[str, Any]], fold: str = "eth") -> str:
+    """One fold's training wall time per architecture (not the paper's variant), and how many
+    times as long Social Attention took."""
+    took = {}
+    for b in rows:
+        a = b.get("train_args") or {}
+        if b.get("fold") == fold and not a.get("paper") and b.get("log"):
+            took[b["config"].get("arch", SA)] = (len(b["log"]), b["log"][-1]["wall_s"],
+                                                 a.get("threads"))
+    if SA not in took or len(took) < 2:
+        return ""
+    order = [c for c in (LSTM, SLSTM, SA) if c in took]
+    epochs = {took[c][0] for c in order}
+    threads = {took[c][2] for c in order}
+    each = and_list([f"{minutes(took[c][1])} ({ARCH_NAMES[c]}"
+                     + ("" if len(epochs) == 1 else f", {took[c][0]} epochs") + ")"
+                     for c in order])
+    head = (f"{epochs.pop()} epochs of fold {fold} took " if len(epochs) == 1
+            else f"Fold {fold} took ")
+    t = next(iter(threads))
+    thr = f", {t} torch thread{'' if t == 1 else 's'} each" if len(threads) == 1 and t else ""
+    others = [c for c in order if c != SA]
+    ratios = and_list([f"{took[SA][1] / took[c][1]:.0f}" for c in others])
+    return (f"{head}{each} here{thr} (wall times from the checkpoints' logs): Social "
+            f"Attention took {ratios} times as long as {and_list([ARCH_NAMES[c] for c in others])}"
+            + (" respectively." if len(others) > 1 else "."))
+
+
+def training_table(rows: Sequence[dict[str, Any]]) -> str:
     lines = ["| checkpoint | fold | model | epochs run | stride | flags | best epoch "
              "| val ADE (CV) | val FDE (CV) | wall |",
              "|---|---|---|---:|---:|---|---:|---:|---:|---:|"]
-    paths = sorted(CHECKPOINT_DIR.glob("*.pt")) + sorted(CHECKPOINT_DIR.glob("*/*.pt"))
-    for p in paths:
-        b = load_checkpoint(p)
+    for b in rows:
         arch = ARCH_NAMES[b["config"].get("arch", SA)]
-        a, v, log = b.get("train_args", {}), b.get("val", {}), b.get("log", [])
+        a, v, log = b.get("train_args") or {}, b.get("val") or {}, b.get("log") or []
         flags = (f"lr {a.get('lr')} {a.get('lr_schedule')}, batch {a.get('batch')}, "
                  f"clip {a.get('clip')}, ema {a.get('ema')}, ade-weight {a.get('ade_weight')}, "
                  f"{'bf16' if a.get('bf16') else 'fp32'}, "
@@ -114,7 +220,7 @@ def training_table() -> str:
                  f"{'own-rollout' if a.get('rollout') else 'teacher-forced'} predicted steps")
         wall = log[-1]["wall_s"] / 60 if log else 0
         lines.append(
-            f"| {p.relative_to(CHECKPOINT_DIR)} | {b.get('fold')} "
+            f"| {b['name']} | {b.get('fold')} "
             f"| {arch}{' (paper variant)' if a.get('paper') else ''} "
             f"| {len(log)} of {a.get('epochs')} | {a.get('stride')} | {flags} "
             f"| {v.get('epoch')} | {f3(v.get('ade'))} ({f3(v.get('cv_ade'))}) "
@@ -191,6 +297,41 @@ def table_one(r: dict[str, Any], best: bool) -> str:
     return "\n".join(lines)
 
 
+def paper_margin() -> str:
+    """The set where the paper's Social Attention is furthest ahead of its Social LSTM (ADE)."""
+    return max(ROWS, key=lambda f: PAPER[SLSTM]["ade"][ROWS.index(f)]
+               - PAPER[SA]["ade"][ROWS.index(f)])
+
+
+def paper_ranking() -> str:
+    """What the paper's Table I says of the ranking, counted from its numbers."""
+    n = len(ROWS)
+
+    def ahead(a: str, b: str) -> list[str]:
+        return [f for i, f in enumerate(ROWS)
+                if all(PAPER[a][k][i] < PAPER[b][k][i] for k in ("ade", "fde"))]
+
+    sa_sl, sa_l, sl_l = ahead(SA, SLSTM), ahead(SA, LSTM), ahead(SLSTM, LSTM)
+    return (f"The paper's Table I has Social Attention ahead of Social LSTM on both ADE and FDE "
+            f"on {len(sa_sl)} of {n} sets, by the most ADE on {NAMES[paper_margin()]}, and "
+            f"ahead of the independent LSTM on {len(sa_l)} of {n}; Social LSTM is ahead of the "
+            f"independent LSTM on {len(sl_l)} of {n}.")
+
+
+def harness_line(tables: dict[str, dict[str, Any]]) -> str:
+    """How far apart the three models' fold means are, and from constant velocity."""
+    parts = []
+    for proto, r in tables.items():
+        m = r["mean"]
+        ades = [m[c]["ade"] for c in (LSTM, SLSTM, SA)]
+        cv = max(abs(a - m["cv"]["ade"]) for a in ades)
+        parts.append(f"{max(ades) - min(ades):.4f} m of each other and {cv:.4f} m of constant "
+                     f"velocity's (protocol {proto})")
+    return ("On this harness, where all three models share a head that starts from constant "
+            "velocity and is trained on its own rollout, their fold-mean most-likely ADEs lie "
+            "within " + "; within ".join(parts) + ".")
+
+
 def reproduction(tables: dict[str, dict[str, Any]]) -> str:
     """What reproduced of the paper's claims, from the numbers in the tables."""
     out = []
@@ -204,13 +345,16 @@ def reproduction(tables: dict[str, dict[str, Any]]) -> str:
                      - min(fx[f][c]["ade"] for c in (LSTM, SLSTM, SA)) for f in folds)
         m = r["mean"]
         gaps = {c: m[c]["ade"] - m["cv"]["ade"] for c in (LSTM, SLSTM, SA)}
-        h = fx.get("hotel")
+        big = paper_margin()
+        h = fx.get(big)
         hotel = ""
         if h:
-            hotel = (f" On ETH-Hotel, where the paper finds its largest margin (0.29 against "
-                     f"Social LSTM's 0.42), the ADEs are {h[SA]['ade']:.3f} (Social Attention), "
-                     f"{h[SLSTM]['ade']:.3f} (Social LSTM), {h[LSTM]['ade']:.3f} (LSTM) and "
-                     f"{h['cv']['ade']:.3f} (constant velocity).")
+            i = ROWS.index(big)
+            hotel = (f" On {NAMES[big]}, where the paper finds its largest margin "
+                     f"({PAPER[SA]['ade'][i]:.2f} against Social LSTM's "
+                     f"{PAPER[SLSTM]['ade'][i]:.2f}), the ADEs are {h[SA]['ade']:.3f} (Social "
+                     f"Attention), {h[SLSTM]['ade']:.3f} (Social LSTM), {h[LSTM]['ade']:.3f} "
+                     f"(LSTM) and {h['cv']['ade']:.3f} (constant velocity).")
         out.append(
             f"Protocol {proto}: Social Attention beats Social LSTM on both ADE and FDE on "
             f"{len(sa_vs_sl)} of {len(folds)} sets ({', '.join(sa_vs_sl) or 'none'}) and the "
@@ -237,13 +381,15 @@ def attention_claims(folds: dict[str, dict[str, Any]]) -> str:
     near_still = [f for f, s in folds.items()
                   if s["near_stationary"]["mean"] < s["near_moving"]["mean"]
                   and s["near_stationary_below_moving"]["fraction"] > 0.5]
+    weaker = [f for f, s in folds.items()
+              if abs(s["spearman_closing_within"]) < abs(s["spearman_distance_within"])]
     flat = [f for f, s in folds.items()
             if all(0.8 <= r["mean"] <= 1.25 for r in s["by_distance"] if r["n"] >= 20)]
     n = len(folds)
     return "\n".join([
-        f"- Distance: the nearer neighbour gets the larger weight. The mean within-pedestrian "
-        f"rank correlation of weight and distance is below -0.3 on {len(closer)} of {n} folds "
-        f"({names(closer)}); per fold it is "
+        f"- \"The nearer neighbour gets the larger weight\": holds on {len(closer)} of {n} "
+        f"folds ({names(closer)}), counting a fold when the mean within-pedestrian rank "
+        "correlation of weight and distance is below -0.3; per fold it is "
         + ", ".join(f"{NAMES[f]} {s['spearman_distance_within']:+.2f}" for f, s in folds.items())
         + ".",
         f"- \"Stationary pedestrians get little attention\": holds on {len(still)} of {n} folds "
@@ -260,11 +406,10 @@ def attention_claims(folds: dict[str, dict[str, Any]]) -> str:
         "close in, overall and for most pedestrians that have both. Far approaching neighbours "
         f"get a mean relative weight of {min(far_share):.2f} to {max(far_share):.2f} (1 is a "
         "uniform share).",
-        "- Closing speed barely matters: its within-pedestrian rank correlation with the "
-        "weight lies between "
+        "- Closing speed: its within-pedestrian rank correlation with the weight lies between "
         f"{min(s['spearman_closing_within'] for s in folds.values()):+.2f} and "
         f"{max(s['spearman_closing_within'] for s in folds.values()):+.2f} over the folds, "
-        "against distance's above.",
+        f"smaller in magnitude than distance's on {len(weaker)} of {n} ({names(weaker)}).",
         f"- Folds whose weights stay within 0.8 to 1.25 of a uniform share at every distance, "
         f"that is, whose checkpoint learned to spread its attention about evenly: "
         f"{names(flat)}.",
@@ -281,42 +426,225 @@ def gallery_section(gallery: list[dict[str, Any]]) -> list[str]:
            "attends; circles are proportional to its weights (printed beside each neighbour); "
            "dashed: predicted mean and 5 samples; dotted: what it really did.", ""]
     for i, g in enumerate(gallery):
-        about = " ".join(g["about"].split(")", 1)[1].split())
+        about = " ".join(g["about"].split(")", 1)[1].split()).rstrip(".")
         out += [f"**({'abcdef'[i]}) {g['case']}**: {about}. "
                 f"{NAMES[g['fold']]}, window {g['window']}, pedestrian {g['agent']}, "
                 f"score {g['score']:.2f}.", "", f"![{g['case']}]({g['figure']})", ""]
     return out
 
 
-def speed_summary(text: str) -> str:
-    """The issue's speed targets against the bench table."""
-    rows = {}
-    for line in text.splitlines():
-        c = [x.strip() for x in line.strip().strip("|").split("|")]
-        if len(c) == 11 and c[0] in ("fp32", "bf16"):
-            rows[(c[0], int(c[1]), int(c[2]))] = c
-    if not rows:
+def bench_rows(bench: dict[str, Any]) -> dict[tuple[str, int, int], dict[str, Any]]:
+    """The bench JSON's rows by (dtype, batch, agents)."""
+    return {(r["dtype"], int(r["batch"]), int(r["agents"])): r for r in bench["rows"]}
+
+
+def speed_targets(bench: dict[str, Any]) -> list[tuple[str, float, float, bool]]:
+    """Each speed target that the bench measured: (what, measured, target, met)."""
+    rows, n, t = bench_rows(bench), TARGET_AGENTS, TARGETS
+    out = []
+    for key, dtype, col, what in (("window_ms_fp32", "fp32", "window_ms", "window fp32"),
+                                  ("window_ms_bf16", "bf16", "window_ms", "window bf16"),
+                                  ("stream_ms_bf16", "bf16", "stream_ms", "stream bf16")):
+        r = rows.get((dtype, 1, n))
+        if r is not None:
+            out.append((what, float(r[col]), t[key], float(r[col]) <= t[key]))
+    for dtype in ("fp32", "bf16"):
+        pct = [float(r["pct_of_matmul"]) for (d, _, a), r in rows.items() if d == dtype and a >= n]
+        if pct:
+            out.append((f"matmul {dtype}", min(pct), t["pct_of_matmul"],
+                        min(pct) >= t["pct_of_matmul"]))
+    return out
+
+
+def speed_summary(bench: dict[str, Any]) -> str:
+    """The speed targets (sattn.model.bench.TARGETS) against the bench JSON, met or not each."""
+    got = {what: (x, t, ok) for what, x, t, ok in speed_targets(bench)}
+    if not got:
         return ""
-    w32, w16 = float(rows[("fp32", 1, 20)][6]), float(rows[("bf16", 1, 20)][6])
-    s16 = float(rows[("bf16", 1, 20)][4])
-    pct = {k: int(v[10].rstrip(" %")) for k, v in rows.items() if k[2] >= 20}
-    lo32 = min(v for k, v in pct.items() if k[0] == "fp32")
-    lo16 = min(v for k, v in pct.items() if k[0] == "bf16")
-    return (f"Against the targets: a full 8+12 window at N = 20 takes {w32:.0f} ms in fp32 "
-            f"(target 60) and {w16:.0f} ms in bf16 (target 25); a streaming step plus its "
-            f"12-step rollout at N = 20 takes {s16:.0f} ms in bf16 (target 15); at N >= 20 the "
-            f"achieved rate is at least {lo32} % of the same-run matmul in fp32 and {lo16} % in "
-            "bf16 (target 60 %). The targets are not met: the arithmetic is the spatial "
-            "edgeRNN's matmul, and in eager PyTorch the LSTM gate arithmetic over the (N, N, "
-            "1024) gates costs about as much again, most of all in bf16, where the matmul is "
-            "4x faster but the elementwise work is not. The authors' code cannot run here; "
-            "the issue gives about 210 ms for its N = 20 window and 1.25 s at N = 50 on this "
-            "machine, against the fp32 and bf16 rows above.")
+    n = TARGET_AGENTS
+
+    def ms(what: str, label: str) -> str:
+        x, t, ok = got[what]
+        return f"{x:.0f} ms in {label} (target {t:g} ms: {met(ok)})"
+
+    def pct(what: str, label: str) -> str:
+        x, t, ok = got[what]
+        return f"{x:.0f} % of the same-run matmul in {label} (target {t:g} %: {met(ok)})"
+
+    parts = []
+    wins = [ms(w, w[-4:]) for w in ("window fp32", "window bf16") if w in got]
+    if wins:
+        parts.append(f"a full 8+12 window at N = {n} (batch 1) takes {' and '.join(wins)}")
+    if "stream bf16" in got:
+        parts.append(f"a streaming step plus its 12-step rollout at N = {n} takes "
+                     + ms("stream bf16", "bf16"))
+    pcts = [pct(w, w[-4:]) for w in ("matmul fp32", "matmul bf16") if w in got]
+    if len(pcts) == 2:
+        pcts[1] = pcts[1].replace(" of the same-run matmul", "")
+    if pcts:
+        parts.append(f"at N >= {n} the achieved rate is at least {' and '.join(pcts)}")
+    n_met = sum(ok for _, _, ok in got.values())
+    out = (f"Against the speed targets (`sattn.model.bench.TARGETS`): {'; '.join(parts)}. "
+           f"{n_met} of {len(got)} targets met.")
+    rows = bench_rows(bench)
+    pairs = [(rows[("fp32", b, a)], rows[("bf16", b, a)]) for (d, b, a) in rows
+             if d == "fp32" and a >= n and ("bf16", b, a) in rows]
+    if pairs:
+        mm = [r16["matmul_gflops"] / r32["matmul_gflops"] for r32, r16 in pairs]
+        win = [r32["window_ms"] / r16["window_ms"] for r32, r16 in pairs]
+        out += (f" At N >= {n}, bf16 makes the same-run matmul {min(mm):.1f}x to {max(mm):.1f}x "
+                f"as fast as fp32, and the whole window {min(win):.1f}x to {max(win):.1f}x")
+        out += (": the rest of the window's time, which the GFLOP/s column does not count, "
+                "gains less from bf16." if max(win) < min(mm) else ".")
+    return out
 
 
-def main() -> None:
-    sgan, paper = load("sgan"), load("paper")
-    fp32 = load("sgan_fp32")
+def speed_section(bench: dict[str, Any]) -> list[str]:
+    return ["## Speed", "",
+            "`sattn bench model --json results/bench.json > results/bench.md` "
+            f"({bench['threads']} torch threads; one run, so the matmul column is measured "
+            "beside each row):", "", bench_table(bench), "", speed_summary(bench), ""]
+
+
+def bench_readme(bench: dict[str, Any]) -> str:
+    """The README's sentence on the window at N = TARGET_AGENTS."""
+    got = {what: (x, t, ok) for what, x, t, ok in speed_targets(bench)}
+    wins = [(w[-4:], *got[w]) for w in ("window fp32", "window bf16") if w in got]
+    if not wins:
+        return ""
+    return (f"With {bench['threads']} torch threads, a full window at N = {TARGET_AGENTS} "
+            "(batch 1) takes " + and_list([f"{x:.0f} ms in {d} (target {t:g} ms: {met(ok)})"
+                                           for d, x, t, ok in wins]) + ".")
+
+
+def load_runs(load: dict[str, Any]) -> dict[tuple[int, int, str], dict[str, Any]]:
+    return {(int(r["sessions"]), int(r["agents"]), r["batching"]): r for r in load["results"]}
+
+
+def load_gains(load: dict[str, Any]) -> list[tuple[int, int, float]]:
+    """(sessions, agents, steps/s with batching on over off) for each pair that ran both."""
+    runs = load_runs(load)
+    return [(s, n, r["steps_per_s"] / runs[(s, n, "off")]["steps_per_s"])
+            for (s, n, mode), r in runs.items()
+            if mode == "on" and (s, n, "off") in runs and runs[(s, n, "off")]["steps_per_s"]]
+
+
+def p99_ok(load: dict[str, Any], r: dict[str, Any]) -> bool:
+    return r["p99_ms"] is not None and r["p99_ms"] < load["target_p99_ms"]
+
+
+def load_section(load: dict[str, Any]) -> list[str]:
+    """RESULTS.md's load section: each run against the p99 target, and batching's gain."""
+    t = load["target_p99_ms"]
+    out = ["## Load", "",
+           "`sattn bench load --json results/load.json > results/load.md` (the table and how to "
+           "read it: [results/load.md](results/load.md)): device "
+           f"{load['device']}, {load['torch_threads']} torch threads, os.cpu_count() = "
+           f"{load['cpu_count']}, the load generator in the server's process; each run "
+           f"{load['seconds']:g} s, {load['rate_hz']:g} frames/s per session.", ""]
+    for (s, n, mode), r in load_runs(load).items():
+        need = r["needed_steps_per_s"]
+        p99 = "-" if r["p99_ms"] is None else f"{r['p99_ms']:.1f}"
+        out.append(f"- {s} sessions x {n} pedestrians, batching {mode}: {r['answered']} of "
+                   f"{r['offered']} frames answered, {r['steps_per_s']:.1f} of the {need:.0f} "
+                   f"steps/s needed ({100 * r['steps_per_s'] / need:.0f} %), p99 {p99} ms: "
+                   f"the p99 < {t:g} ms target is {met(p99_ok(load, r))}.")
+    gains = load_gains(load)
+    if gains:
+        each = [f"{g:.1f}x" + (" the steps per second of batching off" if i == 0 else "")
+                + f" at {s} x {n}" for i, (s, n, g) in enumerate(gains)]
+        out += ["", f"Batching on gives {and_list(each)}."]
+    return [*out, ""]
+
+
+def load_readme(load: dict[str, Any]) -> str:
+    """The README's sentences on the load bench, from the batching-on runs."""
+    t = load["target_p99_ms"]
+    on = [(s, n, r) for (s, n, mode), r in load_runs(load).items() if mode == "on"]
+    gains = load_gains(load)
+    out = (f"On a {load['cpu_count']}-core machine, device {load['device']}, with the load "
+           "generator in the same process")
+    if gains:
+        out += (", batching gives " + and_list(
+            [f"{g:.1f}x" + (" the steps per second" if i == 0 else "") + f" at {s} x {n}"
+             for i, (s, n, g) in enumerate(gains)]))
+    if on:
+        share = " and ".join(f"{100 * r['steps_per_s'] / r['needed_steps_per_s']:.0f} % "
+                             f"({s} x {n})" for s, n, r in on)
+        p99 = " and ".join(("-" if r["p99_ms"] is None else f"{r['p99_ms']:.0f} ms")
+                           + f" ({s} x {n})" for s, n, r in on)
+        by: dict[str, list[str]] = {}
+        for s, n, r in on:
+            by.setdefault(met(p99_ok(load, r)), []).append(f"{s} x {n}")
+        verdict = " and ".join(f"{v} at {and_list(cases)}" for v, cases in by.items())
+        out += (f"; with batching on, the server takes {share} of the steps "
+                f"{load['rate_hz']:g} Hz needs, and the p99 latency is {p99}: the p99 < {t:g} ms "
+                f"target is {verdict}")
+    return out + "."
+
+
+def evaluate_readme(sgan: dict[str, Any], table: dict[str, Any] | None) -> str:
+    """The README's sentences on the protocol sgan fold means."""
+    r = table or sgan
+    m = r["mean"]
+    archs = [c for c in (LSTM, SLSTM, SA) if c in m]
+    each = ", ".join(f"{m[c]['ade']:.3f}/{m[c]['fde']:.3f} ({ARCH_NAMES[c]})" for c in archs)
+    sa, cv = m[SA], m["cv"]
+    below = sa["ade"] < cv["ade"] and sa["fde"] < cv["fde"]
+    out = (f"On protocol sgan, fold mean, most-likely ADE/FDE: {each} and "
+           f"{cv['ade']:.3f}/{cv['fde']:.3f} m (constant velocity)")
+    if len(archs) > 1:
+        ades = [m[c]["ade"] for c in archs]
+        out += (f"; the {len(archs)} models' ADEs lie within {max(ades) - min(ades):.3f} m of "
+                "each other")
+    out += (f", and Social Attention's ADE and FDE are {'both' if below else 'not both'} below "
+            "constant velocity's.")
+    if "min_ade" in sa:
+        out += (f" Best-of-20, Social Attention: {sa['min_ade']:.3f}/{sa['min_fde']:.3f} m.")
+    return out
+
+
+def update_readme(text: str, blocks: dict[str, str]) -> str:
+    """text with the lines between each `<!-- results:begin NAME -->` and its end marker
+    replaced by blocks[NAME], wrapped at 96 columns; blocks it has no text for are kept."""
+
+    def fill(m: re.Match[str]) -> str:
+        body = blocks.get(m[2])
+        if not body:
+            return m[0]
+        wrapped = textwrap.fill(body, width=96, break_long_words=False, break_on_hyphens=False)
+        return f"{m[1]}{wrapped}\n{m[4]}"
+
+    return README_BLOCK.sub(fill, text)
+
+
+def lower_both(a: dict[str, float], b: dict[str, float], keys: Sequence[str]) -> str:
+    """Whether a is lower than b on every key, on none, or on some."""
+    low = [a[k] < b[k] for k in keys]
+    return "lower on both" if all(low) else "lower on neither" if not any(low) else "mixed"
+
+
+def sampler_line(vm: dict[str, float], vf: dict[str, float]) -> str:
+    v = lower_both(vm, vf, ("min_ade", "min_fde"))
+    return {"lower on both": "The marginal sampler has the lower best-of-20 ADE and FDE.",
+            "lower on neither": "The feedback sampler has the lower (or equal) best-of-20 ADE "
+                                "and FDE.",
+            "mixed": "Neither sampler has the lower best-of-20 ADE and FDE both."}[v]
+
+
+def bf16_line(sgan: dict[str, Any], fp32: dict[str, Any]) -> str:
+    d = sgan["mean"][SA]["ade"] - fp32["mean"][SA]["ade"]
+    return ("`sattn evaluate --fold all --protocol sgan --samples 0 "
+            "--json results/sgan_fp32.json` (fp32) against the bf16 run above: mean "
+            f"most-likely ADE {f3(fp32['mean'][SA]['ade'])} m in fp32, "
+            f"{f3(sgan['mean'][SA]['ade'])} m in bf16 (difference {d:+.4f} m; the bar "
+            f"is {BF16_BAR_M:g} m: {'within' if abs(d) <= BF16_BAR_M else 'over'} it).")
+
+
+def results_md(res: Path = RES, checkpoints: Sequence[dict[str, Any]] = ()) -> str:
+    """RESULTS.md's text from the JSON files in res and the checkpoints (checkpoint_rows)."""
+    sgan, paper = load("sgan", res), load("paper", res)
+    fp32 = load("sgan_fp32", res)
     out = ["# Results", "",
            "Written by `python scripts/write_results.py` from the output of the commands below, "
            "run on the committed checkpoints in `model/checkpoints/` (one per leave-one-out fold: "
@@ -331,18 +659,13 @@ def main() -> None:
                 "Only pedestrians present in all 20 steps; windows with at least 2 of them; "
                 "stride 1. Most-likely = the mean rollout; best-of-20 = per pedestrian the "
                 "sample with the least ADE, and that sample's FDE.", "", fold_table(sgan), "",
-                "For reference (DESIGN.md, fold means, ADE/FDE): constant velocity 0.52/1.14; "
-                "Social-GAN's LSTM 0.70/1.52 and S-LSTM 0.72/1.54; Trajectron++ most-likely "
-                "(leak fixed) 0.52/1.11; SingularTrajectory deterministic 0.47/0.90. "
-                "Best-of-20: Social-GAN 0.58/1.18, Social-STGCNN 0.44/0.75, Trajectron++ (fixed) "
-                "0.32/0.55, SingularTrajectory 0.21/0.32. Social Attention as re-evaluated by "
-                "others: 1.41/2.35.", ""]
+                anchors_line(sgan), ""]
     if sgan:
         out += [verdict_line(sgan), ""]
-    val_m, val_f = load("val_marginal"), load("val_feedback")
+    val_m, val_f = load("val_marginal", res), load("val_feedback", res)
     if val_m and val_f:
         vm, vf = val_m["mean"][SA], val_f["mean"][SA]
-        folds = ", ".join(val_m["folds"])
+        val_folds = ", ".join(val_m["folds"])
         out += ["### How the 20 futures are drawn", "",
                 "The model is trained on its own most-likely rollout, so the Gaussian it "
                 "predicts at each step is the distribution of the position at that horizon. The "
@@ -350,10 +673,11 @@ def main() -> None:
                 "Gaussians along the most-likely rollout, with one standard-normal draw per "
                 "future shared by its steps. The paper's sampler (`--sampling feedback`) feeds "
                 "each draw back as the next input, which adds the noise again at every step. "
-                f"Chosen on the val split of fold {folds} (`sattn evaluate --fold {folds} "
+                f"Chosen on the val split of fold {val_folds} (`sattn evaluate --fold {val_folds} "
                 "--split val --samples 20 --bf16 --sampling marginal|feedback`): best-of-20 "
                 f"{vm['min_ade']:.3f}/{vm['min_fde']:.3f} (marginal) against "
-                f"{vf['min_ade']:.3f}/{vf['min_fde']:.3f} (feedback).", ""]
+                f"{vf['min_ade']:.3f}/{vf['min_fde']:.3f} (feedback). " + sampler_line(vm, vf),
+                ""]
     if paper:
         out += ["## Protocol paper", "",
                 "`sattn evaluate --fold all --protocol paper --samples 20 --bf16 "
@@ -364,9 +688,7 @@ def main() -> None:
                 "velocity lets a pedestrian seen once stand still. Pedestrians first seen after "
                 "the present cannot be observed, so they are not inputs.", "", fold_table(paper),
                 "", verdict_line(paper), ""]
-    tables = {k: t for k, t in (("sgan", with_baselines(sgan, load("sgan_baselines"))),
-                                 ("paper", with_baselines(paper, load("paper_baselines"))))
-              if t is not None}
+    tables = baseline_tables(sgan, paper, res)
     if tables:
         out += ["## Table I, our way: LSTM, Social LSTM and Social Attention", "",
                 "`sattn evaluate --fold all --arch lstm social-lstm social-attention --protocol "
@@ -395,15 +717,9 @@ def main() -> None:
                 "coordinates are normalised pixels, not metres; its ADE accumulator was never "
                 "reset, so its ADE is understated; its ETH runs at the original 6-frame "
                 "interval; and it scores every pedestrian of a sequence, not the sgan windows. "
-                "What can be compared is the ranking. The paper finds Social Attention ahead of "
-                "Social LSTM on every set, by the most on Hotel, and both ahead of the "
-                "independent LSTM on most. On this harness, the differences above are what "
-                "remains of that ranking once all three models share a head that starts from "
-                "constant velocity and is trained on its own rollout: there, what a pedestrian "
-                "hears of its neighbours changes its 4.8 s forecast by little, as later work "
-                "found for the published social models against constant velocity (DESIGN.md's "
-                "anchors).", ""]
-    v_sgan, v_paper = load("variant_sgan"), load("variant_paper")
+                "What can be compared is the ranking. " + paper_ranking() + " "
+                + harness_line(tables), ""]
+    v_sgan, v_paper = load("variant_sgan", res), load("variant_paper", res)
     if v_sgan or v_paper:
         vfolds = [NAMES[f] for f in ROWS if any(r and f in r["folds"] for r in (v_sgan, v_paper))]
         out += ["## Ablation: the paper's variant of Social Attention", "",
@@ -423,7 +739,7 @@ def main() -> None:
                               {"sgan": v_sgan, "paper": v_paper}), "",
                 variant_summary({"sgan": sgan, "paper": paper},
                                 {"sgan": v_sgan, "paper": v_paper}), ""]
-    att = RES / "attention.json"
+    att = res / "attention.json"
     if att.is_file():
         a = json.loads(att.read_text())
         folds = {f: a["folds"][f] for f in ROWS if f in a["folds"]}
@@ -443,48 +759,81 @@ def main() -> None:
                 "neighbours of both kinds.", "", format_summaries(folds), "",
                 "![attention against distance, closing speed and standing still]"
                 "(docs/figures/attention_stats.png)", "", attention_claims(folds), ""]
-        gal = RES / "gallery.json"
+        gal = res / "gallery.json"
         if gal.is_file():
             out += gallery_section(json.loads(gal.read_text()))
     if fp32 and sgan:
-        d = sgan["mean"][SA]["ade"] - fp32["mean"][SA]["ade"]
-        out += ["## bf16", "",
-                "`sattn evaluate --fold all --protocol sgan --samples 0 "
-                "--json results/sgan_fp32.json` (fp32) against the bf16 run above: mean "
-                f"most-likely ADE {f3(fp32['mean'][SA]['ade'])} m in fp32, "
-                f"{f3(sgan['mean'][SA]['ade'])} m in bf16 (difference {d:+.4f} m; the bar "
-                "is 0.01 m).", ""]
-    out += ["## Training", "",
-            "`scripts/train_folds.sh FOLD...` (flags in the table; `--resume` continues a run; "
-            "the baselines: `ARCH=lstm|social-lstm scripts/train_folds.sh FOLD...`; the paper's "
-            "variant: the same with `RUN_SUFFIX=-paper` and `--paper` added to `TRAIN_FLAGS`). "
-            "An epoch here is one pass over all training windows at the given stride (stride 2: "
-            "every other start step), so 12 epochs at stride 2 see about as many windows as 6 "
-            "passes over the stride-1 windows, or a little more than the authors' 100 epochs of "
-            "randomly spaced sequences (DESIGN.md); hotel and zara2 got 6 epochs (half of that) "
-            "to fit a session's CPU time, and the baselines and the paper's variant got the "
-            "same epochs as Social Attention on each fold (with 12 epochs, the baselines' val "
-            "ADE on hotel and zara2 differed from the 6-epoch runs by under 0.002 m). The loss "
-            "is the Gaussian NLL of the 12 predicted "
-            "positions, which are produced by the model's own rollout (the mean is fed back, as "
-            "at test time), plus the displacement error of the mean; the checkpoint is the "
-            "epoch with the least val ADE, of an exponential moving average of the weights. "
-            "Trained on 2 CPU cores, two folds at a time with one thread each (wall times "
-            "include that sharing and the evaluations that ran beside them). all.pt is trained "
-            "on every scene's train split and selected on all val splits: it is the model the "
-            "service will serve, and it has no test numbers, since every test scene's "
-            "train part is in its training data.", "",
-            training_table(), ""]
+        out += ["## bf16", "", bf16_line(sgan, fp32), ""]
+    if checkpoints:
+        out += ["## Training", "",
+                "`scripts/train_folds.sh FOLD...` (flags in the table; `--resume` continues a "
+                "run; the baselines: `ARCH=lstm|social-lstm scripts/train_folds.sh FOLD...`; the "
+                "paper's variant: the same with `RUN_SUFFIX=-paper` and `--paper` added to "
+                "`TRAIN_FLAGS`). An epoch here is one pass over all training windows at the given "
+                "stride (stride 2: every other start step), so 12 epochs at stride 2 see about as "
+                "many windows as 6 passes over the stride-1 windows, or a little more than the "
+                "authors' 100 epochs of randomly spaced sequences; hotel and zara2 got 6 epochs "
+                "(half of that) to fit a session's CPU time, and the baselines and the paper's "
+                "variant got the same epochs as Social Attention on each fold. The loss is the "
+                "Gaussian NLL of the 12 predicted positions, which are produced by the model's "
+                "own rollout (the mean is fed back, as at test time), plus the displacement "
+                "error of the mean; the checkpoint is the epoch with the least val ADE, of an "
+                "exponential moving average of the weights. Trained on 2 CPU cores, two folds at "
+                "a time with one thread each (wall times include that sharing and the "
+                "evaluations that ran beside them). all.pt is trained on every scene's train "
+                "split and selected on all val splits: it is the model the service will serve, "
+                "and it has no test numbers, since every test scene's train part is in its "
+                "training data.", "", training_table(checkpoints), ""]
+        times = training_times(checkpoints)
+        if times:
+            out += [times, ""]
     if (ROOT / "docs" / "figures" / "training.png").is_file():
         out += ["Val ADE per epoch (`python scripts/plot_training.py`):", "",
                 "![val ADE per epoch](docs/figures/training.png)", ""]
-    bench = RES / "bench.md"
-    if bench.is_file():
-        out += ["## Speed", "", "`sattn bench model > results/bench.md` (2 CPU cores; one run, "
-                "so the matmul column is measured beside each row):", "",
-                bench.read_text().strip(), "", speed_summary(bench.read_text()), ""]
-    (ROOT / "RESULTS.md").write_text("\n".join(out) + "\n")
+    bench = load("bench", res)
+    if bench:
+        out += speed_section(bench)
+    load_run = load("load", res)
+    if load_run:
+        out += load_section(load_run)
+    return "\n".join(out).rstrip("\n") + "\n"
+
+
+def baseline_tables(sgan: dict[str, Any] | None, paper: dict[str, Any] | None,
+                    res: Path = RES) -> dict[str, dict[str, Any]]:
+    """Per protocol, Social Attention's results merged with the baselines' (where both ran)."""
+    return {k: t for k, t in (("sgan", with_baselines(sgan, load("sgan_baselines", res))),
+                              ("paper", with_baselines(paper, load("paper_baselines", res))))
+            if t is not None}
+
+
+def readme_blocks(res: Path = RES, checkpoints: Sequence[dict[str, Any]] = ()) -> dict[str, str]:
+    """The README's generated sentences, by block name (those with inputs only)."""
+    out = {}
+    sgan = load("sgan", res)
+    if sgan:
+        out["evaluate"] = evaluate_readme(sgan, baseline_tables(sgan, None, res).get("sgan"))
+    times = training_times(checkpoints)
+    if times:
+        out["training"] = times
+    bench, load_run = load("bench", res), load("load", res)
+    if bench:
+        out["bench"] = bench_readme(bench)
+    if load_run:
+        out["load"] = load_readme(load_run)
+    return {k: v for k, v in out.items() if v}
+
+
+def main() -> None:
+    checkpoints = checkpoint_rows()
+    (ROOT / "RESULTS.md").write_text(results_md(RES, checkpoints))
     print("wrote RESULTS.md")
+    readme = ROOT / "README.md"
+    text = readme.read_text()
+    new = update_readme(text, readme_blocks(RES, checkpoints))
+    if new != text:
+        readme.write_text(new)
+        print("rewrote README.md's result blocks")
 
 
 if __name__ == "__main__":

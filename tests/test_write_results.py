@@ -1,0 +1,205 @@
+"""scripts/write_results.py: every verdict follows the numbers beside it, the bench sections come
+from results/bench.json and results/load.json, and the committed RESULTS.md and README blocks
+are what the script writes."""
+
+from __future__ import annotations
+
+import copy
+import importlib.util
+import json
+import sys
+from pathlib import Path
+from types import ModuleType
+from typing import Any
+
+import pytest
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def _load_script() -> ModuleType:
+    path = ROOT / "scripts" / "write_results.py"
+    spec = importlib.util.spec_from_file_location("write_results", path)
+    assert spec is not None and spec.loader is not None
+    mod = importlib.util.module_from_spec(spec)
+    sys.modules["write_results"] = mod
+    spec.loader.exec_module(mod)
+    return mod
+
+
+wr = _load_script()
+T = wr.TARGETS
+
+
+def bench_row(dtype: str, batch: int, agents: int, window: float, stream: float,
+              pct: float) -> dict[str, Any]:
+    return {"dtype": dtype, "batch": batch, "agents": agents, "step_ms": 1.0,
+            "stream_ms": stream, "rollout_ms": 2.0, "window_ms": window, "window_gflop": 5.0,
+            "gflops": pct, "matmul_gflops": 100.0, "pct_of_matmul": pct}
+
+
+def fake_bench(window_fp32: float, window_bf16: float, stream_bf16: float, pct_fp32: float,
+               pct_bf16: float) -> dict[str, Any]:
+    return {"torch": "9.9", "threads": 3, "cpu_capability": "TEST", "rows": [
+        bench_row("fp32", 1, 20, window_fp32, 40.0, pct_fp32),
+        bench_row("fp32", 1, 50, 400.0, 300.0, pct_fp32 + 5),
+        bench_row("bf16", 1, 20, window_bf16, stream_bf16, pct_bf16),
+        bench_row("bf16", 1, 50, 300.0, 200.0, pct_bf16 + 5),
+    ]}
+
+
+def test_speed_verdicts_follow_the_numbers() -> None:
+    bench = fake_bench(window_fp32=T["window_ms_fp32"] / 2, window_bf16=T["window_ms_bf16"] * 2,
+                       stream_bf16=T["stream_ms_bf16"] / 2, pct_fp32=T["pct_of_matmul"] + 10,
+                       pct_bf16=T["pct_of_matmul"] - 10)
+    text = wr.speed_summary(bench)
+    w32, w16 = T["window_ms_fp32"] / 2, T["window_ms_bf16"] * 2
+    assert f"{w32:.0f} ms in fp32 (target {T['window_ms_fp32']:g} ms: met)" in text
+    assert f"{w16:.0f} ms in bf16 (target {T['window_ms_bf16']:g} ms: not met)" in text
+    assert f"(target {T['stream_ms_bf16']:g} ms: met)" in text
+    assert f"{T['pct_of_matmul'] + 10:.0f} % of the same-run matmul in fp32 (target " \
+           f"{T['pct_of_matmul']:g} %: met)" in text
+    assert f"{T['pct_of_matmul'] - 10:.0f} % in bf16 (target {T['pct_of_matmul']:g} %: not " \
+           "met)" in text
+    assert "3 of 5 targets met." in text
+    assert "not met" not in text.split("fp32 (target")[1].split(")")[0]
+
+    every = fake_bench(1.0, 1.0, 1.0, 99.0, 99.0)
+    assert "5 of 5 targets met." in wr.speed_summary(every)
+    assert "not met" not in wr.speed_summary(every)
+    none = fake_bench(999.0, 999.0, 999.0, 1.0, 1.0)
+    assert "0 of 5 targets met." in wr.speed_summary(none)
+    assert ": met" not in wr.speed_summary(none)
+
+
+def test_bench_numbers_come_from_the_json(tmp_path: Path) -> None:
+    bench = fake_bench(123.4, 56.7, 8.9, 70.0, 30.0)
+    (tmp_path / "bench.json").write_text(json.dumps(bench))
+    text = wr.results_md(tmp_path)
+    assert "## Speed" in text and "| fp32 | 1 | 20 | 1.00 | 40.0 | 2.0 | 123.4 |" in text
+    assert "torch 9.9, 3 threads, CPU capability TEST" in text
+    assert "123 ms in fp32 (target 60 ms: not met)" in text
+    assert "123 ms in fp32" in wr.readme_blocks(tmp_path)["bench"]
+
+    bench["rows"][0]["window_ms"] = 45.6
+    (tmp_path / "bench.json").write_text(json.dumps(bench))
+    text = wr.results_md(tmp_path)
+    assert "| 45.6 |" in text and "123.4" not in text
+    assert f"46 ms in fp32 (target {T['window_ms_fp32']:g} ms: met)" in text
+    assert "46 ms in fp32 (target 60 ms: met)" in wr.readme_blocks(tmp_path)["bench"]
+
+
+def load_run(sessions: int, agents: int, batching: str, steps: float,
+             p99: float | None) -> dict[str, Any]:
+    return {"sessions": sessions, "agents": agents, "batching": batching, "offered": 100,
+            "answered": 90, "errors": 0, "p50_ms": 1.0, "p99_ms": p99, "achieved_hz": 9.0,
+            "steps_per_s": steps, "jobs_per_batch": 2.0, "model_ms": 3.0, "cpu_pct": 50.0,
+            "needed_steps_per_s": sessions / 0.4}
+
+
+def fake_load() -> dict[str, Any]:
+    return {"torch": "9.9", "device": "cpu", "torch_threads": 2, "cpu_count": 7, "seconds": 10.0,
+            "warm_up_s": 1.0, "drain_s": 2.0, "rate_hz": 10.0, "batch_wait_ms": 2.0,
+            "max_batch_agents_on": 2048, "target_p99_ms": 100.0, "wall_s": 50.0, "results": [
+                load_run(8, 4, "on", 20.0, 42.0), load_run(8, 4, "off", 5.0, 400.0),
+                load_run(16, 2, "on", 30.0, 250.0), load_run(16, 2, "off", 10.0, None)]}
+
+
+def test_load_verdicts_follow_the_numbers(tmp_path: Path) -> None:
+    load = fake_load()
+    (tmp_path / "load.json").write_text(json.dumps(load))
+    text = wr.results_md(tmp_path)
+    assert ("- 8 sessions x 4 pedestrians, batching on: 90 of 100 frames answered, 20.0 of the "
+            "20 steps/s needed (100 %), p99 42.0 ms: the p99 < 100 ms target is met.") in text
+    assert "batching off: 90 of 100 frames answered, 5.0 of the 20 steps/s needed (25 %), " \
+           "p99 400.0 ms: the p99 < 100 ms target is not met." in text
+    assert "p99 - ms: the p99 < 100 ms target is not met." in text  # no latency: not met
+    assert "Batching on gives 4.0x the steps per second of batching off at 8 x 4 and 3.0x at " \
+           "16 x 2." in text
+    readme = wr.readme_blocks(tmp_path)["load"]
+    assert readme.startswith("On a 7-core machine, device cpu")
+    assert "target is met at 8 x 4 and not met at 16 x 2." in readme
+
+    load["target_p99_ms"] = 300.0
+    (tmp_path / "load.json").write_text(json.dumps(load))
+    assert "target is met at 8 x 4 and 16 x 2." in wr.readme_blocks(tmp_path)["load"]
+
+
+def fold(sa_ade: float, cv_ade: float) -> dict[str, Any]:
+    return {wr.SA: {"ade": sa_ade, "fde": 2 * sa_ade, "min_ade": sa_ade / 2,
+                    "min_fde": sa_ade, "n_peds": 10},
+            "cv": {"ade": cv_ade, "fde": 2 * cv_ade}}
+
+
+def fake_eval(sa_ade: float, cv_ade: float) -> dict[str, Any]:
+    folds = {"eth": fold(sa_ade, cv_ade), "hotel": fold(sa_ade, cv_ade)}
+    return {"samples": 20, "folds": folds, "mean": wr.fold_mean(folds)}
+
+
+def test_evaluation_verdicts_follow_the_numbers() -> None:
+    below = fake_eval(0.4, 0.5)
+    assert ": below constant velocity on both." in wr.verdict_line(below)
+    assert "lower ADE on 2 of 2 folds" in wr.verdict_line(below)
+    above = fake_eval(0.6, 0.5)
+    assert ": not below constant velocity on both." in wr.verdict_line(above)
+    assert "lower ADE on 0 of 2 folds (none)" in wr.verdict_line(above)
+    assert "are both below constant velocity's" in wr.evaluate_readme(below, None)
+    assert "are not both below constant velocity's" in wr.evaluate_readme(above, None)
+
+    tiny = wr.anchors_line(fake_eval(0.1, 0.5))
+    assert "Our most-likely fold mean, 0.100/0.200, is below constant velocity" in tiny
+    assert "above" not in tiny.split("Our most-likely")[1]
+    huge = wr.anchors_line(fake_eval(3.0, 0.5))
+    assert "Our most-likely fold mean, 3.000/6.000, is above constant velocity" in huge
+    assert "below" not in huge.split("Our most-likely")[1]
+
+
+def test_bf16_and_sampler_verdicts() -> None:
+    bf16, fp32 = fake_eval(0.5, 0.6), fake_eval(0.5, 0.6)
+    assert wr.bf16_line(bf16, fp32).endswith(": within it).")
+    far = copy.deepcopy(fp32)
+    far["mean"][wr.SA]["ade"] += 2 * wr.BF16_BAR_M
+    assert wr.bf16_line(bf16, far).endswith(": over it).")
+    good, bad = {"min_ade": 0.2, "min_fde": 0.4}, {"min_ade": 1.0, "min_fde": 3.0}
+    assert wr.sampler_line(good, bad).startswith("The marginal sampler has the lower")
+    assert wr.sampler_line(bad, good).startswith("The feedback sampler has the lower")
+    assert wr.sampler_line({"min_ade": 0.2, "min_fde": 9.0}, bad).startswith("Neither")
+
+
+def ckpt(arch: str, wall_s: float) -> dict[str, Any]:
+    return {"name": f"{arch}/eth.pt", "config": {"arch": arch}, "fold": "eth", "val": {},
+            "log": [{"wall_s": wall_s / 2}, {"wall_s": wall_s}],
+            "train_args": {"epochs": 2, "threads": 1}}
+
+
+def test_training_times_come_from_the_checkpoints() -> None:
+    rows = [ckpt(wr.LSTM, 60.0), ckpt(wr.SLSTM, 120.0), ckpt(wr.SA, 1200.0)]
+    line = wr.training_times(rows)
+    assert line.startswith("2 epochs of fold eth took 1.0 min (LSTM), 2.0 min (Social LSTM) "
+                           "and 20 min (Social Attention) here, 1 torch thread each")
+    assert line.endswith("Social Attention took 20 and 10 times as long as LSTM and Social "
+                         "LSTM respectively.")
+    assert wr.training_times(rows[:1]) == ""
+
+
+def test_update_readme_rewrites_only_the_marked_blocks() -> None:
+    text = ("# Title\n\nkept 1.23\n\n<!-- results:begin a -->\nold 0.1\n<!-- results:end a -->\n"
+            "middle\n<!-- results:begin b -->\nold b\n<!-- results:end b -->\ntail\n")
+    new = wr.update_readme(text, {"a": "new 0.2", "c": "unused"})
+    assert new == text.replace("old 0.1", "new 0.2")
+    assert wr.update_readme(text, {}) == text
+
+
+def test_no_references_to_documents_not_in_the_repository() -> None:
+    script = (ROOT / "scripts/write_results.py").read_text()
+    results = (ROOT / "RESULTS.md").read_text()
+    for missing in ("DESIGN.md", "the issue"):
+        assert missing not in script and missing not in results
+
+
+@pytest.mark.skipif(not (ROOT / "model/checkpoints/all.pt").is_file(), reason="no checkpoints")
+def test_committed_results_are_what_the_script_writes() -> None:
+    rows = wr.checkpoint_rows()
+    assert (ROOT / "RESULTS.md").read_text() == wr.results_md(wr.RES, rows)
+    readme = (ROOT / "README.md").read_text()
+    assert readme == wr.update_readme(readme, wr.readme_blocks(wr.RES, rows))
