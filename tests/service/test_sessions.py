@@ -143,35 +143,60 @@ def test_the_tracks_gauge_follows_pushes_and_releases(make_server):
     assert s.metric("sattn_tracks_active") == 1
 
 
-def _rss_mib() -> float:
+_MEMORY_PROBE = """
+import json, time
+from tests.service.conftest import Running, settings
+from sattn.model.checkpoint import default_checkpoint
+from sattn.service.engine import Engine
+
+
+def rss():
     with open("/proc/self/status") as f:
-        return next(int(line.split()[1]) for line in f if line.startswith("VmRSS")) / 1024
+        return next(int(x.split()[1]) for x in f if x.startswith("VmRSS")) / 1024
 
 
-async def _expire_all(server) -> None:
-    store = server.core.store
+async def expire(store):
     store.clock = lambda: time.monotonic() + 10 * store.ttl_s  # every session is now idle
     store.reap()
     store.clock = time.monotonic
 
 
-def test_the_memory_of_expired_sessions_goes_back_to_the_system(make_server):
-    s = make_server(session_ttl_s=600)
-    crowd = {str(k): (float(k), 0.0) for k in range(40)}
+s = Running(settings(session_ttl_s=600), Engine.load(default_checkpoint("all"), "cpu"))
+crowd = [{"id": str(k), "x": float(k), "y": 0.0} for k in range(40)]
 
-    def fill(n: int = 15) -> None:
-        for _ in range(n):
-            push(s, new_session(s), 0.0, crowd)
 
-    fill()  # a first round pays for what stays allocated (caches, pools)
-    s.run(_expire_all(s))
-    time.sleep(1.5)  # (the reaper returns freed memory within a second)
-    base = _rss_mib()
-    fill()
-    grown = _rss_mib() - base
-    s.run(_expire_all(s))
-    deadline = time.monotonic() + 5
-    while _rss_mib() > base + 30 and time.monotonic() < deadline:
-        time.sleep(0.2)
-    assert len(s.core.store) == 0 and grown > 40  # 15 sessions of 40 hold ~5 MB each
-    assert _rss_mib() <= base + 30, (base, grown, _rss_mib())
+def fill(n=15):
+    for _ in range(n):
+        sid = s.http.post("/v1/sessions").json()["session_id"]
+        assert s.http.post(f"/v1/sessions/{sid}/frames",
+                           json={"t": 0.0, "detections": crowd}).status_code == 200
+
+
+fill()  # a first round pays for what stays allocated (caches, pools)
+s.run(expire(s.core.store))
+time.sleep(1.5)  # (the reaper gives freed memory back within a second)
+base = rss()
+fill()
+grown = rss() - base
+s.run(expire(s.core.store))
+deadline = time.monotonic() + 5
+while rss() > base + 30 and time.monotonic() < deadline:
+    time.sleep(0.2)
+print(json.dumps({"sessions": len(s.core.store), "grown": grown, "left": rss() - base}))
+"""
+
+
+def test_the_memory_of_expired_sessions_goes_back_to_the_system():
+    # in a process of its own, so that nothing else the suite does moves its memory
+    import json
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[2]
+    r = subprocess.run([sys.executable, "-c", _MEMORY_PROBE], capture_output=True, text=True,
+                       cwd=root, timeout=300)
+    assert r.returncode == 0, r.stderr[-2000:]
+    m = json.loads(r.stdout.strip().splitlines()[-1])
+    assert m["sessions"] == 0 and m["grown"] > 40  # 15 sessions of 40 hold ~5 MB each
+    assert m["left"] <= 30, m  # MiB: within 30 of where it was before the round
