@@ -1,4 +1,5 @@
-"""Evaluation: the JSON shape, the constant-velocity row, and a model that is CV at init."""
+"""Evaluation: the JSON shape, the scored count and constant-velocity row against a direct
+computation from the files, and a model that is CV at init."""
 
 from __future__ import annotations
 
@@ -10,10 +11,9 @@ import pytest
 import torch
 
 from sattn.cli import main
-from sattn.model.checkpoint import save_checkpoint
-from sattn.model.data import split_windows
+from sattn.model.checkpoint import default_checkpoint, load_model, save_checkpoint
+from sattn.model.data import DataRoot, split_windows
 from sattn.model.evaluate import evaluate_windows
-from sattn.model.metrics import ade_fde, constant_velocity
 from sattn.model.network import ModelConfig, SocialAttention
 
 TINY = ModelConfig(embed=8, edge_hidden=16, node_hidden=16, attn_dim=8)
@@ -27,16 +27,57 @@ def test_untrained_residual_model_equals_constant_velocity() -> None:
     assert r["model"]["n_peds"] == 181
 
 
-def test_cv_row_matches_direct_computation() -> None:
-    windows = split_windows("hotel", "test", "sgan")
+def direct_cv(fold: str, protocol: str, stride: int) -> tuple[int, float, float]:
+    """Scored pedestrians and constant-velocity ADE/FDE of a fold's test split, straight from
+    the `frame ped x y` rows: windows of 20 consecutive frame ids, one every `stride`; sgan
+    scores those seen in all 20 (windows with at least 2), paper those seen in the first 8 and
+    in the last 12."""
+    root = DataRoot.open()
+    ades, fdes = [], []
+    for rel in root.files(fold, "test"):
+        tracks: dict[float, dict[float, tuple[float, float]]] = {}
+        for line in root.read(rel).splitlines():
+            if line.strip():
+                f, p, x, y = (float(v) for v in line.split())
+                tracks.setdefault(p, {})[f] = (x, y)
+        frames = sorted({f for tr in tracks.values() for f in tr})
+        for s in range(0, len(frames) - 19, stride):
+            win = frames[s:s + 20]
+            seen = {p: [f in tr for f in win] for p, tr in tracks.items()}
+            if protocol == "sgan":
+                scored = [p for p, m in seen.items() if all(m)]
+                if len(scored) < 2:
+                    continue
+            else:
+                scored = [p for p, m in seen.items() if any(m[:8]) and any(m[8:])]
+            for p in scored:
+                tr = tracks[p]
+                last = np.array(tr[win[7]])
+                vel = last - np.array(tr[win[6]]) if win[6] in tr else np.zeros(2)
+                errs = [float(np.hypot(*(last + (k + 1) * vel - np.array(tr[f]))))
+                        for k, f in enumerate(win[8:]) if f in tr]
+                ades.append(np.mean(errs))
+                fdes.append(errs[-1])
+    return len(ades), float(np.mean(ades)), float(np.mean(fdes))
+
+
+@pytest.mark.parametrize("fold, protocol, stride, count", [
+    ("hotel", "sgan", 1, 1053),  # (the Social-GAN count)
+    ("eth", "paper", 3, 1665),  # (as first computed)
+])
+def test_scored_count_and_cv_row_match_a_direct_computation(
+    fold: str, protocol: str, stride: int, count: int
+) -> None:
+    n, ade, fde = direct_cv(fold, protocol, stride)
+    assert n == count
+    windows = split_windows(fold, "test", protocol, stride)  # type: ignore[arg-type]
     r = evaluate_windows(SocialAttention(TINY).eval(), windows, samples=0)
-    ades = []
-    for w in windows:
-        obs = w.positions[:8].transpose(1, 0, 2)
-        fut = w.positions[8:].transpose(1, 0, 2)
-        pred = constant_velocity(obs, w.present[:8].T)
-        ades.append(ade_fde(pred, fut, w.present[8:].T)[0])
-    assert r["cv"]["ade"] == pytest.approx(float(np.concatenate(ades).mean()), rel=1e-6)
+    assert r["cv"]["n_peds"] == r["model"]["n_peds"] == n
+    assert r["cv"]["ade"] == pytest.approx(ade, rel=1e-5)
+    assert r["cv"]["fde"] == pytest.approx(fde, rel=1e-5)
+    # an untrained residual model is constant velocity under either protocol
+    assert r["model"]["ade"] == pytest.approx(ade, rel=1e-5)
+    assert r["model"]["fde"] == pytest.approx(fde, rel=1e-5)
 
 
 def test_evaluate_command_writes_the_documented_json(tmp_path: Path) -> None:
@@ -73,8 +114,11 @@ def test_evaluate_gives_one_entry_per_architecture(tmp_path: Path) -> None:
     r = json.loads(out.read_text())
     entry = r["folds"]["eth"]
     assert list(entry) == ["lstm", "social-lstm", "social-attention", "cv"]
-    assert len({entry[a]["ade"] for a in ("lstm", "social-lstm", "social-attention")}) == 3
-    assert all(entry[a]["n_peds"] == entry["cv"]["n_peds"] for a in entry)
+    windows = split_windows("eth", "test", "sgan", stride=4)
+    for arch in ("lstm", "social-lstm", "social-attention"):  # each its own checkpoint
+        want = evaluate_windows(load_model(default_checkpoint("eth", arch)), windows, samples=0)
+        assert entry[arch] == pytest.approx(want["model"], rel=1e-9)
+        assert entry["cv"] == pytest.approx(want["cv"], rel=1e-9)
     assert list(r["mean"]) == ["lstm", "social-lstm", "social-attention", "cv"]
 
 
@@ -86,13 +130,6 @@ def test_evaluate_refuses_a_checkpoint_of_another_arch(
     rc = main(["evaluate", "--fold", "eth", "--model", str(ckpt), "--arch", "lstm"])
     assert rc == 2
     assert "holds a social-attention model, not lstm" in capsys.readouterr().err
-
-
-def test_paper_protocol_scores_more_pedestrians() -> None:
-    r = evaluate_windows(SocialAttention(TINY).eval(), split_windows("eth", "test", "paper"),
-                         samples=2)
-    assert r["model"]["n_peds"] > 181
-    assert r["model"]["min_ade"] > 0
 
 
 def test_missing_checkpoint_is_a_clear_error(tmp_path: Path, capsys: pytest.CaptureFixture[str]
