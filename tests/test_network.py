@@ -189,12 +189,95 @@ def test_attention_weights_sum_to_one_over_present_neighbours() -> None:
             assert (sums[~has] == 0).all()  # lone or absent agents: no weights
 
 
-def test_lone_agent_has_no_attention_and_finite_output() -> None:
+def test_a_lone_agent_rolls_out_as_the_reference_says() -> None:
+    """No neighbour: no weight, an all-zero aggregate; each rolled-out step is the reference's
+    prediction when the previous means are fed back as observations."""
     m = make(ModelConfig(**SMALL))
-    pos = torch.randn(1, 8, 1, 2, dtype=torch.double)
-    r = run(m, pos, torch.ones(1, 8, 1, dtype=torch.bool))
-    assert (r.attention == 0).all()
-    assert torch.isfinite(r.positions).all()
+    obs = torch.cumsum(torch.randn(1, 8, 1, 2, generator=torch.Generator().manual_seed(2),
+                                   dtype=torch.double) * 0.4, 1)
+    r = run(m, obs, torch.ones(1, 8, 1, dtype=torch.bool))
+    fed = torch.cat([obs, r.positions[:, :11]], 1)  # (1, 19, 1, 2)
+    ref = reference(m, fed, torch.ones(1, 19, 1, dtype=torch.bool))
+    for s in range(12):
+        mu, sig, rho, w = ref[0][7 + s][0]
+        torch.testing.assert_close(r.mean[0, s, 0], mu)
+        torch.testing.assert_close(r.positions[0, s, 0], mu)
+        torch.testing.assert_close(r.sigma[0, s, 0], sig)
+        torch.testing.assert_close(r.rho[0, s, 0], rho)
+        assert w.tolist() == [0.0] and r.attention[0, s].tolist() == [[0.0]]
+
+
+def test_attention_on_a_hand_made_case() -> None:
+    """score(v, u) = <W1 h_vv, W2 h_vu> / sqrt(D) (paper: times m), softmax over v's present
+    neighbours, H_v = sum_u w_vu h_vu; with W1 = I and W2 = diag(2, 1) on the first two of
+    D = 4 dimensions."""
+    from sattn.model.network import Attention
+
+    for scale, factor in (("sqrt", 1), ("paper", 2)):
+        att = Attention(ModelConfig(edge_hidden=2, attn_dim=4, attention_scale=scale)).double()
+        with torch.no_grad():
+            att.w1.weight.copy_(torch.tensor([[1.0, 0], [0, 1], [0, 0], [0, 0]]))
+            att.w2.weight.copy_(torch.tensor([[2.0, 0], [0, 1], [0, 0], [0, 0]]))
+        h_vv = torch.tensor([[[1.0, 0.5], [0, 0], [0, 0], [0, 0]]], dtype=torch.double)
+        h_vu = torch.zeros(1, 4, 4, 2, dtype=torch.double)
+        h_vu[0, 0, 1] = torch.tensor([1.0, 2.0])  # score (2 * 1 + 0.5 * 2) / 2 = 1.5
+        h_vu[0, 0, 2] = torch.tensor([0.5, -1.0])  # score (2 * 0.5 - 0.5) / 2 = 0.25
+        h_vu[0, 0, 3] = torch.tensor([100.0, 100.0])  # agent 3 is absent: never read
+        here = torch.tensor([True, True, True, False])
+        pair = here[None, :, None] & here[None, None, :] & ~torch.eye(4, dtype=torch.bool)
+        agg, w = att(h_vv, h_vu, pair)
+        w1 = 1 / (1 + math.exp(-(1.5 - 0.25) * factor))  # softmax of two scores
+        assert w[0, 0].tolist() == pytest.approx([0.0, w1, 1 - w1, 0.0], abs=1e-12)
+        want = w1 * torch.tensor([1.0, 2.0]) + (1 - w1) * torch.tensor([0.5, -1.0])
+        torch.testing.assert_close(agg[0, 0], want.double())
+        assert (w[0, 3] == 0).all() and (w[0, :, 3] == 0).all()
+
+
+@pytest.mark.parametrize("name", CONFIGS)
+def test_rollout_feeds_its_means_back_step_by_step(name: str) -> None:
+    m = make(CONFIGS[name])
+    pos, present = scene()
+    r = run(m, pos, present)
+    with torch.no_grad():
+        st, out = m.observe(pos, present)
+        here = out.present
+        for s in range(12):
+            torch.testing.assert_close(r.mean[:, s], out.mean)
+            torch.testing.assert_close(r.positions[:, s], out.mean)
+            torch.testing.assert_close(r.sigma[:, s], out.sigma)
+            torch.testing.assert_close(r.attention[:, s], out.attention)
+            st, out = m.step(st, out.mean, here)
+
+
+@pytest.mark.parametrize("name", CONFIGS)
+def test_a_batch_of_crowds_equals_each_crowd_alone(name: str) -> None:
+    m = make(CONFIGS[name])
+    pos, present = scene()
+    both = run(m, pos, present)
+    for b, n in ((0, 5), (1, 4)):  # crowd 1 alone without its padding agent
+        one = run(m, pos[b:b + 1, :, :n], present[b:b + 1, :, :n])
+        torch.testing.assert_close(one.positions[0], both.positions[b, :, :n])
+        torch.testing.assert_close(one.sigma[0], both.sigma[b, :, :n])
+        torch.testing.assert_close(one.rho[0], both.rho[b, :, :n])
+        torch.testing.assert_close(one.attention[0], both.attention[b, :, :n, :n])
+
+
+@pytest.mark.parametrize("name", ["social-attention", "social-lstm", "lstm", "agent-frame"])
+def test_moving_the_whole_scene_moves_the_prediction(name: str) -> None:
+    """Velocity inputs and relative positions (the grid's too), in the world frame or each
+    agent's: translation equivariant. (The paper's variant reads absolute positions; rotation
+    equivariance, with agent frames only, is tests/test_modes.py's.)"""
+    cfg = ModelConfig(**SMALL, agent_frame=True) if name == "agent-frame" else CONFIGS[name]
+    m = make(cfg)
+    pos, present = scene()
+    shift = torch.tensor([12.5, -7.25], dtype=torch.double)
+    a = run(m, pos, present)
+    b = run(m, pos + shift, present)
+    here = present[:, -1][:, None, :, None]  # absent agents' outputs are zero in both
+    torch.testing.assert_close(b.positions, (a.positions + shift) * here)
+    torch.testing.assert_close(b.sigma, a.sigma)
+    torch.testing.assert_close(b.rho, a.rho)
+    torch.testing.assert_close(b.attention, a.attention)
 
 
 @pytest.mark.parametrize("name", ["social-attention", "social-lstm", "lstm"])
@@ -211,13 +294,23 @@ def test_residual_model_starts_at_constant_velocity(name: str) -> None:
 
 
 def test_samples_are_k_rollouts_and_reproducible() -> None:
+    """Marginal samples: mean + (sx z0, sy (rho z0 + sqrt(1 - rho^2) z1)) of each step's
+    Gaussian, z (B, K, 1, N, 2) the generator's standard-normal draws, one per future."""
     m = make(ModelConfig(**SMALL))
     pos, present = scene()
     a = run(m, pos, present, samples=4)
     b = run(m, pos, present, samples=4)
+    ml = run(m, pos, present)
     assert a.positions.shape == (2, 4, 12, 5, 2)
-    torch.testing.assert_close(a.positions, b.positions)
-    assert (a.positions[:, 0] - a.positions[:, 1]).abs().max() > 0  # samples differ
+    torch.testing.assert_close(a.positions, b.positions, rtol=0, atol=0)
+    z = torch.randn(2, 4, 1, 5, 2, generator=torch.Generator().manual_seed(3), dtype=torch.double)
+    mean, sx, sy, rho = ml.mean[:, None], ml.sigma[:, None, ..., 0], ml.sigma[:, None, ..., 1], \
+        ml.rho[:, None]
+    want = torch.stack([mean[..., 0] + sx * z[..., 0],
+                        mean[..., 1] + sy * (rho * z[..., 0] + (1 - rho**2).sqrt() * z[..., 1])],
+                       -1)
+    torch.testing.assert_close(a.positions, want)
+    torch.testing.assert_close(a.mean, ml.mean[:, None].expand_as(a.mean))
 
 
 def test_clone_is_independent() -> None:
@@ -297,11 +390,25 @@ def test_marginal_samples_follow_each_steps_gaussian() -> None:
 
 
 def test_feedback_samples_feed_each_draw_back() -> None:
+    """Each of K futures draws its next position from the current step's Gaussian (z from the
+    generator, one (B*K, N, 2) draw per step) and feeds that draw back as the next input."""
     m = make(ModelConfig(**SMALL))
     pos, present = scene()
+    k = 3
     with torch.no_grad():
         st, out = m.observe(pos, present)
-        r = m.rollout(st, out, 12, 3, torch.Generator().manual_seed(0), "feedback")
-    assert r.positions.shape == (2, 3, 12, 5, 2)
-    # the second step's mean depends on the first step's draw
-    assert (r.mean[:, 0, 1] - r.mean[:, 1, 1]).abs().max() > 0
+        r = m.rollout(st, out, 12, k, torch.Generator().manual_seed(0), "feedback")
+        assert r.positions.shape == (2, k, 12, 5, 2)
+        g = torch.Generator().manual_seed(0)
+        here = out.present.repeat_interleave(k, 0)  # (B*K, N): row b*K + j is future j of b
+        st = st.repeat(k)
+        mean, sigma, rho = (t.repeat_interleave(k, 0) for t in (out.mean, out.sigma, out.rho))
+        for s in range(12):
+            z = torch.randn(mean.shape, generator=g)
+            sx, sy = sigma[..., 0], sigma[..., 1]
+            draw = torch.stack([mean[..., 0] + sx * z[..., 0], mean[..., 1] + sy * (
+                rho * z[..., 0] + (1 - rho**2).sqrt() * z[..., 1])], -1) * here[..., None]
+            torch.testing.assert_close(r.mean[:, :, s].reshape(2 * k, 5, 2), mean)
+            torch.testing.assert_close(r.positions[:, :, s].reshape(2 * k, 5, 2), draw)
+            st, o = m.step(st, draw, here)
+            mean, sigma, rho = o.mean, o.sigma, o.rho
