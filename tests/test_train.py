@@ -2,17 +2,31 @@
 
 from __future__ import annotations
 
+import json
+import math
+from collections.abc import Iterator
 from pathlib import Path
+from typing import Any
 
 import pytest
 import torch
 
+from sattn.cli import main
+from sattn.model import train as train_module
 from sattn.model.checkpoint import load_checkpoint, load_model
 from sattn.model.data import collate, split_windows
 from sattn.model.network import SocialAttention
 from sattn.model.train import TrainArgs, augment, train, window_loss
 
 TINY = {"embed": 8, "edge_hidden": 16, "node_hidden": 16, "attn_dim": 8}
+
+
+@pytest.fixture(autouse=True)
+def _torch_threads() -> Iterator[None]:
+    """Training with --threads 1 sets torch's thread count for the process: put it back."""
+    n = torch.get_num_threads()
+    yield
+    torch.set_num_threads(n)
 
 
 def args(tmp_path: Path, **kw: object) -> TrainArgs:
@@ -62,6 +76,12 @@ def test_resume_continues_where_it_stopped(tmp_path: Path) -> None:
     assert a["log"][1]["loss"] == pytest.approx(b["log"][1]["loss"], rel=1e-6)
     for k in a["state_dict"]:
         torch.testing.assert_close(a["state_dict"][k], b["state_dict"][k])
+    # the best epoch's weights may be epoch 1's: the last weights and their average, too
+    ra, rb = (torch.load(f"{x.out}.resume.pt", weights_only=False) for x in (full, resumed))
+    assert ra["epoch"] == rb["epoch"] == 2
+    for key in ("model", "ema"):
+        for k in ra[key]:
+            torch.testing.assert_close(ra[key][k], rb[key][k])
 
 
 def test_fixed_seed_gives_the_same_result_twice(tmp_path: Path) -> None:
@@ -82,3 +102,99 @@ def test_augmentation_rotates_rigidly() -> None:
         torch.testing.assert_close(dist(p0), dist(p1), atol=1e-4, rtol=1e-4)  # distances kept
         assert (p0 - p1).abs().max() > 0.1  # but moved
     assert (out.positions[~b.present] == 0).all()
+
+
+TRAIN_FLAGS = ["--fold", "eth", "--max-windows", "16", "--stride", "10", "--val-stride", "40",
+               "--batch", "4", "--lr-schedule", "cosine", "--ema", "0.9", "--threads", "1",
+               "--model-config", json.dumps(TINY)]
+
+
+def sattn_train(out: Path, epochs: int, *more: str) -> dict[str, Any]:
+    assert main(["train", "--out", str(out), "--epochs", str(epochs), *TRAIN_FLAGS, *more]) == 0
+    return load_checkpoint(out)
+
+
+def _without_wall(log: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    return [{k: v for k, v in row.items() if k != "wall_s"} for row in log]
+
+
+def test_the_train_command_writes_a_checkpoint_and_resumes_an_interrupted_run(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    full = sattn_train(tmp_path / "full.pt", 3)
+    out = json.loads(capsys.readouterr().out)
+    assert out == {"checkpoint": str(tmp_path / "full.pt"), "best_val": full["val"]}
+    # the checkpoint: its fold, the tiny config, the flags it was trained with, the log and
+    # the best epoch's weights (by val ADE)
+    assert full["fold"] == "eth" and full["config"]["edge_hidden"] == 16
+    model = load_model(tmp_path / "full.pt")
+    assert isinstance(model, SocialAttention) and model.cfg.attn_dim == 8
+    ta = full["train_args"]
+    assert (ta["epochs"], ta["max_windows"], ta["stride"], ta["batch"], ta["lr_schedule"],
+            ta["ema"], ta["model"]) == (3, 16, 10, 4, "cosine", 0.9, {"head": "rollout", **TINY})
+    assert "out" not in ta and "data" not in ta
+    assert [r["epoch"] for r in full["log"]] == [1, 2, 3]
+    best = min(full["log"], key=lambda r: r["val_ade"])
+    assert full["val"]["epoch"] == best["epoch"] and full["val"]["ade"] == best["val_ade"]
+
+    # a run of 3 epochs that stops while saving epoch 2: its files hold epoch 1
+    save, saves = train_module._save, []
+
+    def interrupted(*a: Any, **kw: Any) -> None:
+        saves.append(1)
+        if len(saves) == 2:
+            raise KeyboardInterrupt
+        save(*a, **kw)
+
+    monkeypatch.setattr(train_module, "_save", interrupted)
+    with pytest.raises(KeyboardInterrupt):
+        sattn_train(tmp_path / "part.pt", 3)
+    monkeypatch.setattr(train_module, "_save", save)
+    part = load_checkpoint(tmp_path / "part.pt")
+    assert [r["epoch"] for r in part["log"]] == [1]
+    capsys.readouterr()
+    resumed = sattn_train(tmp_path / "part.pt", 3, "--resume")
+    assert "resumed eth after epoch 1" in capsys.readouterr().err
+    # the log grows to 3 epochs, and the run is the uninterrupted one, bit for bit
+    assert _without_wall(resumed["log"]) == _without_wall(full["log"])
+    assert [r["lr"] for r in resumed["log"]] == pytest.approx([1e-3, 0.525e-3, 0.05e-3])
+    assert resumed["val"] == full["val"]
+    for k in full["state_dict"]:
+        assert torch.equal(resumed["state_dict"][k], full["state_dict"][k]), k
+    ra, rb = (torch.load(tmp_path / f"{n}.pt.resume.pt", weights_only=False)
+              for n in ("full", "part"))
+    assert ra["epoch"] == rb["epoch"] == 3
+    for key in ("model", "ema"):
+        for k in ra[key]:
+            assert torch.equal(ra[key][k], rb[key][k]), (key, k)
+
+
+def test_the_cosine_schedule_reaches_lr_over_20_at_the_last_epoch(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """The learning rate the optimizer steps with, per epoch: lr / 20 + (lr - lr / 20) *
+    (1 + cos(pi * (e - 1) / (E - 1))) / 2 for epochs e = 1 .. E; constant without a schedule."""
+    used: list[float] = []
+
+    class Adam(torch.optim.Adam):
+        def step(self, closure: Any = None) -> Any:
+            used.append(self.param_groups[0]["lr"])
+            return super().step(closure)
+
+    monkeypatch.setattr(torch.optim, "Adam", Adam)
+    lr, epochs = 2e-3, 5
+    a = args(tmp_path, epochs=epochs, lr=lr, lr_schedule="cosine", max_windows=8, batch=4,
+             val_stride=200)
+    train(a)
+    assert len(used) == epochs * 2  # two batches per epoch, at the epoch's rate
+    per_epoch = used[::2]
+    assert used[1::2] == per_epoch
+    want = [lr / 20 + (lr - lr / 20) * (1 + math.cos(math.pi * (e - 1) / (epochs - 1))) / 2
+            for e in range(1, epochs + 1)]
+    assert per_epoch == pytest.approx(want, rel=1e-12)
+    assert per_epoch[0] == pytest.approx(lr) and per_epoch[-1] == pytest.approx(lr / 20)
+    assert per_epoch[2] == pytest.approx((lr + lr / 20) / 2)  # half way
+    assert [r["lr"] for r in load_checkpoint(a.out)["log"]] == pytest.approx(per_epoch)
+    used.clear()
+    train(args(tmp_path / "c", epochs=2, lr=lr, max_windows=8, batch=4, val_stride=200))
+    assert used == [lr] * 4
