@@ -62,6 +62,58 @@ def test_a_damaged_compact_copy_is_named(tmp_path: Path) -> None:
         check_layout(copy)
 
 
+def _damaged_compact_copy(tmp_path: Path) -> Path:
+    """The packaged copy with one stored file's bytes flipped and one manifest entry gone."""
+    copy = tmp_path / "eth_ucy"
+    shutil.copytree(packaged_dir(), copy)
+    stored = copy / "files" / "biwi_eth.txt.gz"  # eth/test/biwi_eth.txt and raw/biwi_eth.txt
+    blob = bytearray(stored.read_bytes())
+    blob[len(blob) // 2] ^= 0xFF
+    stored.write_bytes(bytes(blob))
+    manifest = (copy / MANIFEST).read_text()
+    entry = '  "zara1/test/crowds_zara01.txt": "files/crowds_zara01.txt.gz",\n'
+    assert entry in manifest
+    (copy / MANIFEST).write_text(manifest.replace(entry, ""))
+    return copy
+
+
+def test_data_check_fails_on_a_damaged_copy_naming_what_is_wrong(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    copy = _damaged_compact_copy(tmp_path)
+    why = ("is not the expected copy: 1 missing (e.g. zara1/test/crowds_zara01.txt); 2 with a "
+           "wrong checksum (e.g. eth/test/biwi_eth.txt, in files/biwi_eth.txt.gz)")
+    assert main(["data", "check", "--data", str(copy)]) == 2
+    out, err = capsys.readouterr()
+    assert out == ""  # no "ok"
+    assert err == f"sattn: error: the ETH/UCY compact copy at {copy} (the given path) {why}\n"
+    monkeypatch.setenv("SATTN_DATA", str(copy))
+    assert main(["data", "check"]) == 2
+    assert capsys.readouterr().err == (
+        f"sattn: error: the ETH/UCY compact copy at {copy} ($SATTN_DATA) {why}\n")
+    # the installed command: the process's exit status and its stderr
+    monkeypatch.delenv("SATTN_DATA")
+    r = subprocess.run([sys.executable, "-m", "sattn.cli", "data", "check", "--data", str(copy)],
+                       capture_output=True, text=True, timeout=120)
+    assert r.returncode == 2 and r.stdout == "" and why in r.stderr
+    assert "Traceback" not in r.stderr
+
+
+def test_data_check_fails_on_a_standard_copy_with_a_file_gone(
+    standard_copy: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    copy = tmp_path / "eth_ucy"
+    shutil.copytree(standard_copy, copy)
+    (copy / "raw" / "students003.txt").unlink()
+    (copy / "hotel" / "val").rename(copy / "hotel" / "validation")  # a whole folder misnamed
+    assert main(["data", "check", "--data", str(copy)]) == 2
+    out, err = capsys.readouterr()
+    n = len([r for r in expected_files() if r.startswith("hotel/val/")]) + 1
+    assert out == "" and err == (
+        f"sattn: error: the ETH/UCY standard layout at {copy} (the given path) is not the "
+        f"expected copy: {n} missing (e.g. hotel/val/biwi_eth_val.txt)\n")
+
+
 def test_the_packer_remakes_the_packaged_copy_the_same_every_run(
     standard_copy: Path, tmp_path: Path
 ) -> None:
