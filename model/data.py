@@ -80,7 +80,7 @@ class DataRoot:
                 "(`sattn data download` fetches it)"
             )
         m = root / MANIFEST
-        return cls(root, source, json.loads(m.read_text())["files"] if m.is_file() else None)
+        return cls(root, source, _read_manifest(m) if m.is_file() else None)
 
     def __str__(self) -> str:
         kind = "standard layout" if self.manifest is None else "compact copy"
@@ -116,6 +116,20 @@ class DataRoot:
 
     def read(self, rel: str) -> str:
         return self.read_bytes(rel).decode()
+
+
+def _read_manifest(path: Path) -> dict[str, str]:
+    """The map of a compact copy's manifest; a ValueError naming the file when it is damaged."""
+    try:
+        blob = json.loads(path.read_bytes())
+    except ValueError as err:  # not JSON, or not text
+        why = f"not JSON: {err}"
+    else:
+        files = blob.get("files") if isinstance(blob, dict) else None
+        if isinstance(files, dict):
+            return files
+        why = 'no "files" map'
+    raise ValueError(f"{path} is damaged: not the manifest of a compact ETH/UCY copy ({why})")
 
 
 Root = str | os.PathLike[str] | DataRoot | None

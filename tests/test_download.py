@@ -114,6 +114,26 @@ def test_data_check_fails_on_a_standard_copy_with_a_file_gone(
         f"expected copy: {n} missing (e.g. hotel/val/biwi_eth_val.txt)\n")
 
 
+@pytest.mark.parametrize("manifest, why", [
+    ('{"files": {"eth/test/biwi_eth.txt": "files/bi', "not JSON: Unterminated string"),
+    ('{"version": 1}', 'no "files" map'),
+    ("[]", 'no "files" map'),
+])
+def test_data_check_names_a_damaged_manifest(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], manifest: str, why: str
+) -> None:
+    """(Before the fix: the JSON parser's message alone, naming no file, or a KeyError or
+    TypeError traceback.)"""
+    copy = tmp_path / "eth_ucy"
+    shutil.copytree(packaged_dir(), copy)
+    (copy / MANIFEST).write_text(manifest)
+    assert main(["data", "check", "--data", str(copy)]) == 2
+    out, err = capsys.readouterr()
+    assert out == ""
+    assert err.startswith(f"sattn: error: {copy / MANIFEST} is damaged: not the manifest of a "
+                          f"compact ETH/UCY copy ({why}")
+
+
 def test_the_packer_remakes_the_packaged_copy_the_same_every_run(
     standard_copy: Path, tmp_path: Path
 ) -> None:
