@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import asyncio
+import queue
 import subprocess
 import sys
 import time
@@ -10,6 +11,7 @@ from pathlib import Path
 
 import grpc
 import numpy as np
+import pytest
 from grpc_health.v1 import health_pb2, health_pb2_grpc
 from grpc_reflection.v1alpha import reflection_pb2, reflection_pb2_grpc
 from sattn_client.convert_json import prediction_from_json
@@ -115,6 +117,57 @@ def test_stream_answers_every_frame_and_survives_a_bad_one(server):
     # the refused frame's update still carries the unchanged session's steps and prediction
     assert bad.field == "detections[0].x" and updates[5].steps == updates[4].steps == 2
     assert updates[5].prediction == updates[4].prediction
+
+
+@pytest.mark.parametrize("where", ["model", "servicer"])
+def test_a_frame_whose_processing_fails_gets_internal_and_the_stream_goes_on(
+    make_server, monkeypatch, where
+):
+    """A failure that is no SattnError refuses that frame only, whether it comes from the
+    model (the batcher's model call raising, once: the core turns it into INTERNAL) or from
+    the servicer itself (reading the frame raising, once: StreamFrames' own last resort). Its
+    update carries INTERNAL with the unchanged session; the stream and the session go on."""
+    from sattn.service import grpc_api
+
+    s = make_server()
+    run, read = s.core.batcher._run, grpc_api.frame_from_pb
+
+    def broken_once(*args):
+        if where == "model":
+            s.core.batcher._run = run
+        else:
+            monkeypatch.setattr(grpc_api, "frame_from_pb", read)
+        raise RuntimeError("CUDA error: an illegal memory access was encountered")
+
+    def break_next() -> None:
+        if where == "model":
+            s.core.batcher._run = broken_once
+        else:
+            monkeypatch.setattr(grpc_api, "frame_from_pb", broken_once)
+
+    sent: queue.Queue[pb.Frame | None] = queue.Queue()
+    call = s.grpc.StreamFrames(iter(sent.get, None), timeout=30)
+    errors = s.metric('sattn_errors_total{kind="INTERNAL"}')
+    updates = []
+    for k, t in enumerate((0.0, 0.4, 0.8, 1.2)):  # each frame completes one grid step
+        if k == 2:  # after the update of 0.4 came back: the next frame fails
+            break_next()
+        sent.put(pb.Frame(t=t, detections=[pb.Detection(id="a", x=t, y=0.0),
+                                           pb.Detection(id="b", x=3.0, y=t)]))
+        updates.append(next(call))
+    sent.put(None)
+    assert list(call) == []  # the stream ends when the frames do, without an error
+    ok, failed = updates[1], updates[2]
+    assert failed.error.code == "INTERNAL"
+    assert failed.error.message == "internal error: RuntimeError"  # no internals leak
+    assert failed.session_id == ok.session_id and failed.t == pytest.approx(0.8)
+    assert failed.steps == ok.steps == 2 and failed.prediction == ok.prediction
+    assert s.metric('sattn_errors_total{kind="INTERNAL"}') == errors + 1
+    # the next frame fills the grid step of the refused one (0.8) and its own (1.2)
+    after = updates[3]
+    assert not after.error.code and after.session_id == ok.session_id and after.steps == 4
+    assert after.prediction.t0 == pytest.approx(1.2)
+    assert s.core.batcher._run is run and grpc_api.frame_from_pb is read
 
 
 def test_health_readiness_and_reflection(server):
