@@ -1,4 +1,5 @@
-"""Sessions on a real server: the 0.4 s grid, interpolation, coasting, TTL, concurrency."""
+"""Sessions on a real server: the 0.4 s grid, interpolation, coasting, TTL, concurrency; what
+depends on time runs on a clock the test moves or waits for a state, not for a while."""
 
 from __future__ import annotations
 
@@ -85,25 +86,60 @@ def test_tracks_appear_coast_and_leave(server):
     assert coasting == [[], [], ["b"], ["b"], ["b"], [], []]
 
 
+class Clock:
+    """A monotonic clock that moves only when told."""
+
+    def __init__(self) -> None:
+        self.now = 1000.0
+
+    def __call__(self) -> float:
+        return self.now
+
+
 def test_idle_sessions_expire_once(make_server):
-    s = make_server(session_ttl_s=0.3)
+    s = make_server(session_ttl_s=30)
+    clock = s.core.store.clock = Clock()  # the reaper and every use read this clock
     sid = new_session(s)
     keep = new_session(s)
-    for _ in range(12):  # keep one session busy while the other idles
-        push(s, keep, time.monotonic(), {"a": (0.0, 0.0)})
-        time.sleep(0.1)
+    clock.now += 20
+    push(s, keep, 0.0, {"a": (0.0, 0.0)})  # used at 20 s: idle for 10 s when sid's 30 s end
+    clock.now += 10
+    assert s.run(_reap(s)) == []  # idle exactly the TTL: not yet
+    clock.now += 0.5
+    gone = s.run(_reap(s)) + s.run(_reap(s))  # (the reaper may have been first: no matter)
+    assert gone in ([sid], [])
     r = s.http.get(f"/v1/sessions/{sid}")
-    assert r.status_code == 404 and "expired" in r.json()["detail"]
+    assert r.status_code == 404 and "expired after 30 s idle" in r.json()["detail"]
     assert s.http.get(f"/v1/sessions/{keep}").status_code == 200
     assert s.metric("sattn_sessions_evicted_total") == 1
     assert s.core.store.release(sid) is False  # released already: nothing happens
     assert s.http.delete(f"/v1/sessions/{sid}").status_code == 404
     assert s.metric("sattn_sessions_active") == 1
+    clock.now += 30.5  # keep was last used by the GET above
+    s.run(_reap(s))
+    assert s.metric("sattn_sessions_evicted_total") == 2 and len(s.core.store) == 0
+
+
+async def _reap(server) -> list[str]:
+    return server.core.store.reap()
 
 
 def test_many_sessions_from_concurrent_clients_are_batched(make_server):
     s = make_server(batch_wait_ms=20)
     results: dict[int, list] = {}
+    run, firsts = s.core.batcher._run, []
+
+    def gated(jobs):
+        """The first batch waits until the other sessions' first steps are queued behind it
+        (as if the model were slow), so that the next batch takes them all together."""
+        if not firsts:
+            deadline = time.monotonic() + 60
+            while len(jobs) + s.core.batcher._queue.qsize() < 12 and time.monotonic() < deadline:
+                time.sleep(0.005)
+        firsts.append(sum(j.state is None for j in jobs))  # sessions' first steps
+        return run(jobs)
+
+    s.core.batcher._run = gated
 
     def client(i: int) -> None:
         with grpc.insecure_channel(s.target) as ch:
@@ -129,7 +165,8 @@ def test_many_sessions_from_concurrent_clients_are_batched(make_server):
     jobs = s.metric("sattn_batch_jobs_sum")
     batches = s.metric("sattn_batch_jobs_count")
     assert jobs == 12 * 6  # one job per session step
-    assert batches < jobs  # several sessions per batch
+    assert batches == len(firsts) < jobs  # several sessions per batch
+    assert firsts[0] + firsts[1] == 12  # every session's first step in the first two batches
     assert s.metric("sattn_tracks_active") == 48
 
 
