@@ -224,3 +224,49 @@ def test_a_stream_survives_a_real_server_restart(engine):
         assert box["server"].core.store.get(s.session_id)
     finally:
         box["server"].close()
+
+
+def test_an_async_stream_survives_a_real_server_restart(engine):
+    """The restart comes while the stream is idle, every frame sent so far answered: the call
+    fails, the client reconnects to the new server and heals the session from its history."""
+    from tests.service.conftest import Running, settings
+
+    first = Running(settings(grace_s=0.5), engine)
+    ports = {"http_port": first.service.http_port, "grpc_port": first.service.grpc_port}
+    box = {"server": first}
+
+    def restart() -> None:
+        box["server"].close()
+        box["server"] = Running(settings(grace_s=0.5, **ports), engine)
+
+    async def run():
+        answered = asyncio.Event()
+
+        async def frames():
+            for k in range(30):
+                if k == 15:  # once frames 0-14 are answered, the server goes away and a new
+                    await answered.wait()  # one comes up on its ports (off the client's loop)
+                    await asyncio.to_thread(restart)
+                yield Frame(0.1 * k, (Detection("a", 0.1 * k, 0.0),))
+
+        updates = []
+        async with AsyncClient(f"grpc://{first.target}", reconnect_s=20) as c:
+            s = await c.session()
+            async for u in s.stream(frames()):
+                updates.append(u)
+                if len(updates) == 15:
+                    answered.set()
+        return updates, s
+
+    try:
+        updates, s = asyncio.run(run())
+        assert len(updates) == 30 and s.healed == 1
+        assert [u.t for u in updates] == pytest.approx([0.1 * k for k in range(30)])
+        assert len({u.session_id for u in updates[:15]}) == 1
+        assert updates[0].session_id != s.session_id  # the first server's session
+        assert {u.session_id for u in updates[15:]} == {s.session_id}
+        # the new session was rebuilt from the last 8 grid steps before frame 15
+        assert updates[15].steps >= 3 and updates[-1].steps >= 5
+        assert box["server"].core.store.get(s.session_id)  # it lives on the new server
+    finally:
+        box["server"].close()
