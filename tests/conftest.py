@@ -1,10 +1,16 @@
-"""Every test reads the ETH/UCY copy packaged in sattn unless it names another root."""
+"""Every test reads the ETH/UCY copy packaged in sattn unless it names another root. Torch runs
+one thread in the test process: its servers' model thread and the tests' own computations would
+otherwise oversubscribe the cores (a 2.5 s test took 38 to 73 s with two threads on a busy
+2-core machine)."""
 
 from __future__ import annotations
 
 from pathlib import Path
 
 import pytest
+import torch
+
+torch.set_num_threads(1)
 
 from sattn.model.data import DataRoot, packaged_dir
 from sattn.model.download import expected_files
