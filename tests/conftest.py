@@ -10,10 +10,10 @@ from pathlib import Path
 import pytest
 import torch
 
-torch.set_num_threads(1)
-
 from sattn.model.data import DataRoot, packaged_dir
 from sattn.model.download import expected_files
+
+torch.set_num_threads(1)
 
 
 @pytest.fixture(autouse=True)
