@@ -202,15 +202,21 @@ def test_the_sdk_imports_without_torch():
 
 
 def test_a_stream_survives_a_real_server_restart(engine):
+    """As the async test below: the restart comes once frames 0-14 are answered, so that the
+    open call itself breaks and the client must reconnect and heal."""
+    import threading
+
     from tests.service.conftest import Running, settings
 
     first = Running(settings(grace_s=0.5), engine)
     ports = {"http_port": first.service.http_port, "grpc_port": first.service.grpc_port}
     box = {"server": first}
+    answered = threading.Event()
 
     def frames():
         for k in range(30):
             if k == 15:  # the server process goes away and a new one comes up on its ports
+                assert answered.wait(30)
                 box["server"].close()
                 box["server"] = Running(settings(grace_s=0.5, **ports), engine)
             yield Frame(0.1 * k, (Detection("a", 0.1 * k, 0.0),))
@@ -218,7 +224,11 @@ def test_a_stream_survives_a_real_server_restart(engine):
     try:
         with Client(f"grpc://{first.target}", reconnect_s=20) as c:
             s = c.session()
-            updates = list(s.stream(frames()))
+            updates = []
+            for u in s.stream(frames()):
+                updates.append(u)
+                if len(updates) == 15:
+                    answered.set()
         assert len(updates) == 30 and s.healed == 1
         assert updates[-1].session_id == s.session_id and updates[-1].steps >= 3
         assert box["server"].core.store.get(s.session_id)
