@@ -144,8 +144,9 @@ class Engine:
             n = j.agents
             samples = np.zeros((0, HORIZON, n, 2), np.float32)
             if j.samples:  # a mode per future and agent by its probability, then its Gaussians
-                pick = torch.multinomial(prob[b, :, :n].T.float(), j.samples, replacement=True,
-                                         generator=self.generator).T  # (K', n)
+                weights = torch.nan_to_num(prob[b, :, :n].T.float(), nan=1.0).clamp(min=0)
+                pick = torch.multinomial(weights, j.samples, replacement=True,  # (a non-finite
+                                         generator=self.generator).T  # forecast is refused later)
                 agent = torch.arange(n, device=pick.device)[None, :]
                 mm = mean[b].movedim(2, 1)[pick, agent]  # (K', n, S, 2)
                 ss = sigma[b].movedim(2, 1)[pick, agent]
