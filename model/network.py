@@ -63,6 +63,7 @@ class ModelConfig:
     modes: int = 20  # K, the modes head's anchored futures
     anchor_bins: int = 4  # speed bins of the anchors
     mode_hidden: int = 256
+    mode_dropout: float = 0.0  # dropout on the modes head's hidden features (training only)
     most_likely: Literal["best", "top", "mean"] = "best"  # the modes head's most-likely future:
     # its deterministic output, the most probable mode, or the mixture's mean (chosen on val)
 
@@ -295,6 +296,7 @@ class ModesHead(nn.Module):
         self.k, self.s = k, s
         self.mlp = nn.Sequential(nn.Linear(cfg.node_hidden + 3, hid), nn.ReLU(),
                                  nn.Linear(hid, hid), nn.ReLU())
+        self.dropout = cfg.mode_dropout
         self.score = nn.Linear(hid, k)
         self.refine = nn.Linear(hid, k * s * 5)  # per mode and step: dx, dy, log sx, log sy, rho
         self.deterministic = nn.Linear(hid, s * 2)
@@ -318,7 +320,7 @@ class ModesHead(nn.Module):
         own = frame.into(state.vel)  # (B, N, 2) metres per step, agent frame
         speed = state.vel.norm(dim=-1)  # (B, N)
         x = torch.cat([state.node_h, own * scale, speed[..., None] * scale], -1)
-        z = self.mlp(x)  # (B, N, hid)
+        z = F.dropout(self.mlp(x), self.dropout, self.training)  # (B, N, hid)
         logits = _full(self.score(z))  # (B, N, K)
         r = _full(self.refine(z)).view(b, n, k, s, 5)
         bins = torch.bucketize(speed.contiguous(), self.anchor_edges[1:-1].contiguous())

@@ -23,7 +23,7 @@ from .evaluate import autocast, evaluate_windows
 from .modes_train import batch_modes_loss, fit_model_anchors
 from .network import CrowdModel, ModelConfig, gaussian_nll
 
-__all__ = ["TrainArgs", "augment", "train", "window_loss"]
+__all__ = ["TrainArgs", "augment", "scale_speed", "train", "window_loss"]
 
 
 def augment(b: Batch, gen: torch.Generator) -> Batch:
@@ -39,6 +39,17 @@ def augment(b: Batch, gen: torch.Generator) -> Batch:
     rel = pos - centre[:, None, None]
     out = torch.einsum("bij,btnj->btni", rot, rel) + centre[:, None, None]
     return Batch(out * w, present, b.scored)
+
+
+def scale_speed(b: Batch, gen: torch.Generator, s: float) -> Batch:
+    """Scale each window's positions about its present (last observed) centre by a factor drawn
+    from U(1 - s, 1 + s): the same paths, walked faster or slower."""
+    pos, present = b.positions, b.present  # (B, T, N, 2), (B, T, N)
+    f = 1 + (torch.rand(pos.shape[0], generator=gen) * 2 - 1) * s  # (B,)
+    now = present[:, OBS_LEN - 1, :, None].float()  # (B, N, 1)
+    centre = (pos[:, OBS_LEN - 1] * now).sum(1) / now.sum(1).clamp(min=1)  # (B, 2)
+    out = centre[:, None, None] + f[:, None, None, None] * (pos - centre[:, None, None])
+    return Batch(out * present[..., None], present, b.scored)
 
 
 def window_loss(
@@ -110,7 +121,9 @@ def train(args: TrainArgs, resume: bool = False) -> dict[str, Any]:
         raise ValueError("--paper is the paper's variant of Social Attention only")
     torch.manual_seed(args.seed)
     model = build_model(cfg)
-    opt = torch.optim.Adam(model.parameters(), lr=args.lr)
+    opt: torch.optim.Optimizer = (
+        torch.optim.AdamW(model.parameters(), lr=args.lr, weight_decay=args.weight_decay)
+        if args.weight_decay else torch.optim.Adam(model.parameters(), lr=args.lr))
     windows: list[Window] = split_windows(args.fold, "train", "sgan", args.stride, args.data)
     if args.max_windows:
         windows = windows[: args.max_windows]
@@ -145,6 +158,8 @@ def train(args: TrainArgs, resume: bool = False) -> dict[str, Any]:
             b = collate([windows[j] for j in idx])
             if args.augment:
                 b = augment(b, gen)
+            if args.speed_scale:
+                b = scale_speed(b, gen, args.speed_scale)
             with autocast(args.bf16, torch.device("cpu")):
                 loss = (batch_modes_loss(model, b) if cfg.head == "modes" else
                         window_loss(model, b, args.rollout, args.ade_weight, args.all_steps))

@@ -34,6 +34,7 @@ def _train(a: argparse.Namespace) -> int:
         bf16=a.bf16, augment=not a.no_augment, rollout=not a.teacher_forcing,
         all_steps=a.all_steps, ema=a.ema, ade_weight=a.ade_weight, paper=a.paper,
         val_stride=a.val_stride, max_windows=a.max_windows, data=a.data, threads=a.threads,
+        weight_decay=a.weight_decay, speed_scale=a.speed_scale,
         model=model,
     )
     best = train(args, resume=a.resume)
@@ -202,6 +203,10 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--agent-frame", action="store_true",
                    help="inputs in each pedestrian's own frame (rotation-equivariant)")
     t.add_argument("--model-config", help='JSON of ModelConfig fields, e.g. {"input_scale": 2}')
+    t.add_argument("--weight-decay", type=float, default=TRAIN.weight_decay,
+                   help="decoupled weight decay (AdamW); 0: Adam")
+    t.add_argument("--speed-scale", type=float, default=TRAIN.speed_scale,
+                   help="augment: scale each window's motion by U(1 - s, 1 + s)")
     t.add_argument("--val-stride", type=int, default=TRAIN.val_stride)
     t.add_argument("--max-windows", type=int, default=TRAIN.max_windows,
                    help="first N training windows only")

@@ -55,6 +55,8 @@ class TrainArgs:
     all_steps: bool = False  # loss on all 19 transitions (the paper's loss: the 12 predicted)
     ema: float = 0.0  # decay of an exponential moving average of the weights (0: off)
     ade_weight: float = 0.0  # add this times the displacement error (metres) of each mean
+    weight_decay: float = 0.0  # decoupled (AdamW) weight decay; 0: plain Adam
+    speed_scale: float = 0.0  # scale each window's motion about its present by U(1 - s, 1 + s)
     paper: bool = False  # the paper's variant: absolute node positions, m/sqrt(d) scores
     val_stride: int = 1
     max_windows: int = 0  # use only the first N training windows (0: all); for tests

@@ -198,3 +198,21 @@ def test_the_cosine_schedule_reaches_lr_over_20_at_the_last_epoch(
     used.clear()
     train(args(tmp_path / "c", epochs=2, lr=lr, max_windows=8, batch=4, val_stride=200))
     assert used == [lr] * 4
+
+
+def test_speed_scaling_keeps_the_present_and_scales_every_displacement():
+    from sattn.model.train import scale_speed
+
+    wins = split_windows("hotel", "val", "sgan", 10)[:4]
+    b = collate(wins)
+    out = scale_speed(b, torch.Generator().manual_seed(0), 0.2)
+    now = b.present[:, 7, :, None].float()
+    centre = (b.positions[:, 7] * now).sum(1) / now.sum(1)  # (B, 2)
+    seen = b.present[..., None].float()  # (absent positions stay 0)
+    rel = (b.positions - centre[:, None, None]) * seen
+    rel_out = (out.positions - centre[:, None, None]) * seen
+    f = (rel_out * rel).sum((1, 2, 3)) / (rel * rel).sum((1, 2, 3))  # (B,) least squares
+    assert ((f > 0.8) & (f < 1.2)).all() and f.std() > 0  # one factor per window, in range
+    torch.testing.assert_close(rel_out, f[:, None, None, None] * rel, atol=1e-5, rtol=0)
+    assert (out.positions[~b.present] == 0).all()
+    assert torch.equal(out.present, b.present)
