@@ -22,7 +22,6 @@ from sattn.model.data import (
 from sattn.model.download import expected_files
 
 ROOT = Path(__file__).resolve().parents[1]
-SHARED = ROOT.parent / "shared" / "data" / "eth_ucy"  # the standard-layout source, where present
 
 SGAN_TEST_PEDS = {"eth": 181, "hotel": 1053, "univ": 24334, "zara1": 2253, "zara2": 5833}
 
@@ -123,14 +122,10 @@ def _assert_same_scenes(a: list[Scene], b: list[Scene]) -> None:
         np.testing.assert_array_equal(x.positions, y.positions)  # NaN where absent, in both
 
 
-@pytest.mark.parametrize("standard", ["unpacked", "shared"])
-def test_compact_and_standard_layouts_give_identical_scenes(
-    standard: str, standard_copy: Path
-) -> None:
-    if standard == "shared" and not SHARED.is_dir():
-        pytest.skip("no shared/data/eth_ucy beside the checkout")
+def test_compact_and_standard_layouts_give_identical_scenes(standard_copy: Path) -> None:
+    # (the standard copy's files match the source's SHA-256 sums: test_download checks that)
     compact = DataRoot.open(packaged_dir())
-    other = DataRoot.open(standard_copy if standard == "unpacked" else SHARED)
+    other = DataRoot.open(standard_copy)
     assert compact.manifest is not None and other.manifest is None
     for fold in FOLDS:
         for split in ("train", "val", "test"):
