@@ -184,20 +184,13 @@ def _forecast(model: CrowdModel, state: Any, out: Any, samples: int, gen: torch.
             smp = (ml.sample(samples, gen) if sampling == "marginal"
                    else model.rollout(state, out, PRED_LEN, samples, gen, "feedback")).positions
         return _Forecast(ml.positions, ml.mean, ml.sigma, ml.rho, smp, None, {})
-    modes = model.modes(state)
-    b, k, s, n, _ = modes.mean.shape
-    top = modes.prob.argmax(1)  # (B, M)
-    pick = lambda t, d: t.gather(1, top[:, None, None, :, None].expand(b, 1, s, n, d)  # noqa: E731
-                                 if d else top[:, None, None, :].expand(b, 1, s, n))[:, 0]
-    smp = None
-    if samples:  # the modes, most probable first; more than K: draws from the mixture
-        if samples > k:
-            raise ValueError(f"samples {samples} > the model's {k} modes")
-        order = modes.prob.argsort(1, descending=True)[:, :samples]  # (B, K', M)
-        smp = modes.mean.gather(1, order[:, :, None, :, None].expand(b, samples, s, n, 2))
+    modes = model.modes(state).by_probability()
+    if samples > modes.mean.shape[1]:
+        raise ValueError(f"samples {samples} > the model's {modes.mean.shape[1]} modes")
+    smp = modes.mean[:, :samples] if samples else None  # the most probable modes
     alts = {w: modes.most_likely(w) for w in ("best", "top", "mean")}
-    return _Forecast(modes.most_likely(model.cfg.most_likely), pick(modes.mean, 2),
-                     pick(modes.sigma, 2), pick(modes.rho, 0), smp,
+    return _Forecast(modes.most_likely(model.cfg.most_likely), modes.mean[:, 0],
+                     modes.sigma[:, 0], modes.rho[:, 0], smp,
                      (modes.prob, modes.mean, modes.sigma, modes.rho), alts)
 
 

@@ -267,6 +267,16 @@ class Modes:
     rho: Tensor  # (B, K, S, N)
     best: Tensor  # (B, S, N, 2) metres, the deterministic output
 
+    def by_probability(self) -> Modes:
+        """The same modes, each agent's most probable first."""
+        b, k, s, n, _ = self.mean.shape
+        order = self.prob.argsort(stable=True, dim=1, descending=True)  # (B, K, N)
+        per_step = order[:, :, None, :].expand(b, k, s, n)
+        xy = per_step[..., None].expand(b, k, s, n, 2)
+        return Modes(self.logits.gather(1, order), self.prob.gather(1, order),
+                     self.mean.gather(1, xy), self.sigma.gather(1, xy),
+                     self.rho.gather(1, per_step), self.best)
+
     def most_likely(self, which: str) -> Tensor:
         """(B, S, N, 2): the deterministic output ("best"), the most probable mode ("top"), or
         the probability-weighted mean of the modes ("mean")."""
@@ -274,10 +284,7 @@ class Modes:
             return self.best
         if which == "mean":
             return (self.prob[:, :, None, :, None] * self.mean).sum(1)
-        b, k, s, n, _ = self.mean.shape
-        top = self.prob.argmax(1)  # (B, N)
-        idx = top[:, None, None, :, None].expand(b, 1, s, n, 2)
-        return self.mean.gather(1, idx)[:, 0]
+        return self.by_probability().mean[:, 0]
 
 
 class ModesHead(nn.Module):
@@ -477,21 +484,16 @@ class Frame:
     def into(self, x: Tensor) -> Tensor:
         """World vectors (B, N, ..., 2) into each agent's frame (for the edges (B, N, N, 2) of
         agent v, v's frame); an agent without heading gets (length, 0)."""
-        c, s, has = self.cos, self.sin, self.has
-        while c.dim() < x.dim() - 1:
-            c, s, has = c[..., None], s[..., None], has[..., None]
-        rot = torch.stack([c * x[..., 0] + s * x[..., 1], -s * x[..., 0] + c * x[..., 1]], -1)
         flat = torch.stack([x.norm(dim=-1), torch.zeros_like(x[..., 0])], -1)
-        return torch.where(has[..., None], rot, flat)
+        return torch.where(_like(self.has, x)[..., None], self._rotate(x, -1.0), flat)
 
     def out_of(self, x: Tensor) -> Tensor:
         """Vectors (B, N, ..., 2) in each agent's frame back to the world."""
-        c, s = self._expand(x)
-        return torch.stack([c * x[..., 0] - s * x[..., 1], s * x[..., 0] + c * x[..., 1]], -1)
+        return self._rotate(x, 1.0)
 
     def gaussian_out_of(self, sigma: Tensor, rho: Tensor) -> tuple[Tensor, Tensor]:
         """A Gaussian's sigma (B, N, ..., 2), rho (B, N, ...) in the agent frame, in the world."""
-        c, s = self._expand(sigma)
+        c, s = _like(self.cos, sigma), _like(self.sin, sigma)
         sx, sy = sigma[..., 0], sigma[..., 1]
         cxy = rho * sx * sy
         vxx = c * c * sx * sx - 2 * c * s * cxy + s * s * sy * sy
@@ -500,11 +502,17 @@ class Frame:
         wx, wy = vxx.clamp(min=1e-12).sqrt(), vyy.clamp(min=1e-12).sqrt()
         return torch.stack([wx, wy], -1), (vxy / (wx * wy)).clamp(-0.99, 0.99)
 
-    def _expand(self, x: Tensor) -> tuple[Tensor, Tensor]:
-        c, s = self.cos, self.sin
-        while c.dim() < x.dim() - 1:
-            c, s = c[..., None], s[..., None]
-        return c, s
+    def _rotate(self, x: Tensor, sign: float) -> Tensor:
+        """x (B, N, ..., 2) turned by sign times each agent's heading angle."""
+        c, s = _like(self.cos, x), sign * _like(self.sin, x)
+        return torch.stack([c * x[..., 0] - s * x[..., 1], s * x[..., 0] + c * x[..., 1]], -1)
+
+
+def _like(t: Tensor, x: Tensor) -> Tensor:
+    """A per-agent t (B, N) with trailing axes to broadcast against x (B, N, ..., 2)[..., 0]."""
+    while t.dim() < x.dim() - 1:
+        t = t[..., None]
+    return t
 
 
 def gaussian_head(

@@ -128,13 +128,8 @@ class Engine:
     ) -> list[Forecast]:
         """The modes head: the most-likely future the checkpoint chose on val, with the top
         mode's Gaussians; modes most probable first; samples drawn from the mixture."""
-        m = self.model.modes(state)  # (B, K, [S,] N, ...)
-        b_, k, s, n_, _ = m.mean.shape
-        order = m.prob.argsort(1, descending=True)  # (B, K, N)
-        prob = m.prob.gather(1, order)
-        o4 = order[:, :, None, :, None].expand(b_, k, s, n_, 2)
-        mean, sigma = m.mean.gather(1, o4), m.sigma.gather(1, o4)
-        rho = m.rho.gather(1, order[:, :, None, :].expand(b_, k, s, n_))
+        m = self.model.modes(state).by_probability()  # (B, K, [S,] N, ...)
+        prob, mean, sigma, rho = m.prob, m.mean, m.sigma, m.rho
         ml = m.most_likely(self.model.cfg.most_likely)  # (B, S, N, 2)
         np_ = lambda t: t.float().cpu().numpy()  # noqa: E731
         ml_n, prob_n, mean_n, sigma_n, rho_n = map(np_, (ml, prob, mean, sigma, rho))

@@ -191,12 +191,17 @@ def test_queue_full_over_grpc_is_unavailable(make_server):
     assert codes == {grpc.StatusCode.OK, grpc.StatusCode.UNAVAILABLE}
 
 
-def test_a_failing_model_is_a_500_and_the_session_is_unchanged(make_server):
-    s = make_server()
+def _session_after_one_step(s) -> tuple[str, str, dict]:
+    """A new session with one step of one pedestrian: its id, frames URL and state."""
     sid = s.http.post("/v1/sessions").json()["session_id"]
     url = f"/v1/sessions/{sid}/frames"
     assert s.http.post(url, json={"t": 0.0, "detections": [{"id": "a", "x": 0, "y": 0}]}).is_success
-    before = s.http.get(f"/v1/sessions/{sid}").json()
+    return sid, url, s.http.get(f"/v1/sessions/{sid}").json()
+
+
+def test_a_failing_model_is_a_500_and_the_session_is_unchanged(make_server):
+    s = make_server()
+    sid, url, before = _session_after_one_step(s)
     run = s.core.batcher._run
 
     def broken(jobs):
@@ -271,10 +276,7 @@ def test_an_empty_session_id_is_invalid_argument(server):
 
 def test_a_step_with_a_non_finite_prediction_is_refused_and_changes_nothing(make_server):
     s = make_server()
-    sid = s.http.post("/v1/sessions").json()["session_id"]
-    url = f"/v1/sessions/{sid}/frames"
-    assert s.http.post(url, json={"t": 0.0, "detections": [{"id": "a", "x": 0, "y": 0}]}).is_success
-    before = s.http.get(f"/v1/sessions/{sid}").json()
+    sid, url, before = _session_after_one_step(s)
     run = s.core.batcher._run
 
     def overflowing(jobs):
