@@ -14,10 +14,14 @@ typecheck:
 unit:
 	$(PY) -m pytest
 
-evaluate:  # what RESULTS.md is written from
-	sattn evaluate --fold all --protocol sgan --samples 20 --bf16 --json results/sgan.json
-	sattn evaluate --fold all --protocol sgan --samples 0 --json results/sgan_fp32.json
-	sattn evaluate --fold all --protocol paper --samples 20 --bf16 --json results/paper.json
+evaluate:  # what RESULTS.md is written from (the per-fold scripts write the same, fold by fold)
+	sattn evaluate --fold all --arch social-attention social-lstm lstm --protocol sgan --samples 20 --json results/modes_sgan.json
+	sattn evaluate --fold all --arch social-attention social-lstm lstm --protocol paper --samples 20 --json results/modes_paper.json
+	scripts/evaluate_anchors.sh eth hotel univ zara1 zara2
+	scripts/evaluate_rollout.sh eth hotel univ zara1 zara2
+	sattn evaluate --fold all --head rollout --protocol sgan --samples 20 --bf16 --json results/sgan.json
+	sattn evaluate --fold all --head rollout --protocol sgan --samples 0 --json results/sgan_fp32.json
+	sattn evaluate --fold all --head rollout --protocol paper --samples 20 --bf16 --json results/paper.json
 	$(PY) scripts/write_results.py
 
 bench:  # what RESULTS.md's speed and load sections are written from

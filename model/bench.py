@@ -1,5 +1,6 @@
 """Model speed: ms per step, per 12-step rollout and per 8+12 window, GFLOP/s against a same-run
-matmul of the spatial edgeRNN's shape, in fp32 and bf16.
+matmul of the spatial edgeRNN's shape, in fp32 and bf16; and, beside them in the same run, the
+modes head's streaming step (one step plus the head) and window (8 steps plus the head).
 
 `run_bench` prints a Markdown table and, given `json_path`, writes the same numbers as JSON
 ({"torch", "threads", "cpu_capability", "rows": [...]}, one row per dtype, batch and agent
@@ -32,8 +33,9 @@ TARGETS = {"window_ms_fp32": 60.0, "window_ms_bf16": 25.0, "stream_ms_bf16": 15.
 TARGET_AGENTS = 20  # the N of the ms targets (batch 1) and the least N of the % target
 
 HEADER = ("| dtype | B | N | step ms | stream step+rollout ms | rollout(12) ms | window(8+12) ms "
-          "| window GFLOP | GFLOP/s | matmul GFLOP/s | % of matmul |")
-RULE = "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|"
+          "| window GFLOP | GFLOP/s | matmul GFLOP/s | % of matmul | stream step+modes ms "
+          "| window(8)+modes ms |")
+RULE = "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|"
 
 
 def step_flops(cfg: ModelConfig, batch: int, agents: int) -> float:
@@ -63,8 +65,9 @@ def _time(fn: Callable[[], Any], repeats: int, budget_s: float = 3.0) -> float:
 
 def _measure(
     model: SocialAttention, b: int, n: int, bf16: bool, repeats: int
-) -> tuple[float, float, float, float]:
-    """Seconds for one step, a 12-step rollout, a step plus its rollout, and a whole window."""
+) -> tuple[float, ...]:
+    """Seconds for one step, a 12-step rollout, a step plus its rollout, and a whole window;
+    with the modes head (model.modes_head set), a step plus the head and 8 steps plus it."""
     g = torch.Generator().manual_seed(n)
     pos = torch.cumsum(torch.randn(b, 20, n, 2, generator=g) * 0.4, 1)
     pos = pos + 5 * torch.randn(b, 1, n, 2, generator=g)
@@ -87,6 +90,14 @@ def _measure(
             s, o = model.observe(pos[:, :8], present[:, :8])
             model.rollout(s, o, 12)
 
+        def stream_modes() -> None:
+            model.modes(model.step(state, pos[:, 8], present[:, 8])[0])
+
+        def window_modes() -> None:
+            model.modes(model.observe(pos[:, :8], present[:, :8])[0])
+
+        if model.modes_head is not None:
+            return _time(stream_modes, repeats), _time(window_modes, repeats)
         return (_time(step, repeats), _time(rollout, repeats), _time(stream, repeats),
                 _time(window, repeats))
 
@@ -102,7 +113,12 @@ def format_row(row: Mapping[str, Any]) -> str:
     return (f"| {row['dtype']} | {row['batch']} | {row['agents']} | {row['step_ms']:.2f} "
             f"| {row['stream_ms']:.1f} | {row['rollout_ms']:.1f} "
             f"| {row['window_ms']:.1f} | {row['window_gflop']:.2f} | {row['gflops']:.0f} "
-            f"| {row['matmul_gflops']:.0f} | {row['pct_of_matmul']:.0f} % |")
+            f"| {row['matmul_gflops']:.0f} | {row['pct_of_matmul']:.0f} % "
+            f"| {_ms(row.get('stream_modes_ms'))} | {_ms(row.get('window_modes_ms'))} |")
+
+
+def _ms(x: float | None) -> str:
+    return "-" if x is None else f"{x:.1f}"
 
 
 def format_table(bench: Mapping[str, Any]) -> str:
@@ -124,6 +140,7 @@ def run_bench(
         torch.set_num_threads(threads)
     torch.manual_seed(0)
     model = SocialAttention(ModelConfig()).eval()
+    modes = SocialAttention(ModelConfig(head="modes", agent_frame=True)).eval()
     cfg = model.cfg
     rows: list[dict[str, Any]] = []
     bench: dict[str, Any] = {"torch": torch.__version__, "threads": torch.get_num_threads(),
@@ -137,6 +154,7 @@ def run_bench(
         for b in batches:
             for n in agents:
                 t_step, t_roll, t_stream, t_win = _measure(model, b, n, bf16, repeats)
+                t_stream_modes, t_win_modes = _measure(modes, b, n, bf16, repeats)
                 # the spatial edgeRNN's matmul, same shape, same dtype, same run
                 a = torch.randn(b * n * n, cfg.embed + cfg.edge_hidden).to(dtype)
                 w = torch.randn(cfg.embed + cfg.edge_hidden, 4 * cfg.edge_hidden).to(dtype)
@@ -149,7 +167,9 @@ def run_bench(
                        "step_ms": 1e3 * t_step, "stream_ms": 1e3 * t_stream,
                        "rollout_ms": 1e3 * t_roll, "window_ms": 1e3 * t_win,
                        "window_gflop": flops / 1e9, "gflops": rate, "matmul_gflops": mm_rate,
-                       "pct_of_matmul": 100 * rate / mm_rate}
+                       "pct_of_matmul": 100 * rate / mm_rate,
+                       "stream_modes_ms": 1e3 * t_stream_modes,
+                       "window_modes_ms": 1e3 * t_win_modes}
                 rows.append(row)
                 print(format_row(row), flush=True)
     if json_path is not None:

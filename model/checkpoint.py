@@ -12,21 +12,28 @@ import torch
 from .baselines import build_model
 from .network import ARCHS, CrowdModel, ModelConfig
 
-__all__ = [
-    "CHECKPOINT_DIR", "default_checkpoint", "load_checkpoint", "load_model", "save_checkpoint"]
+__all__ = ["CHECKPOINT_DIR", "HEADS", "default_checkpoint", "load_checkpoint", "load_model",
+           "save_checkpoint"]
 
 CHECKPOINT_DIR = Path(str(importlib.resources.files(__package__ or "sattn.model") / "checkpoints"))
 FORMAT = 1
 
 
-def default_checkpoint(fold: str, arch: str = "social-attention") -> Path:
-    """The shipped leave-one-out checkpoint of a fold ('all' is the serving model); the
-    baselines' are under checkpoints/ARCH/."""
+HEADS = ("modes", "rollout")
+
+
+def default_checkpoint(fold: str, arch: str = "social-attention", head: str = "modes") -> Path:
+    """The shipped leave-one-out checkpoint of a fold ('all' is the serving model): with the
+    modes head (the default) under checkpoints/, the paper's rollout head under
+    checkpoints/rollout/; the baselines' in a folder ARCH/ there."""
     if arch not in ARCHS:
         raise ValueError(f"unknown architecture {arch!r}; choose from {', '.join(ARCHS)}")
+    if head not in HEADS:
+        raise ValueError(f"unknown head {head!r}; choose from {', '.join(HEADS)}")
+    root = CHECKPOINT_DIR if head == "modes" else CHECKPOINT_DIR / "rollout"
     if arch == "social-attention":
-        return CHECKPOINT_DIR / f"{fold}.pt"
-    return CHECKPOINT_DIR / arch / f"{fold}.pt"
+        return root / f"{fold}.pt"
+    return root / arch / f"{fold}.pt"
 
 
 def save_checkpoint(path: str | os.PathLike[str], model: CrowdModel, **meta: Any) -> None:

@@ -167,7 +167,7 @@ class _Forecast:
     """What one batch's model predicts for its present agents (B, ..., M, ...)."""
 
     positions: torch.Tensor  # (B, S, M, 2) the most-likely future
-    mean: torch.Tensor  # (B, S, M, 2) its Gaussian per step (the top mode's, for modes)
+    mean: torch.Tensor  # (B, S, M, 2) its Gaussian per step (for modes: the mixture's about it)
     sigma: torch.Tensor
     rho: torch.Tensor  # (B, S, M)
     samples: torch.Tensor | None  # (B, K, S, M, 2) the K futures for best-of-K
@@ -184,13 +184,14 @@ def _forecast(model: CrowdModel, state: Any, out: Any, samples: int, gen: torch.
             smp = (ml.sample(samples, gen) if sampling == "marginal"
                    else model.rollout(state, out, PRED_LEN, samples, gen, "feedback")).positions
         return _Forecast(ml.positions, ml.mean, ml.sigma, ml.rho, smp, None, {})
-    modes = model.modes(state).by_probability()
+    modes = model.modes(state).spread(model.cfg.spread_m)
     if samples > modes.mean.shape[1]:
         raise ValueError(f"samples {samples} > the model's {modes.mean.shape[1]} modes")
-    smp = modes.mean[:, :samples] if samples else None  # the most probable modes
+    smp = modes.mean[:, :samples] if samples else None  # the first modes (spread order)
     alts = {w: modes.most_likely(w) for w in ("best", "top", "mean")}
-    return _Forecast(modes.most_likely(model.cfg.most_likely), modes.mean[:, 0],
-                     modes.sigma[:, 0], modes.rho[:, 0], smp,
+    path = modes.most_likely(model.cfg.most_likely)
+    sigma, rho = modes.gaussian_about(path)  # what the service answers with the most-likely
+    return _Forecast(path, path, sigma, rho, smp,
                      (modes.prob, modes.mean, modes.sigma, modes.rho), alts)
 
 
@@ -243,9 +244,11 @@ def evaluate_folds(
     stride: int = 1,
     sampling: Literal["marginal", "feedback"] = "marginal",
     split: Literal["test", "val"] = "test",
+    head: str = "modes",
 ) -> dict[str, Any]:
     """Evaluate each fold's test (or val) split with each architecture's own leave-one-out
-    checkpoint (or the one given); results per fold: one entry per architecture, and cv."""
+    checkpoint with that head (or the one given); results per fold: one entry per
+    architecture, and cv."""
     if model_path and len(archs) != 1:
         raise ValueError("--model evaluates one checkpoint: give at most one --arch")
     for arch in archs:
@@ -253,12 +256,14 @@ def evaluate_folds(
             raise ValueError(f"unknown architecture {arch!r}; choose from {', '.join(ARCHS)}")
     result: dict[str, Any] = {"protocol": protocol, "samples": samples, "stride": stride,
                               "sampling": sampling, "split": split, "folds": {}}
+    if not model_path:
+        result["head"] = head
     for fold in folds:
         windows = split_windows(fold, split, protocol, stride, data)
         entry: dict[str, dict[str, float]] = {}
         cv: dict[str, float] = {}
         for arch in archs:
-            path = Path(model_path) if model_path else default_checkpoint(fold, arch)
+            path = Path(model_path) if model_path else default_checkpoint(fold, arch, head)
             model = load_model(path, device)
             if model.cfg.arch != arch:
                 raise ValueError(f"{path} holds a {model.cfg.arch} model, not {arch}")

@@ -136,8 +136,9 @@ def plot_scene(
     """Draw the window at its present step with `agent`'s attention; the weights by pedestrian id.
 
     The target is red, the others grey; dots are the 8 observed positions, a blue diamond the
-    present; a circle of radius 3 m x weight around each neighbour; the target's predicted mean
-    and `samples` sampled futures dashed, its true future dotted.
+    present; a circle of radius 3 m x weight around each neighbour; the target's most-likely
+    future and `samples` other futures dashed (the rollout head: draws from its Gaussians; the
+    modes head: its first modes, most probable first), its true future dotted.
     """
     import matplotlib
 
@@ -155,8 +156,17 @@ def plot_scene(
     v = ids.index(agent)
     b = collate([w])
     state, last = model.observe(b.positions[:, :OBS_LEN], b.present[:, :OBS_LEN])
-    ml = model.rollout(state, last, PRED_LEN)
-    futures = ml.sample(samples, torch.Generator().manual_seed(seed)) if samples else None
+    if model.modes_head is not None:
+        m = model.modes(state).spread(model.cfg.spread_m)
+        path = m.most_likely(model.cfg.most_likely)  # (B, S, N, 2)
+        futures = m.mean[:, :samples] if samples else None  # (B, K, S, N, 2)
+        label = "most probable modes"
+    else:
+        ml = model.rollout(state, last, PRED_LEN)
+        path = ml.positions
+        futures = (ml.sample(samples, torch.Generator().manual_seed(seed)).positions
+                   if samples else None)
+        label = "sampled futures"
     weights = last.attention[0, v].float().numpy()  # (N,)
 
     fig, ax = plt.subplots(figsize=(FIGSIZE_IN, FIGSIZE_IN), dpi=DPI)
@@ -183,11 +193,11 @@ def plot_scene(
     ax.plot(truth[:, 0], truth[:, 1], ":", color="black", lw=1.5, label="true future", zorder=3)
     start = pos[OBS_LEN - 1, v][None]
     if futures is not None:
-        for k in range(samples):
-            f = np.concatenate([start, futures.positions[0, k, :, v].float().numpy()])
+        for k in range(futures.shape[1]):
+            f = np.concatenate([start, futures[0, k, :, v].float().numpy()])
             ax.plot(f[:, 0], f[:, 1], "--", color="tab:red", lw=0.8, alpha=0.35, zorder=3,
-                    label="sampled futures" if k == 0 else None)
-    mean = np.concatenate([start, ml.positions[0, :, v].float().numpy()])
+                    label=label if k == 0 else None)
+    mean = np.concatenate([start, path[0, :, v].float().numpy()])
     ax.plot(mean[:, 0], mean[:, 1], "--", color="tab:red", lw=2, label="predicted mean", zorder=5)
     ax.set_aspect("equal", adjustable="datalim")
     ax.set_xlabel("x (m)")

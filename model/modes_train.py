@@ -11,12 +11,13 @@ from torch import Tensor
 
 from ..defaults import OBS_LEN, PRED_LEN
 from .data import Batch, Window, collate
-from .network import CrowdModel, Frame, Modes, gaussian_nll, update_heading
+from .network import HEADING_DECAY, CrowdModel, Frame, Modes, gaussian_nll, update_heading
 
 __all__ = ["agent_frame_futures", "batch_modes_loss", "fit_model_anchors", "modes_loss"]
 
 
-def _present_frames(pos: Tensor, present: Tensor) -> tuple[Tensor, Tensor, Frame]:
+def _present_frames(pos: Tensor, present: Tensor, decay: float
+                    ) -> tuple[Tensor, Tensor, Frame]:
     """The last observed position and displacement (B, N, 2) and the agent frame at the
     present, by the network's own rules (motion, update_heading) over the observed steps."""
     b, t, n, _ = pos.shape
@@ -27,13 +28,13 @@ def _present_frames(pos: Tensor, present: Tensor) -> tuple[Tensor, Tensor, Frame
     for i in range(t):
         p, keep = pos[:, i], present[:, i] & was
         vel = torch.where(keep[..., None], p - last, torch.zeros_like(p))
-        heading = update_heading(heading, vel, keep)
+        heading = update_heading(heading, vel, keep, decay)
         last = torch.where(present[:, i, :, None], p, last)
         was = present[:, i]
     return last, vel, Frame.of(heading)
 
 
-def agent_frame_futures(windows: Sequence[Window], chunk: int = 256
+def agent_frame_futures(windows: Sequence[Window], decay: float = HEADING_DECAY, chunk: int = 256
                         ) -> tuple[np.ndarray, np.ndarray]:
     """Residual futures over constant velocity in the agent frame (A, S, 2), and speeds (A,)
     metres per step, of every scored agent present at the present and at all 12 future steps."""
@@ -41,7 +42,7 @@ def agent_frame_futures(windows: Sequence[Window], chunk: int = 256
     for i in range(0, len(windows), chunk):
         b = collate(windows[i:i + chunk])
         pos, present = b.positions.double(), b.present
-        last, vel, frame = _present_frames(pos[:, :OBS_LEN], present[:, :OBS_LEN])
+        last, vel, frame = _present_frames(pos[:, :OBS_LEN], present[:, :OBS_LEN], decay)
         fut = pos[:, OBS_LEN:OBS_LEN + PRED_LEN].permute(0, 2, 1, 3)  # (B, N, S, 2)
         steps = torch.arange(1, PRED_LEN + 1, dtype=pos.dtype)[:, None]
         cv = last[:, :, None] + steps * vel[:, :, None]  # (B, N, S, 2)
@@ -63,20 +64,24 @@ def fit_model_anchors(model: CrowdModel, windows: Sequence[Window], seed: int = 
         raise ValueError("the model has no modes head")
     if model.cfg.anchor_bins != len(BINS) - 1:
         raise ValueError(f"anchor_bins must be {len(BINS) - 1} (anchors.BINS: {BINS})")
-    res, speeds = agent_frame_futures(windows)
+    res, speeds = agent_frame_futures(windows, model.cfg.heading_decay)
     anchors = fit_anchors(res, speeds, k=model.cfg.modes, bins=BINS, seed=seed)
     head.set_anchors(torch.as_tensor(anchors.edges, dtype=head.anchor_edges.dtype),
                      torch.as_tensor(anchors.centres, dtype=head.anchor_centres.dtype))
 
 
-def modes_loss(modes: Modes, truth: Tensor, valid: Tensor) -> Tensor:
-    """Winner-takes-all: the mode closest to the true future (mean displacement) gets the
-    Gaussian NLL and its displacement error, the scores a cross-entropy toward it, and the
+def modes_loss(modes: Modes, truth: Tensor, valid: Tensor, assign: str = "mode") -> Tensor:
+    """Winner-takes-all: the mode closest to the true future (mean displacement; with assign
+    "anchor", the mode whose unrefined anchor is closest) gets the Gaussian NLL and its
+    displacement error, the scores a cross-entropy toward it, and the
     deterministic output its ADE + FDE; averaged over the agents with a whole future.
     truth (B, S, N, 2), valid (B, N)."""
     err = (modes.mean - truth[:, None]).norm(dim=-1)  # (B, K, S, N)
     ade = err.mean(2)  # (B, K, N)
-    win = ade.argmin(1)  # (B, N)
+    if assign == "anchor":  # the cell of the closest anchor, fixed for the whole training
+        win = (modes.anchor - truth[:, None]).norm(dim=-1).mean(2).argmin(1)  # (B, N)
+    else:
+        win = ade.argmin(1)  # (B, N)
     b, k, s, n, _ = modes.mean.shape
     idx = win[:, None, None, :, None].expand(b, 1, s, n, 2)
     mean, sigma = modes.mean.gather(1, idx)[:, 0], modes.sigma.gather(1, idx)[:, 0]  # (B, S, N, 2)
@@ -96,5 +101,5 @@ def batch_modes_loss(model: CrowdModel, b: Batch) -> Tensor:
     state, _ = model.observe(pos[:, :OBS_LEN], present[:, :OBS_LEN])
     modes = model.modes(state)
     valid = present[:, OBS_LEN - 1] & present[:, OBS_LEN:OBS_LEN + PRED_LEN].all(1)
-    return modes_loss(modes, pos[:, OBS_LEN:OBS_LEN + PRED_LEN], valid)
+    return modes_loss(modes, pos[:, OBS_LEN:OBS_LEN + PRED_LEN], valid, model.cfg.assign)
 

@@ -42,6 +42,9 @@ def _full(x: Tensor) -> Tensor:
     return x.float() if x.dtype in (torch.bfloat16, torch.float16) else x
 
 
+HEADING_DECAY = 0.5  # the agent frame's default (see update_heading)
+
+
 @dataclass(frozen=True)
 class ModelConfig:
     """Sizes follow the paper; the flags below select our variant or the paper's."""
@@ -66,6 +69,14 @@ class ModelConfig:
     mode_dropout: float = 0.0  # dropout on the modes head's hidden features (training only)
     most_likely: Literal["best", "top", "mean"] = "best"  # the modes head's most-likely future:
     # its deterministic output, the most probable mode, or the mixture's mean (chosen on val)
+    heading_decay: float = HEADING_DECAY  # the agent frame's heading: weight kept by the old
+    # average at each step (0: the last displacement alone)
+    decoder: Literal["linear", "anchor"] = "linear"  # each mode's score and refinement: a
+    # linear map of the agent's features, or one MLP of those features and the mode's anchor
+    spread_m: float = 0.0  # the modes answered first: by probability, but skipping a mode whose
+    # endpoint is within this of one already taken (0: by probability alone); chosen on val
+    assign: Literal["mode", "anchor"] = "mode"  # training's winner: the refined mode closest to
+    # the true future, or the mode whose anchor (unrefined) is (each mode keeps its own cell)
 
     @classmethod
     def paper(cls) -> ModelConfig:
@@ -266,16 +277,37 @@ class Modes:
     sigma: Tensor  # (B, K, S, N, 2) metres
     rho: Tensor  # (B, K, S, N)
     best: Tensor  # (B, S, N, 2) metres, the deterministic output
+    anchor: Tensor  # (B, K, S, N, 2) metres, the unrefined anchors (constant velocity + centres)
 
     def by_probability(self) -> Modes:
         """The same modes, each agent's most probable first."""
+        return self._reorder(self.prob.argsort(stable=True, dim=1, descending=True))
+
+    def spread(self, radius: float) -> Modes:
+        """The same modes, most probable first, except that a mode whose endpoint lies within
+        radius metres of a more probable one taken before it goes after every mode taken (in
+        probability order among themselves): the first k are k distinct futures."""
+        m = self.by_probability()
+        if radius <= 0:
+            return m
+        end = m.mean[:, :, -1]  # (B, K, N, 2)
+        b, k, n, _ = end.shape
+        taken = torch.zeros(b, k, n, dtype=torch.bool, device=end.device)
+        for i in range(k):  # greedy, over all agents at once
+            d = (end - end[:, i:i + 1]).norm(dim=-1)  # (B, K, N)
+            near = (d < radius) & taken
+            taken[:, i] = ~near.any(1)
+        rank = torch.arange(k, device=end.device)[None, :, None] + k * (~taken).long()
+        order = rank.argsort(dim=1, stable=True)  # (B, K, N) taken first, then the rest
+        return m._reorder(order)
+
+    def _reorder(self, order: Tensor) -> Modes:
         b, k, s, n, _ = self.mean.shape
-        order = self.prob.argsort(stable=True, dim=1, descending=True)  # (B, K, N)
         per_step = order[:, :, None, :].expand(b, k, s, n)
         xy = per_step[..., None].expand(b, k, s, n, 2)
         return Modes(self.logits.gather(1, order), self.prob.gather(1, order),
                      self.mean.gather(1, xy), self.sigma.gather(1, xy),
-                     self.rho.gather(1, per_step), self.best)
+                     self.rho.gather(1, per_step), self.best, self.anchor.gather(1, xy))
 
     def most_likely(self, which: str) -> Tensor:
         """(B, S, N, 2): the deterministic output ("best"), the most probable mode ("top"), or
@@ -285,6 +317,20 @@ class Modes:
         if which == "mean":
             return (self.prob[:, :, None, :, None] * self.mean).sum(1)
         return self.by_probability().mean[:, 0]
+
+    def gaussian_about(self, centre: Tensor) -> tuple[Tensor, Tensor]:
+        """One Gaussian per step about centre (B, S, N, 2): the mixture's second moment about it,
+        sum_k p_k (Sigma_k + (mu_k - centre)(mu_k - centre)^T), as sigma (B, S, N, 2), rho
+        (B, S, N). Its ellipses hold the spread between the modes as well as within them."""
+        p = self.prob[:, :, None, :]  # (B, K, 1, N)
+        d = self.mean - centre[:, None]  # (B, K, S, N, 2)
+        sx, sy = self.sigma[..., 0], self.sigma[..., 1]
+        vxx = (p * (sx**2 + d[..., 0] ** 2)).sum(1)  # (B, S, N)
+        vyy = (p * (sy**2 + d[..., 1] ** 2)).sum(1)
+        vxy = (p * (self.rho * sx * sy + d[..., 0] * d[..., 1])).sum(1)
+        sigma = torch.stack([vxx, vyy], -1).sqrt()
+        rho = (vxy / (sigma[..., 0] * sigma[..., 1])).clamp(-0.99, 0.99)
+        return sigma, rho
 
 
 class ModesHead(nn.Module):
@@ -304,14 +350,23 @@ class ModesHead(nn.Module):
         self.mlp = nn.Sequential(nn.Linear(cfg.node_hidden + 3, hid), nn.ReLU(),
                                  nn.Linear(hid, hid), nn.ReLU())
         self.dropout = cfg.mode_dropout
-        self.score = nn.Linear(hid, k)
-        self.refine = nn.Linear(hid, k * s * 5)  # per mode and step: dx, dy, log sx, log sy, rho
+        self.decoder = cfg.decoder
+        if cfg.decoder == "anchor":  # [features, anchor] -> per step dx, dy, log sx, log sy, rho;
+            self.mode_mlp = nn.Sequential(nn.Linear(hid + s * 2, hid), nn.ReLU())  # and a score
+            self.score = nn.Linear(hid, 1)
+            self.refine = nn.Linear(hid, s * 5)
+        else:
+            self.score = nn.Linear(hid, k)
+            self.refine = nn.Linear(hid, k * s * 5)  # per mode and step, the same five
         self.deterministic = nn.Linear(hid, s * 2)
-        for lin in (self.refine, self.deterministic):  # a fresh head: the anchors, and CV
+        fresh = [self.refine, self.deterministic]
+        if self.decoder == "anchor":
+            fresh.append(self.score)
+        for lin in fresh:  # a fresh head: the anchors (evenly scored, by the MLP), and CV
             nn.init.zeros_(lin.weight)
             nn.init.zeros_(lin.bias)
         with torch.no_grad():  # sigmas start at 0.3 m
-            self.refine.bias.view(k, s, 5)[..., 2:4] = math.log(0.3)
+            self.refine.bias.view(-1, s, 5)[..., 2:4] = math.log(0.3)
         self.register_buffer("anchor_edges", torch.zeros(cfg.anchor_bins + 1))
         self.register_buffer("anchor_centres", torch.zeros(cfg.anchor_bins, k, s, 2))
         self.sigma_min = cfg.sigma_min
@@ -328,10 +383,17 @@ class ModesHead(nn.Module):
         speed = state.vel.norm(dim=-1)  # (B, N)
         x = torch.cat([state.node_h, own * scale, speed[..., None] * scale], -1)
         z = F.dropout(self.mlp(x), self.dropout, self.training)  # (B, N, hid)
-        logits = _full(self.score(z))  # (B, N, K)
-        r = _full(self.refine(z)).view(b, n, k, s, 5)
         bins = torch.bucketize(speed.contiguous(), self.anchor_edges[1:-1].contiguous())
         anchors = self.anchor_centres[bins]  # (B, N, K, S, 2)
+        if self.decoder == "anchor":
+            za = torch.cat([z[:, :, None].expand(b, n, k, z.shape[-1]),
+                            anchors.flatten(-2).to(z.dtype) * scale], -1)  # (B, N, K, hid + 2S)
+            h = self.mode_mlp(za)
+            logits = _full(self.score(h))[..., 0]  # (B, N, K)
+            r = _full(self.refine(h)).view(b, n, k, s, 5)
+        else:
+            logits = _full(self.score(z))  # (B, N, K)
+            r = _full(self.refine(z)).view(b, n, k, s, 5)
         steps = torch.arange(1, s + 1, device=own.device, dtype=own.dtype)  # (S,)
         cv = steps[:, None] * own[:, :, None, :]  # (B, N, S, 2) constant velocity, agent frame
         mean_a = cv[:, :, None] + anchors + r[..., :2] / scale  # (B, N, K, S, 2)
@@ -340,14 +402,16 @@ class ModesHead(nn.Module):
         best_a = cv + _full(self.deterministic(z)).view(b, n, s, 2) / scale  # (B, N, S, 2)
         pos = state.pos[:, :, None, None]  # (B, N, 1, 1, 2)
         mean = pos + frame.out_of(mean_a)
+        anchor = pos + frame.out_of(cv[:, :, None] + anchors)
         sigma, rho = frame.gaussian_out_of(sigma_a, rho_a)
         best = state.pos[:, :, None] + frame.out_of(best_a)  # (B, N, S, 2)
         m = state.present.to(mean.dtype)
         mean, best = mean * m[:, :, None, None, None], best * m[:, :, None, None]
+        anchor = anchor * m[:, :, None, None, None]
         return Modes(  # agents last: (B, K, [S,] N, ...)
             logits.permute(0, 2, 1), torch.softmax(logits, -1).permute(0, 2, 1),
             mean.permute(0, 2, 3, 1, 4), sigma.permute(0, 2, 3, 1, 4), rho.permute(0, 2, 3, 1),
-            best.permute(0, 2, 1, 3))
+            best.permute(0, 2, 1, 3), anchor.permute(0, 2, 3, 1, 4))
 
 
 class CrowdModel(nn.Module):
@@ -445,17 +509,18 @@ def motion(state: CrowdState, pos: Tensor, present: Tensor) -> tuple[Tensor, Ten
 
 
 # The agent frame: origin at the pedestrian, x along its heading. The heading is an exponential
-# average of its displacements (half the weight on the latest step), a vector that turns with
-# the scene, so that everything computed in the frame is rotation-equivariant by construction.
+# average of its displacements (ModelConfig.heading_decay: by default half the weight on the
+# latest step; 0, the latest alone), a vector that turns with the scene, so that everything
+# computed in the frame is rotation-equivariant by construction.
 # A pedestrian that has not moved more than STILL_M per step on average has no heading: it
 # hears its neighbours by distance only, and its outputs stay in the world frame.
-HEADING_DECAY = 0.5
 STILL_M = 1e-4  # metres per step
 
 
-def update_heading(prev: Tensor, vel: Tensor, keep: Tensor) -> Tensor:
+def update_heading(prev: Tensor, vel: Tensor, keep: Tensor, decay: float = HEADING_DECAY
+                   ) -> Tensor:
     """The average displacement (B, N, 2) after this step's vel; newcomers start afresh."""
-    return torch.where(keep[..., None], HEADING_DECAY * prev + (1 - HEADING_DECAY) * vel, vel)
+    return torch.where(keep[..., None], decay * prev + (1 - decay) * vel, vel)
 
 
 @dataclass
@@ -568,7 +633,7 @@ class SocialAttention(CrowdModel):
         cfg, s = self.cfg, self.cfg.input_scale
         b, n, _ = pos.shape
         pos, keep, vel = motion(state, pos, present)  # keep: continuing agents keep their state
-        heading = update_heading(state.heading, vel, keep)
+        heading = update_heading(state.heading, vel, keep, cfg.heading_decay)
         frame = Frame.of(heading) if cfg.agent_frame else None
         eye = torch.eye(n, dtype=torch.bool, device=pos.device)
         pair = present[:, :, None] & present[:, None, :] & ~eye  # (B, N, N)

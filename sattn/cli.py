@@ -10,6 +10,7 @@ from pathlib import Path
 from typing import Any
 
 from .defaults import OBS_LEN, TrainArgs
+from .model.checkpoint import HEADS
 from .model.data import FOLDS
 from .model.network import ARCHS, CrowdModel
 
@@ -54,14 +55,14 @@ def _evaluate(a: argparse.Namespace) -> int:
         load_checkpoint(a.model)["config"].get("arch", "social-attention") if a.model
         else "social-attention"]
     evaluate_folds(parse_folds(a.fold), archs, a.protocol, a.samples, a.model, a.data, a.seed,
-                   a.bf16, a.device, a.json, a.stride, a.sampling, a.split)
+                   a.bf16, a.device, a.json, a.stride, a.sampling, a.split, a.head)
     return 0
 
 
-def _scene_model(fold: str, path: str | None) -> CrowdModel:
+def _scene_model(fold: str, path: str | None, head: str = "modes") -> CrowdModel:
     from .model.checkpoint import default_checkpoint, load_model
 
-    model = load_model(path or default_checkpoint(fold))
+    model = load_model(path or default_checkpoint(fold, head=head))
     if model.cfg.arch != "social-attention":
         raise ValueError(f"a {model.cfg.arch} model has no attention to look at")
     return model
@@ -74,7 +75,7 @@ def _plot_attention(a: argparse.Namespace) -> int:
 
     if a.agent is not None and a.window is None:
         raise ValueError("--agent needs --window")
-    model = _scene_model(a.fold, a.model)
+    model = _scene_model(a.fold, a.model, a.head)
     windows = split_windows(a.fold, "test", a.protocol, a.stride, a.data)
     if a.window is not None and not 0 <= a.window < len(windows):
         raise ValueError(f"--window must be in 0..{len(windows) - 1} for {a.fold} test "
@@ -104,7 +105,7 @@ def _attention_stats(a: argparse.Namespace) -> int:
 
     summaries = {}
     for fold in parse_folds(a.fold):
-        model = _scene_model(fold, a.model)
+        model = _scene_model(fold, a.model, a.head)
         windows = split_windows(fold, "test", a.protocol, a.stride, a.data)
         print(f"[{fold}] {len(windows)} windows", file=sys.stderr)
         pairs = collect_pairs(model, windows, a.bf16, progress=True)
@@ -112,7 +113,8 @@ def _attention_stats(a: argparse.Namespace) -> int:
     print(format_summaries(summaries))
     if a.json:
         Path(a.json).write_text(json.dumps(
-            {"protocol": a.protocol, "stride": a.stride, "folds": summaries}, indent=2) + "\n")
+            {"protocol": a.protocol, "stride": a.stride, "head": a.head, "model": a.model,
+             "folds": summaries}, indent=2) + "\n")
     if a.plot:
         from .model.figures import plot_stats
 
@@ -164,7 +166,8 @@ def _bench_load(a: argparse.Namespace) -> int:
     from .service.load import run_load
 
     run_load(sessions=a.sessions, agents=a.agents, seconds=a.seconds, rate_hz=a.rate,
-             batching=a.batching, device=a.device, threads=a.threads, json_path=a.json)
+             batching=a.batching, device=a.device, threads=a.threads, json_path=a.json,
+             model=a.model)
     return 0
 
 
@@ -221,6 +224,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="architectures to evaluate, each with its shipped leave-one-out "
                    "checkpoints (default social-attention, or the --model checkpoint's)")
     e.add_argument("--model", help="checkpoint (default: each fold's shipped checkpoint)")
+    e.add_argument("--head", choices=HEADS, default="modes",
+                   help="which shipped checkpoints: the modes head, or the paper's rollout")
     e.add_argument("--protocol", choices=("sgan", "paper"), default="sgan")
     e.add_argument("--samples", type=int, default=20, help="K for best-of-K (0: none)")
     e.add_argument("--seed", type=int, default=0, help="seed of the sampled futures")
@@ -244,6 +249,7 @@ def build_parser() -> argparse.ArgumentParser:
                     help="without --agent: the kind of scene to look for")
     pa.add_argument("--out", required=True, help="PNG to write")
     pa.add_argument("--model", help="checkpoint (default: the fold's shipped checkpoint)")
+    pa.add_argument("--head", choices=HEADS, default="modes", help="which shipped checkpoint")
     pa.add_argument("--protocol", choices=("sgan", "paper"), default="paper",
                     help="which pedestrians are inputs (paper: everyone in the window)")
     pa.add_argument("--stride", type=int, default=1, help="steps between test windows")
@@ -257,6 +263,7 @@ def build_parser() -> argparse.ArgumentParser:
                         help="attention weight against distance, closing speed, standing still")
     st.add_argument("--fold", choices=(*FOLDS, "all"), default="all")
     st.add_argument("--model", help="checkpoint (default: each fold's shipped checkpoint)")
+    st.add_argument("--head", choices=HEADS, default="modes", help="which shipped checkpoints")
     st.add_argument("--protocol", choices=("sgan", "paper"), default="paper")
     st.add_argument("--stride", type=int, default=1)
     st.add_argument("--bf16", action="store_true")
@@ -292,6 +299,7 @@ def build_parser() -> argparse.ArgumentParser:
     bl.add_argument("--device", default="cpu")
     bl.add_argument("--threads", type=int, default=0)
     bl.add_argument("--json", help="also write the numbers as JSON here (results/load.json)")
+    bl.add_argument("--model", help="checkpoint to serve (default the shipped all.pt)")
     bl.set_defaults(fn=_bench_load)
 
     from .service.settings import add_settings_flags

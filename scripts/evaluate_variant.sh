@@ -1,12 +1,12 @@
 #!/usr/bin/env bash
 # Ship one fold's paper-variant Social Attention and evaluate it: scripts/evaluate_variant.sh FOLD...
-# Copies runs/FOLD-paper.pt to model/checkpoints/ and writes results/variant_{sgan,paper}-FOLD.json.
+# Copies runs/FOLD-paper.pt to model/checkpoints/rollout/ and writes results/variant_{sgan,paper}-FOLD.json.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 for fold in "$@"; do
-  cp "runs/${fold}-paper.pt" "model/checkpoints/${fold}-paper.pt"
+  cp "runs/${fold}-paper.pt" "model/checkpoints/rollout/${fold}-paper.pt"
   for protocol in sgan paper; do
-    sattn evaluate --fold "$fold" --model "model/checkpoints/${fold}-paper.pt" \
+    sattn evaluate --fold "$fold" --model "model/checkpoints/rollout/${fold}-paper.pt" \
       --protocol "$protocol" --samples 20 --bf16 --json "results/variant_${protocol}-${fold}.json"
   done
 done

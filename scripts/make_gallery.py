@@ -43,8 +43,8 @@ def main() -> None:
         out = out_dir / f"attention_{case}.png"
         title = (f"({'abcdef'[i]}) {case}, score {score:.2f}\n{fold} test ({w.scene}, step "
                  f"{w.start + OBS_LEN - 1}), window {c['window']}, pedestrian {c['agent']}")
-        weights = plot_scene(load_model(default_checkpoint(fold)), w, c["agent"], out,
-                             title=title)
+        model = load_model(default_checkpoint(fold, head=stats["head"]))
+        weights = plot_scene(model, w, c["agent"], out, title=title)
         gallery.append({"case": case, "fold": fold, "window": c["window"], "agent": c["agent"],
                         "scene": w.scene, "score": score, "weights": weights,
                         "figure": str(out.relative_to(ROOT)), "about": CASES[case].__doc__})

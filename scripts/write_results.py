@@ -17,6 +17,7 @@ load) and nothing else.
 from __future__ import annotations
 
 import json
+import math
 import re
 import sys
 import textwrap
@@ -164,7 +165,7 @@ def paper_table(sgan: dict[str, Any]) -> str:
 
 def checkpoint_rows(root: Path = CHECKPOINT_DIR) -> list[dict[str, Any]]:
     """Each shipped checkpoint's name (relative to root), config, fold, val, log and train_args."""
-    paths = sorted(root.glob("*.pt")) + sorted(root.glob("*/*.pt"))
+    paths = sorted(root.rglob("*.pt"), key=lambda p: (len(p.relative_to(root).parts), str(p)))
     out = []
     for p in paths:
         b = load_checkpoint(p)
@@ -503,7 +504,22 @@ def speed_section(bench: dict[str, Any]) -> list[str]:
     return ["## Speed", "",
             "`sattn bench model --json results/bench.json > results/bench.md` "
             f"({bench['threads']} torch threads; one run, so the matmul column is measured "
-            "beside each row):", "", bench_table(bench), "", speed_summary(bench), ""]
+            "beside each row):", "", bench_table(bench), "", speed_summary(bench), "",
+            *modes_speed(bench)]
+
+
+def modes_speed(bench: dict[str, Any]) -> list[str]:
+    """The modes head against the rollout head, batch 1, from the same run's rows."""
+    rows = [r for r in bench["rows"] if r["batch"] == 1 and "stream_modes_ms" in r]
+    if not rows:
+        return []
+    each = [f"N = {r['agents']} {r['dtype']}: stream step {r['stream_ms']:.1f} -> "
+            f"{r['stream_modes_ms']:.1f} ms ({r['stream_ms'] / r['stream_modes_ms']:.1f}x), "
+            f"window {r['window_ms']:.1f} -> {r['window_modes_ms']:.1f} ms "
+            f"({r['window_ms'] / r['window_modes_ms']:.1f}x)" for r in rows]
+    return ["The modes head in the same run (a step, or 8 observed steps, plus one pass of the "
+            "head, instead of the 12-step rollout), batch 1, rollout head -> modes head: "
+            + "; ".join(each) + ".", ""]
 
 
 def bench_readme(bench: dict[str, Any]) -> str:
@@ -557,6 +573,25 @@ def load_section(load: dict[str, Any]) -> list[str]:
     return [*out, ""]
 
 
+def load_before(load: dict[str, Any], before: dict[str, Any]) -> list[str]:
+    """The same load bench serving the rollout head's all.pt (results/load_rollout.json), run
+    just before the modes head's: steps/s and p99 side by side."""
+    now, then = load_runs(load), load_runs(before)
+    out = [f"Before the modes head (`sattn bench load --model {before.get('model')} --json "
+           "results/load_rollout.json`, the paper's rollout head, run just before the one "
+           "above on the same machine):", ""]
+    for key, r in now.items():
+        b = then.get(key)
+        if b is None:
+            continue
+        s, n, mode = key
+        p99 = lambda x: "-" if x["p99_ms"] is None else f"{x['p99_ms']:.0f} ms"  # noqa: E731
+        out.append(f"- {s} x {n}, batching {mode}: {b['steps_per_s']:.1f} steps/s, p99 "
+                   f"{p99(b)} (rollout head) against {r['steps_per_s']:.1f} steps/s, p99 "
+                   f"{p99(r)} (modes head).")
+    return [*out, ""]
+
+
 def load_readme(load: dict[str, Any]) -> str:
     """The README's sentences on the load bench, from the batching-on runs."""
     t = load["target_p99_ms"]
@@ -604,6 +639,27 @@ def evaluate_readme(sgan: dict[str, Any], table: dict[str, Any] | None) -> str:
     return out
 
 
+def modes_readme(r: dict[str, Any]) -> str:
+    """The README's sentences on the shipped modes-head checkpoints, protocol sgan."""
+    m = r["mean"]
+    each = ", ".join(f"{m[c]['ade']:.3f}/{m[c]['fde']:.3f} ({ARCH_NAMES[c]})"
+                     for c in (LSTM, SLSTM, SA) if c in m)
+    out = (f"On protocol sgan, fold mean, with the modes head: most-likely ADE/FDE {each}, "
+           f"against {m['cv']['ade']:.3f}/{m['cv']['fde']:.3f} m (constant velocity); Social "
+           f"Attention has the lower ADE on {len(below_cv_folds(r, SA))} of {len(r['folds'])} "
+           f"folds. Best-of-20 (least ADE, least FDE), Social Attention: "
+           f"{m[SA]['min_ade_field']:.3f}/{m[SA]['min_fde_field']:.3f} m")
+    if ANCHORS_KEY in m:
+        a = m[ANCHORS_KEY]
+        out += (f", against {a['min_ade_field']:.3f}/{a['min_fde_field']:.3f} m for its 20 "
+                "anchors alone")
+    if ROLLOUT_KEY in m:
+        ro = m[ROLLOUT_KEY]
+        out += (f"; the paper's rollout head: {ro['ade']:.3f}/{ro['fde']:.3f} most-likely, "
+                f"{ro['min_ade_field']:.3f}/{ro['min_fde_field']:.3f} best-of-20")
+    return out + "."
+
+
 def update_readme(text: str, blocks: dict[str, str]) -> str:
     """text with the lines between each `<!-- results:begin NAME -->` and its end marker
     replaced by blocks[NAME], wrapped at 96 columns; blocks it has no text for are kept."""
@@ -634,11 +690,258 @@ def sampler_line(vm: dict[str, float], vf: dict[str, float]) -> str:
 
 def bf16_line(sgan: dict[str, Any], fp32: dict[str, Any]) -> str:
     d = sgan["mean"][SA]["ade"] - fp32["mean"][SA]["ade"]
-    return ("`sattn evaluate --fold all --protocol sgan --samples 0 "
+    return ("`sattn evaluate --fold all --head rollout --protocol sgan --samples 0 "
             "--json results/sgan_fp32.json` (fp32) against the bf16 run above: mean "
             f"most-likely ADE {f3(fp32['mean'][SA]['ade'])} m in fp32, "
             f"{f3(sgan['mean'][SA]['ade'])} m in bf16 (difference {d:+.4f} m; the bar "
             f"is {BF16_BAR_M:g} m: {'within' if abs(d) <= BF16_BAR_M else 'over'} it).")
+
+
+# The multimodal head: what it must show (protocol sgan, fold mean, metres) and the aim
+MODES_BAR = {"ade": 0.50, "fde": 1.08, "min_ade_field": 0.23, "min_fde_field": 0.40}
+MODES_AIM = {"ade": 0.47, "fde": 0.90, "min_ade_field": 0.21, "min_fde_field": 0.32}
+MODES_BELOW_CV_FOLDS = 3
+ANCHORS_KEY, ROLLOUT_KEY = "anchors", "social-attention (rollout)"
+MODE_ROWS = (("cv", "constant velocity"), (ANCHORS_KEY, "anchors alone (no network)"),
+             (LSTM, "LSTM"), (SLSTM, "Social LSTM"), (SA, "Social Attention"),
+             (ROLLOUT_KEY, "Social Attention, rollout head"))
+CAL_STEPS = ("1.2s", "2.4s", "4.8s")
+
+
+def modes_results(proto: str, res: Path = RES) -> dict[str, Any] | None:
+    """One protocol's results of every model of the modes section, per fold and in the mean:
+    results/modes_PROTO (the three architectures with the modes head), anchors_PROTO (the
+    anchors-only checkpoints, scored as the key "anchors") and rollout_PROTO (Social Attention
+    with the rollout head), over the folds all three have."""
+    modes, anchors, rollout = (load(f"{n}_{proto}", res) for n in ("modes", "anchors", "rollout"))
+    if modes is None:
+        return None
+    folds = {}
+    for f in ROWS:
+        if f not in modes["folds"]:
+            continue
+        row = dict(modes["folds"][f])
+        for other, key in ((anchors, ANCHORS_KEY), (rollout, ROLLOUT_KEY)):
+            if other and f in other["folds"]:
+                x = other["folds"][f]
+                row[key] = next(v for k, v in x.items() if k != "cv")
+        folds[f] = row
+    common = [k for k in folds[next(iter(folds))] if all(k in r for r in folds.values())]
+    folds = {f: {k: r[k] for k in common} for f, r in folds.items()}
+    return {**modes, "folds": folds, "mean": fold_mean(folds)}
+
+
+CV_TIE_M = 1e-4  # closer to constant velocity's ADE than this is a tie (float noise)
+
+
+def below_cv_folds(r: dict[str, Any], who: str) -> list[str]:
+    """The folds where who's most-likely ADE is below constant velocity's, by over CV_TIE_M."""
+    return [NAMES[f] for f, x in r["folds"].items()
+            if x[who]["ade"] < x["cv"]["ade"] - CV_TIE_M]
+
+
+def modes_table(r: dict[str, Any]) -> str:
+    """Fold means, a row per model."""
+    lines = ["| model | ADE | FDE | best-of-20 ADE | FDE (field) | FDE (ours) | NLL "
+             "| ADE below CV |", "|---|---:|---:|---:|---:|---:|---:|---:|"]
+    m = r["mean"]
+    for key, name in MODE_ROWS:
+        if key not in m:
+            continue
+        x = m[key]
+        below = "" if key == "cv" else f"{len(below_cv_folds(r, key))} of {len(r['folds'])}"
+        nll = x.get("nll")
+        lines.append(f"| {name} | {f3(x['ade'])} | {f3(x['fde'])} | {f3(x.get('min_ade'))} "
+                     f"| {f3(x.get('min_fde_field'))} | {f3(x.get('min_fde'))} "
+                     f"| {'-' if nll is None else f'{nll:.2f}'} | {below} |")
+    return "\n".join(lines)
+
+
+def modes_fold_table(r: dict[str, Any]) -> str:
+    """Per fold: Social Attention with the modes head against constant velocity and anchors."""
+    lines = ["| fold | ADE | FDE | CV ADE | CV FDE | best-of-20 ADE | FDE (field) | anchors "
+             "ADE | anchors FDE (field) | NLL | scored |", "|---|" + "---:|" * 10]
+    for f, x in [*((NAMES[f], x) for f, x in r["folds"].items()), ("**mean of folds**",
+                                                                  r["mean"])]:
+        s, cv, a = x[SA], x["cv"], x.get(ANCHORS_KEY, {})
+        lines.append(f"| {f} | {f3(s['ade'])} | {f3(s['fde'])} | {f3(cv['ade'])} "
+                     f"| {f3(cv['fde'])} | {f3(s.get('min_ade'))} | {f3(s.get('min_fde_field'))} "
+                     f"| {f3(a.get('min_ade'))} | {f3(a.get('min_fde_field'))} "
+                     f"| {s['nll']:.2f} | {s.get('n_peds', '')} |")
+    return "\n".join(lines)
+
+
+def calibration_table(r: dict[str, Any]) -> str:
+    """Fold-mean shares of the true positions inside the 1- and 2-sigma ellipses."""
+    cols = [f"in{k}_{t}" for k in (1, 2) for t in CAL_STEPS]
+    lines = ["| model | " + " | ".join(f"{k}-sigma {t[:-1]} s" for k in (1, 2)
+                                      for t in CAL_STEPS) + " |", "|---|" + "---:|" * 6,
+             "| calibrated | " + " | ".join(f"{100 * c:.1f} %" for c in (
+                 [1 - math.exp(-0.5)] * 3 + [1 - math.exp(-2.0)] * 3)) + " |"]
+    for key, name in MODE_ROWS:
+        x = r["mean"].get(key)
+        if key == "cv" or x is None or not all(c in x for c in cols):
+            continue
+        lines.append(f"| {name} | " + " | ".join(f"{100 * x[c]:.1f} %" for c in cols) + " |")
+    return "\n".join(lines)
+
+
+def modes_verdicts(r: dict[str, Any]) -> list[str]:
+    """Social Attention's modes head against the bar, the aim, constant velocity, anchors."""
+    s = r["mean"][SA]
+    out = []
+    ml = s["ade"] <= MODES_BAR["ade"] and s["fde"] <= MODES_BAR["fde"]
+    folds = below_cv_folds(r, SA)
+    out.append(f"- Most-likely {s['ade']:.3f}/{s['fde']:.3f} against the bar "
+               f"{MODES_BAR['ade']:.2f}/{MODES_BAR['fde']:.2f}: {met(ml)}; below constant "
+               f"velocity in ADE on {len(folds)} of {len(r['folds'])} folds "
+               f"({', '.join(folds) or 'none'}; at least {MODES_BELOW_CV_FOLDS} wanted: "
+               f"{met(len(folds) >= MODES_BELOW_CV_FOLDS)}).")
+    b20 = (s["min_ade_field"] <= MODES_BAR["min_ade_field"]
+           and s["min_fde_field"] <= MODES_BAR["min_fde_field"])
+    line = (f"- Best-of-20 (field) {s['min_ade_field']:.3f}/{s['min_fde_field']:.3f} against "
+            f"the bar {MODES_BAR['min_ade_field']:.2f}/{MODES_BAR['min_fde_field']:.2f}: "
+            f"{met(b20)}")
+    a = r["mean"].get(ANCHORS_KEY)
+    if a:
+        diff = {n: s[k] - a[k] for k, n in (("min_ade_field", "ADE"),
+                                             ("min_fde_field", "FDE (field)"),
+                                             ("min_fde", "FDE (ours)"))}
+        below = [n for n, d in diff.items() if d < 0]
+        line += (f"; against anchors alone {a['min_ade_field']:.3f}/{a['min_fde_field']:.3f} "
+                 f"(field) and {a['min_ade']:.3f}/{a['min_fde']:.3f} (ours): lower in "
+                 f"{and_list(below) if below else 'none'} of ADE, FDE (field) and FDE (ours) "
+                 "(differences " + ", ".join(f"{n} {d:+.3f} m" for n, d in diff.items()) + ")")
+    out.append(line + ".")
+    aim = [n for k, n in (("ade", "most-likely ADE"), ("fde", "most-likely FDE"),
+                          ("min_ade_field", "best-of-20 ADE"), ("min_fde_field", "best-of-20 FDE"))
+           if s[k] <= MODES_AIM[k]]
+    out.append(f"- The aim ({MODES_AIM['ade']:.2f}/{MODES_AIM['fde']:.2f} most-likely, "
+               f"{MODES_AIM['min_ade_field']:.2f}/{MODES_AIM['min_fde_field']:.2f} best-of-20): "
+               f"reached for {and_list(aim) if aim else 'none of the four'}.")
+    ro = r["mean"].get(ROLLOUT_KEY)
+    if ro:
+        out.append(f"- Against the rollout head (same architecture): most-likely ADE "
+                   f"{s['ade']:.3f} vs {ro['ade']:.3f}, best-of-20 ADE {s['min_ade']:.3f} vs "
+                   f"{ro['min_ade']:.3f}, NLL {s['nll']:.2f} vs {ro['nll']:.2f} nats per step.")
+    return out
+
+
+def most_likely_table(rows: Sequence[dict[str, Any]]) -> str:
+    """Per shipped modes checkpoint: the val ADE of each most-likely candidate at the chosen
+    epoch, and the one chosen (the least)."""
+    lines = ["| checkpoint | best epoch | val ADE: deterministic | top mode | mixture mean "
+             "| chosen |", "|---|---:|---:|---:|---:|---|"]
+    for b in rows:
+        v, cfg = b.get("val") or {}, b.get("config") or {}
+        if cfg.get("head") != "modes" or not b.get("log") or b["name"].startswith("rollout"):
+            continue
+        e = next((x for x in b["log"] if x.get("epoch") == v.get("epoch")), None)
+        if e is None:
+            continue
+        lines.append(f"| {b['name']} | {v['epoch']} | {f3(e.get('val_ade_best'))} "
+                     f"| {f3(e.get('val_ade_top'))} | {f3(e.get('val_ade_mean'))} "
+                     f"| {cfg.get('most_likely')} |")
+    return "\n".join(lines)
+
+
+def calibration_note(r: dict[str, Any]) -> str:
+    """Why the served Gaussian's 1-sigma share at 4.8 s is off calibration, when it is by more
+    than 10 points, read from how the 1- and 2-sigma shares miss."""
+    s = r["mean"][SA]
+    c1, c2 = 1 - math.exp(-0.5), 1 - math.exp(-2.0)
+    one, two = s["in1_4.8s"], s["in2_4.8s"]
+    shares = (f"The served 1-sigma share 4.8 s ahead is {100 * one:.1f} % (calibrated: "
+              f"{100 * c1:.1f} %), the 2-sigma share {100 * two:.1f} % ({100 * c2:.1f} %)")
+    if abs(one - c1) <= 0.10:
+        return shares + ": within 10 points at 1 sigma."
+    if one > c1 and two < c2:
+        return (shares + ": more true positions than a Gaussian would put near the path, and "
+                "more far from it. The error is peaked and heavy-tailed, not simply too wide "
+                "or too narrow: most people keep to the most-likely path, a few turn or stop, "
+                "and the one Gaussian a caller gets (the mixture's second moment about the "
+                "path) is stretched by those few. No single Gaussian is right at both radii for "
+                "such a distribution; the modes, with their probabilities, carry the tails.")
+    wide = one > c1
+    return (shares + f": {'too wide' if wide else 'too narrow'} at both radii, the spread "
+            f"{'over' if wide else 'under'}-estimated.")
+
+def head_choice(res: Path) -> list[str]:
+    """Which head is served, from the val splits: results/head_val_{modes,rollout}."""
+    modes, rollout = load("head_val_modes", res), load("head_val_rollout", res)
+    if not modes or not rollout:
+        return []
+    m, r = modes["mean"][SA], rollout["mean"][SA]
+    rows = ["| head | val ADE | val FDE | best-of-20 ADE | FDE (field) | FDE (ours) | NLL |",
+            "|---|---:|---:|---:|---:|---:|---:|"]
+    for name, x in (("modes (served)", m), ("rollout", r)):
+        rows.append(f"| {name} | {f3(x['ade'])} | {f3(x['fde'])} | {f3(x['min_ade'])} "
+                    f"| {f3(x['min_fde_field'])} | {f3(x['min_fde'])} | {x['nll']:.2f} |")
+    wins = [n for k, n in (("ade", "most-likely ADE"), ("fde", "most-likely FDE"),
+                           ("min_ade", "best-of-20 ADE"), ("min_fde_field", "best-of-20 FDE"),
+                           ("nll", "NLL")) if m[k] < r[k]]
+    loses = [n for k, n in (("ade", "most-likely ADE"), ("fde", "most-likely FDE"),
+                            ("min_ade", "best-of-20 ADE"), ("min_fde_field", "best-of-20 FDE"),
+                            ("nll", "NLL")) if m[k] > r[k]]
+    return ["### Which head is served", "",
+            "Social Attention's two heads on the val splits, fold mean (`sattn evaluate --fold "
+            "all --split val --samples 20 [--head rollout]`, the shipped checkpoints):", "",
+            *rows, "",
+            f"The modes head is lower in {and_list(wins) if wins else 'nothing'}"
+            + (f" and higher in {and_list(loses)}" if loses else "")
+            + f" (most-likely ADE {m['ade'] - r['ade']:+.3f} m, best-of-20 ADE "
+            f"{m['min_ade'] - r['min_ade']:+.3f} m, NLL {m['nll'] - r['nll']:+.2f} nats per "
+            "step).", ""]
+
+
+def modes_section(res: Path, checkpoints: Sequence[dict[str, Any]]) -> list[str]:
+    """RESULTS.md's section on the multimodal head, from results/{modes,anchors,rollout}_*."""
+    tables = {p: t for p in ("sgan", "paper") if (t := modes_results(p, res))}
+    if not tables:
+        return []
+    out = ["## The multimodal head (served by default)", "",
+           "Social Attention, Social LSTM and LSTM with the modes head, all trained with the one "
+           "recipe chosen on val (the search: [results/modes_search.md](results/modes_search.md)): "
+           "inputs in each pedestrian's own frame, 20 anchors per speed bin fitted to the fold's "
+           "train split, winner-takes-all with the winner taken as the mode whose anchor is "
+           "nearest the true future, an exponential moving average of the weights (0.995), 8 "
+           "epochs at stride 2, batch 32, lr 2e-3 (`ARCH=A EPOCHS=8 THREADS=1 "
+           "scripts/search_modes.sh final:\"--agent-frame --ema 0.995 --model-config "
+           "{\\\"assign\\\":\\\"anchor\\\"}\"`, then `scripts/ship_modes.sh FOLD...`, which "
+           "copies them into model/checkpoints/ and runs `sattn evaluate --fold FOLD --arch "
+           "social-attention social-lstm lstm --protocol {sgan,paper} --samples 20`). Anchors "
+           "alone is the same head with no network: constant velocity plus each fold's 20 "
+           "anchors, all equally likely (`python scripts/anchors_model.py`, then "
+           "`scripts/evaluate_anchors.sh`); Social Attention with the paper's rollout head is "
+           "the checkpoint of the sections below, rerun with the same command (`--head rollout`, "
+           "`scripts/evaluate_rollout.sh`). All in fp32.", "",
+           "Most-likely: the future each checkpoint chose on val (below). Best-of-20: the 20 "
+           "modes (the rollout head: 20 draws along its rollout); FDE (field) takes the least ADE "
+           "and the least FDE over the 20 separately, as the published numbers do; FDE (ours) "
+           "is the FDE of the least-ADE future. NLL: nats per step of the whole true future "
+           "under the mixture (the rollout head: its per-step Gaussians).", ""]
+    for proto, t in tables.items():
+        out += [f"### Protocol {proto}", "", modes_table(t), ""]
+        if proto == "sgan":
+            out += ["Social Attention per fold:", "", modes_fold_table(t), "",
+                    *modes_verdicts(t), ""]
+    t = tables.get("sgan") or next(iter(tables.values()))
+    out += ["### Calibration", "",
+            "The share of true positions inside each step's 1-sigma and 2-sigma ellipses "
+            "(fold mean, protocol " + ("sgan" if "sgan" in tables else "paper") + "). The "
+            "modes head's ellipse is the Gaussian a caller gets with the most-likely future: "
+            "the whole mixture's second moment about that future (its modes' own Gaussians "
+            "and their spread); the rollout head's is its per-step Gaussian.", "",
+            calibration_table(t), "", calibration_note(t), ""]
+    out += head_choice(res)
+    ml = most_likely_table(checkpoints)
+    if ml.count("\n") > 1:
+        out += ["### Which most-likely future", "",
+                "Each checkpoint's val ADE at its chosen epoch for the three candidates: the "
+                "head's deterministic output (trained on ADE + FDE), the most probable mode, "
+                "and the mixture's mean; the least is stored in the checkpoint and served.", "",
+                ml, ""]
+    return out
 
 
 def results_md(res: Path = RES, checkpoints: Sequence[dict[str, Any]] = ()) -> str:
@@ -649,10 +952,14 @@ def results_md(res: Path = RES, checkpoints: Sequence[dict[str, Any]] = ()) -> s
            "Written by `python scripts/write_results.py` from the output of the commands below, "
            "run on the committed checkpoints in `model/checkpoints/` (one per leave-one-out fold: "
            "trained on the other scenes' train splits, selected on their val splits, tested on "
-           "the held-out scene). Metres; averages are means over the five folds.", ""]
+           "the held-out scene, which each checkpoint has never seen). Metres; averages are "
+           "means over the five folds. The served models have the multimodal head "
+           "(`model/checkpoints/`); the paper's rollout head is kept for Table I and the "
+           "ablations (`model/checkpoints/rollout/`, `--head rollout`).", ""]
+    out += modes_section(res, checkpoints)
     if sgan:
-        out += ["## Protocol sgan (the community standard)", "",
-                "`sattn evaluate --fold all --protocol sgan --samples 20 --bf16 "
+        out += ["## The rollout head, protocol sgan (the community standard)", "",
+                "`sattn evaluate --fold all --head rollout --protocol sgan --samples 20 --bf16 "
                 "--json results/sgan.json` (run here one fold at a time, as training finished, "
                 "by `scripts/evaluate_fold.sh FOLD`, which writes results/sgan-FOLD.json with the "
                 "same command per fold; this script merges them).", "",
@@ -679,8 +986,8 @@ def results_md(res: Path = RES, checkpoints: Sequence[dict[str, Any]] = ()) -> s
                 f"{vf['min_ade']:.3f}/{vf['min_fde']:.3f} (feedback). " + sampler_line(vm, vf),
                 ""]
     if paper:
-        out += ["## Protocol paper", "",
-                "`sattn evaluate --fold all --protocol paper --samples 20 --bf16 "
+        out += ["## The rollout head, protocol paper", "",
+                "`sattn evaluate --fold all --head rollout --protocol paper --samples 20 --bf16 "
                 "--json results/paper.json` (per fold, as above), stride 1.", "",
                 "Every pedestrian observed in the window is an input; those seen at least once "
                 "in the 8 observed and once in the 12 future steps are scored (over the future "
@@ -690,9 +997,10 @@ def results_md(res: Path = RES, checkpoints: Sequence[dict[str, Any]] = ()) -> s
                 "", verdict_line(paper), ""]
     tables = baseline_tables(sgan, paper, res)
     if tables:
-        out += ["## Table I, our way: LSTM, Social LSTM and Social Attention", "",
-                "`sattn evaluate --fold all --arch lstm social-lstm social-attention --protocol "
-                "{sgan,paper} --samples 20 --bf16` (run here per fold and architecture as "
+        out += ["## Table I, our way: LSTM, Social LSTM and Social Attention (rollout head)", "",
+                "`sattn evaluate --fold all --arch lstm social-lstm social-attention --head "
+                "rollout --protocol {sgan,paper} --samples 20 --bf16` (run here per fold and "
+                "architecture as "
                 "training finished: `scripts/evaluate_fold.sh FOLD` for Social Attention and "
                 "`scripts/evaluate_baselines.sh FOLD` for the baselines, the same command with "
                 "`--arch lstm social-lstm`; this script merges their JSON). Each model is "
@@ -723,7 +1031,7 @@ def results_md(res: Path = RES, checkpoints: Sequence[dict[str, Any]] = ()) -> s
     if v_sgan or v_paper:
         vfolds = [NAMES[f] for f in ROWS if any(r and f in r["folds"] for r in (v_sgan, v_paper))]
         out += ["## Ablation: the paper's variant of Social Attention", "",
-                "`sattn evaluate --fold FOLD --model model/checkpoints/FOLD-paper.pt "
+                "`sattn evaluate --fold FOLD --model model/checkpoints/rollout/FOLD-paper.pt "
                 "--protocol {sgan,paper} --samples 20 --bf16` (`scripts/evaluate_variant.sh "
                 "FOLD`), on the folds it was trained for: " + ", ".join(vfolds) + ".", "",
                 "The paper's variant feeds absolute node positions, predicts the absolute "
@@ -744,11 +1052,12 @@ def results_md(res: Path = RES, checkpoints: Sequence[dict[str, Any]] = ()) -> s
         a = json.loads(att.read_text())
         folds = {f: a["folds"][f] for f in ROWS if f in a["folds"]}
         out += ["## What the attention learned", "",
-                "`sattn attention-stats --fold all --bf16 --json results/attention.json --plot "
-                "docs/figures/attention_stats.png`: every test window of each fold (protocol "
-                f"{a['protocol']}, stride {a['stride']}) is observed for 8 steps by the fold's "
-                "own leave-one-out Social Attention, and each pedestrian's weights over the "
-                "neighbours present at that step are read as relative weights r = w x m (m "
+                f"`sattn attention-stats --fold all --head {a['head']} --bf16 --json "
+                "results/attention.json --plot docs/figures/attention_stats.png`: every test "
+                f"window of each fold (protocol {a['protocol']}, stride {a['stride']}) is "
+                "observed for 8 steps by the fold's own leave-one-out Social Attention "
+                f"({a['head']} head), and each pedestrian's weights over the neighbours present "
+                "at that step are read as relative weights r = w x m (m "
                 "neighbours; r = 1 is a uniform share). Distance and closing speed (how fast the "
                 "gap shrinks, > 0 approaching) are at the present step, velocities over up to "
                 "the last 3 steps (1.2 s); a neighbour under 0.1 m/s is stationary. Pooled: "
@@ -796,6 +1105,9 @@ def results_md(res: Path = RES, checkpoints: Sequence[dict[str, Any]] = ()) -> s
     load_run = load("load", res)
     if load_run:
         out += load_section(load_run)
+        before = load("load_rollout", res)
+        if before:
+            out += load_before(load_run, before)
     return "\n".join(out).rstrip("\n") + "\n"
 
 
@@ -810,8 +1122,10 @@ def baseline_tables(sgan: dict[str, Any] | None, paper: dict[str, Any] | None,
 def readme_blocks(res: Path = RES, checkpoints: Sequence[dict[str, Any]] = ()) -> dict[str, str]:
     """The README's generated sentences, by block name (those with inputs only)."""
     out = {}
-    sgan = load("sgan", res)
-    if sgan:
+    sgan, modes = load("sgan", res), modes_results("sgan", res)
+    if modes:
+        out["evaluate"] = modes_readme(modes)
+    elif sgan:
         out["evaluate"] = evaluate_readme(sgan, baseline_tables(sgan, None, res).get("sgan"))
     times = training_times(checkpoints)
     if times:

@@ -126,13 +126,16 @@ class Engine:
     def _mode_forecasts(
         self, jobs: list[Any], state: CrowdState, last: StepOutput, keep_state: bool
     ) -> list[Forecast]:
-        """The modes head: the most-likely future the checkpoint chose on val, with the top
-        mode's Gaussians; modes most probable first; samples drawn from the mixture."""
-        m = self.model.modes(state).by_probability()  # (B, K, [S,] N, ...)
+        """The modes head: the most-likely future the checkpoint chose on val, with the
+        mixture's Gaussian about it; modes most probable first (a checkpoint with spread_m:
+        distinct endpoints first); samples drawn from the mixture."""
+        m = self.model.modes(state).spread(self.model.cfg.spread_m)  # (B, K, [S,] N, ...)
         prob, mean, sigma, rho = m.prob, m.mean, m.sigma, m.rho
         ml = m.most_likely(self.model.cfg.most_likely)  # (B, S, N, 2)
+        ml_sigma, ml_rho = m.gaussian_about(ml)  # the whole mixture's spread about it
         np_ = lambda t: t.float().cpu().numpy()  # noqa: E731
         ml_n, prob_n, mean_n, sigma_n, rho_n = map(np_, (ml, prob, mean, sigma, rho))
+        ml_sigma_n, ml_rho_n = np_(ml_sigma), np_(ml_rho)
         attn = np_(last.attention)
         result = []
         for b, j in enumerate(jobs):
@@ -151,8 +154,8 @@ class Engine:
                 samples = np_(draw_gaussian(mm, ss, rr, z).permute(0, 2, 1, 3))  # (K', S, n, 2)
             top = slice(0, j.modes)
             result.append(Forecast(
-                state.crowd(b, n) if keep_state else None, ml_n[b, :, :n], sigma_n[b, 0, :, :n],
-                rho_n[b, 0, :, :n], attn[b, :n, :n], samples,
+                state.crowd(b, n) if keep_state else None, ml_n[b, :, :n], ml_sigma_n[b, :, :n],
+                ml_rho_n[b, :, :n], attn[b, :n, :n], samples,
                 prob_n[b, top, :n] if j.modes else None,
                 mean_n[b, top, :, :n] if j.modes else None,
                 sigma_n[b, top, :, :n] if j.modes else None,

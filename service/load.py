@@ -138,9 +138,11 @@ class Background:
 
 def run_load(sessions: list[int], agents: list[int], seconds: float, rate_hz: float,
              batching: str, device: str, threads: int,
-             json_path: str | Path | None = None) -> dict[str, Any]:
+             json_path: str | Path | None = None,
+             model: str | Path | None = None) -> dict[str, Any]:
     """Run every (sessions, agents) pair with batching on and/or off; print a Markdown table;
-    return (and, given json_path, write) the numbers as JSON (`report_json`)."""
+    return (and, given json_path, write) the numbers as JSON (`report_json`). model: the
+    checkpoint served (default the shipped all.pt)."""
     if len(sessions) != len(agents):
         raise ValueError(f"--agents: one per --sessions entry ({len(sessions)}), "
                          f"not {len(agents)}")
@@ -151,11 +153,14 @@ def run_load(sessions: list[int], agents: list[int], seconds: float, rate_hz: fl
     modes = ("on", "off") if batching == "both" else (batching,)
     cases = [Case(s, n, m) for s, n in zip(sessions, agents, strict=True) for m in modes]
     start = time.perf_counter()
-    engine = Engine.load(default_checkpoint("all"), device, threads)
+    path = Path(model) if model else default_checkpoint("all")
+    engine = Engine.load(path, device, threads)
     engine.warm_up()
     results = asyncio.run(_run_all(cases, engine, seconds, rate_hz))
     print(_report(results, engine, seconds, rate_hz))
     out = report_json(results, engine, seconds, rate_hz, time.perf_counter() - start)
+    out["model"] = str(model) if model else "model/checkpoints/all.pt"
+    out["head"] = engine.model.cfg.head
     if json_path is not None:
         Path(json_path).write_text(json.dumps(out, indent=1) + "\n")
     return out

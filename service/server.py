@@ -60,7 +60,11 @@ class Service:
         await self.grpc.start()
         await set_serving(self.health, True)
 
-        sock = socket.socket(socket.AF_INET6 if ":" in s.host else socket.AF_INET)
+        # IPPROTO_TCP named, so that asyncio turns Nagle off on every accepted connection (it
+        # does so only for sockets whose proto says TCP): with proto 0 a keep-alive client
+        # waited a delayed ACK, about 40 ms, for the body written after the headers
+        sock = socket.socket(socket.AF_INET6 if ":" in s.host else socket.AF_INET,
+                             socket.SOCK_STREAM, socket.IPPROTO_TCP)
         sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
         sock.bind((s.host, s.http_port))
         self.http_port = sock.getsockname()[1]

@@ -69,8 +69,9 @@ def drawn(fig: Any) -> dict[str, Any]:
 def reference_present(fold: str, window: Window) -> tuple[Window, Any, dict[int, Any]]:
     """The window's observable pedestrians, the fold's shipped model, and that model's outputs
     at the present step by the per-edge reference of tests/test_network (double precision):
-    {agent: (mean, sigma, rho, weights over all agents)}."""
-    model = load_model(default_checkpoint(fold))
+    {agent: (mean, sigma, rho, weights over all agents)}. The rollout head's checkpoint: the
+    reference is the paper's network, without the agent frame."""
+    model = load_model(default_checkpoint(fold, head="rollout"))
     w = observable(window)
     b = collate([w])
     with torch.no_grad():
@@ -91,7 +92,7 @@ def test_plot_attention_draws_the_given_pedestrian(
     v = ids.index(agent)
     out = tmp_path / "fig.png"
     rc = main(["plot-attention", "--fold", "hotel", "--window", "40", "--agent", str(agent),
-               "--out", str(out)])
+               "--head", "rollout", "--out", str(out)])
     assert rc == 0
     assert png_size(out) == (640, 640)
     info = json.loads(capsys.readouterr().out)
@@ -124,6 +125,33 @@ def test_plot_attention_draws_the_given_pedestrian(
     np.testing.assert_allclose(d["lines"]["true future"], truth)
     assert d["title"] == f"hotel test (biwi_hotel, step {info['present_step']}), window 40, " \
         f"pedestrian {agent}"
+
+
+def test_plot_attention_with_the_modes_head_draws_its_most_likely_future_and_modes(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], figures: list[Any]
+) -> None:
+    window = split_windows("hotel", "test", "paper")[40]
+    w = observable(window)
+    v = int(np.nonzero(w.present[OBS_LEN - 1])[0][0])
+    agent = int(w.ped_ids[v])
+    out = tmp_path / "fig.png"
+    assert main(["plot-attention", "--fold", "hotel", "--window", "40", "--agent", str(agent),
+                 "--samples", "3", "--out", str(out)]) == 0
+    info = json.loads(capsys.readouterr().out)
+    model = load_model(default_checkpoint("hotel"))  # the modes head
+    b = collate([w])
+    with torch.no_grad():
+        state, last = model.observe(b.positions[:, :OBS_LEN], b.present[:, :OBS_LEN])
+        modes = model.modes(state).by_probability()
+    d = drawn(figures[-1])
+    np.testing.assert_allclose(d["lines"]["predicted mean"][1:],
+                               modes.most_likely(model.cfg.most_likely)[0, :, v].numpy(),
+                               atol=1e-6)
+    np.testing.assert_allclose(d["lines"]["most probable modes"][1:], modes.mean[0, 0, :, v],
+                               atol=1e-6)
+    for k, x in info["weights"].items():
+        assert x == pytest.approx(float(last.attention[0, v, list(w.ped_ids).index(int(k))]),
+                                  abs=1e-6)
 
 
 def test_plot_attention_picks_the_pedestrian_of_a_window(
@@ -159,7 +187,7 @@ def test_plot_attention_picks_the_pedestrian_of_a_window(
     ((agent, score),) = scores.items()
     out = tmp_path / "fig.png"
     rc = main(["plot-attention", "--fold", "zara1", "--window", "100", "--case",
-               "close-dynamic", "--out", str(out)])
+               "close-dynamic", "--head", "rollout", "--out", str(out)])
     assert rc == 0 and png_size(out) == (640, 640)
     info = json.loads(capsys.readouterr().out)
     assert info["case"] == "close-dynamic" and info["agent"] == agent

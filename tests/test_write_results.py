@@ -203,3 +203,46 @@ def test_committed_results_are_what_the_script_writes() -> None:
     assert (ROOT / "RESULTS.md").read_text() == wr.results_md(wr.RES, rows)
     readme = (ROOT / "README.md").read_text()
     assert readme == wr.update_readme(readme, wr.readme_blocks(wr.RES, rows))
+
+
+def modes_entry(ade: float, b20: float, in1: float = 0.39, in2: float = 0.86) -> dict[str, Any]:
+    cal = {f"in{k}_{t}": (in1 if k == 1 else in2) for k in (1, 2) for t in wr.CAL_STEPS}
+    return {"ade": ade, "fde": 2 * ade, "min_ade": b20, "min_fde": 2.2 * b20,
+            "min_ade_field": b20, "min_fde_field": 1.8 * b20, "nll": -1.5, **cal, "n_peds": 10}
+
+
+def write_modes(res: Path, sa: float, sa_b20: float, anchors_b20: float, **cal: float) -> None:
+    for name, who, ade, b20 in (("modes", wr.SA, sa, sa_b20),
+                                ("anchors", wr.LSTM, 0.52, anchors_b20),
+                                ("rollout", wr.SA, 0.51, 0.3)):
+        folds = {f: {who: modes_entry(ade, b20, **(cal if name == "modes" else {})),
+                     "cv": {"ade": 0.52, "fde": 1.1, "n_peds": 10}} for f in ("eth", "hotel")}
+        (res / f"{name}_sgan.json").write_text(json.dumps(
+            {"samples": 20, "folds": folds, "mean": wr.fold_mean(folds)}))
+
+
+def test_modes_verdicts_follow_the_numbers(tmp_path: Path) -> None:
+    write_modes(tmp_path, 0.45, 0.2, 0.21)
+    r = wr.modes_results("sgan", tmp_path)
+    assert r is not None and set(r["mean"]) == {wr.SA, "cv", wr.ANCHORS_KEY, wr.ROLLOUT_KEY}
+    text = "\n".join(wr.modes_verdicts(r))
+    assert "Most-likely 0.450/0.900 against the bar 0.50/1.08: met" in text
+    assert "below constant velocity in ADE on 2 of 2 folds" in text
+    assert "lower in ADE, FDE (field) and FDE (ours) of" in text and "ADE -0.010 m" in text
+    assert "0.200/0.360 against the bar 0.23/0.40: met" in text
+    assert "The aim (0.47/0.90 most-likely, 0.21/0.32 best-of-20): reached for most-likely ADE, most-likely FDE and best-of-20 ADE" in text  # noqa: E501
+    assert "calibrated" in wr.calibration_table(r)
+    assert "within 10 points" in wr.calibration_note(r)
+    assert "too wide at both radii" in wr.calibration_note(
+        {"mean": {wr.SA: {"in1_4.8s": 0.6, "in2_4.8s": 0.95}}})
+
+    write_modes(tmp_path, 0.53, 0.25, 0.21, in1=0.6, in2=0.8)
+    r = wr.modes_results("sgan", tmp_path)
+    assert r is not None
+    text = "\n".join(wr.modes_verdicts(r))
+    assert "against the bar 0.50/1.08: not met" in text
+    assert "on 0 of 2 folds (none; at least 3 wanted: not met)" in text
+    assert "lower in none of" in text and "0.23/0.40: not met" in text
+    assert "heavy-tailed" in wr.calibration_note(r)
+    assert "| Social Attention, rollout head | 0.510 |" in wr.modes_table(r)
+    assert "0.530/1.060 (Social Attention)" in wr.modes_readme(r)

@@ -10,6 +10,7 @@ import time
 from pathlib import Path
 
 import grpc
+import httpx
 import numpy as np
 import pytest
 from grpc_health.v1 import health_pb2, health_pb2_grpc
@@ -243,3 +244,16 @@ def test_a_baseline_checkpoint_serves_windows_and_sessions():
             np.testing.assert_allclose(got[i], m, atol=1e-5)
     finally:
         r.close()
+
+
+def test_rest_connections_send_without_waiting_for_acks(server):
+    """Nagle off on every accepted HTTP connection: a keep-alive client would otherwise wait
+    for a delayed ACK (about 40 ms) between a response's headers and its body."""
+    import socket
+
+    with httpx.Client(base_url=server.url) as c:
+        assert c.get("/livez").status_code == 200
+        conns = server.service.http.server_state.connections
+        socks = [p.transport.get_extra_info("socket") for p in conns]
+        assert socks and all(
+            s.getsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY) for s in socks)

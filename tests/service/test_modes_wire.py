@@ -12,7 +12,7 @@ import torch
 from sattn_client import Client, InvalidArgument
 
 from sattn.model.baselines import build_model
-from sattn.model.checkpoint import save_checkpoint
+from sattn.model.checkpoint import default_checkpoint, save_checkpoint
 from sattn.model.network import ModelConfig
 from sattn.service.engine import Engine
 
@@ -64,15 +64,31 @@ def test_modes_come_most_probable_first_and_agree_on_both_transports(modes_serve
     np.testing.assert_allclose(p_rest.agents[0].modes[0].mean, first["mean"], atol=1e-6)
 
 
-def test_asking_for_more_modes_than_the_model_has_is_refused(modes_server, server):
+@pytest.fixture(scope="module")
+def rollout_server() -> Iterator[Running]:
+    r = Running(settings(), Engine.load(default_checkpoint("all", head="rollout"), "cpu"))
+    yield r
+    r.close()
+
+
+def test_asking_for_more_modes_than_the_model_has_is_refused(modes_server, rollout_server):
     r = modes_server.http.post("/v1/predict", json={**WINDOW, "modes": 5})
     assert r.status_code == 422 and r.json()["field"] == "modes"
-    r = server.http.post("/v1/predict", json={**WINDOW, "modes": 1})  # the rollout head
+    r = rollout_server.http.post("/v1/predict", json={**WINDOW, "modes": 1})
     assert r.status_code == 422 and "no modes head" in r.json()["detail"]
-    with Client(f"grpc://{server.target}") as c, pytest.raises(InvalidArgument) as e:
+    with Client(f"grpc://{rollout_server.target}") as c, pytest.raises(InvalidArgument) as e:
         c.predict({"a": [[0.0, 0.0]]}, modes=2)
     assert e.value.field == "modes"
-    assert server.http.post("/v1/predict", json=WINDOW).json()["agents"][0]["modes"] == []
+    body = rollout_server.http.post("/v1/predict", json=WINDOW).json()
+    assert body["agents"][0]["modes"] == []
+
+
+def test_the_served_model_answers_its_twenty_modes(server):
+    body = server.http.post("/v1/predict", json={**WINDOW, "modes": 20}).json()
+    for a in body["agents"]:
+        p = [m["p"] for m in a["modes"]]
+        assert len(p) == 20 and p == sorted(p, reverse=True)
+        assert sum(p) == pytest.approx(1.0, abs=1e-5)
 
 
 def test_a_session_frame_asks_for_modes_like_samples(modes_server):
@@ -83,5 +99,16 @@ def test_a_session_frame_asks_for_modes_like_samples(modes_server):
             assert all(len(a.modes) == (2 if k == 8 else 0) for a in u.prediction.agents)
     top = u.prediction.agents[0]
     assert top.modes[0].p >= top.modes[1].p
-    # the most-likely future is the checkpoint's choice; its sigmas are the top mode's
-    np.testing.assert_allclose(top.sigma, top.modes[0].sigma, atol=1e-6)
+    # the most-likely future's Gaussian is the whole mixture's second moment about it
+    with Client(f"grpc://{modes_server.target}") as c:
+        a = c.predict({w["id"]: w["positions"] for w in WINDOW["agents"]}, modes=4).agents[0]
+    mean = np.array(a.mean)  # (S, 2)
+    p = np.array([m.p for m in a.modes])[:, None]  # (K, 1)
+    mu, sd = np.array([m.mean for m in a.modes]), np.array([m.sigma for m in a.modes])
+    r = np.array([m.rho for m in a.modes])  # (K, S)
+    d = mu - mean
+    var = (p[..., None] * (sd**2 + d**2)).sum(0)  # (S, 2)
+    cov = (p * (r * sd[..., 0] * sd[..., 1] + d[..., 0] * d[..., 1])).sum(0)  # (S,)
+    np.testing.assert_allclose(a.sigma, np.sqrt(var), rtol=1e-4, atol=1e-6)
+    np.testing.assert_allclose(a.rho, cov / np.sqrt(var).prod(-1), atol=1e-4)
+    assert (np.array(a.sigma) >= sd.min(0) - 1e-6).all()  # never tighter than every mode
