@@ -808,10 +808,12 @@ def modes_verdicts(r: dict[str, Any]) -> list[str]:
                                              ("min_fde_field", "FDE (field)"),
                                              ("min_fde", "FDE (ours)"))}
         below = [n for n, d in diff.items() if d < 0]
+        which = ("all three" if len(below) == len(diff) else and_list(below) if below
+                 else "none")
         line += (f"; against anchors alone {a['min_ade_field']:.3f}/{a['min_fde_field']:.3f} "
-                 f"(field) and {a['min_ade']:.3f}/{a['min_fde']:.3f} (ours): lower in "
-                 f"{and_list(below) if below else 'none'} of ADE, FDE (field) and FDE (ours) "
-                 "(differences " + ", ".join(f"{n} {d:+.3f} m" for n, d in diff.items()) + ")")
+                 f"(field) and {a['min_ade']:.3f}/{a['min_fde']:.3f} (ours): lower in {which} "
+                 "of ADE, FDE (field) and FDE (ours) (differences "
+                 + ", ".join(f"{n} {d:+.3f} m" for n, d in diff.items()) + ")")
     out.append(line + ".")
     aim = [n for k, n in (("ade", "most-likely ADE"), ("fde", "most-likely FDE"),
                           ("min_ade_field", "best-of-20 ADE"), ("min_fde_field", "best-of-20 FDE"))
@@ -862,9 +864,15 @@ def calibration_note(r: dict[str, Any]) -> str:
                 "and the one Gaussian a caller gets (the mixture's second moment about the "
                 "path) is stretched by those few. No single Gaussian is right at both radii for "
                 "such a distribution; the modes, with their probabilities, carry the tails.")
-    wide = one > c1
-    return (shares + f": {'too wide' if wide else 'too narrow'} at both radii, the spread "
-            f"{'over' if wide else 'under'}-estimated.")
+    if one > c1 and two > c2:
+        return (shares + ": too wide at both radii. The served Gaussian is the mixture's "
+                "second moment about the most-likely path, which adds the spread between the "
+                "20 modes, weighted by their probabilities, to each mode's own; most true "
+                "positions lie nearer the path than that spread, so the ellipse over-covers: "
+                "one Gaussian summarises a multimodal future loosely, and the modes with their "
+                "probabilities carry the shape (not checked here for calibration mode by "
+                "mode).")
+    return shares + ": too narrow at both radii, the spread under-estimated."
 
 def head_choice(res: Path) -> list[str]:
     """Which head is served, from the val splits: results/head_val_{modes,rollout}."""

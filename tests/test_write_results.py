@@ -228,7 +228,8 @@ def test_modes_verdicts_follow_the_numbers(tmp_path: Path) -> None:
     text = "\n".join(wr.modes_verdicts(r))
     assert "Most-likely 0.450/0.900 against the bar 0.50/1.08: met" in text
     assert "below constant velocity in ADE on 2 of 2 folds" in text
-    assert "lower in ADE, FDE (field) and FDE (ours) of" in text and "ADE -0.010 m" in text
+    assert "lower in all three of ADE, FDE (field) and FDE (ours)" in text
+    assert "ADE -0.010 m" in text
     assert "0.200/0.360 against the bar 0.23/0.40: met" in text
     assert "The aim (0.47/0.90 most-likely, 0.21/0.32 best-of-20): reached for most-likely ADE, most-likely FDE and best-of-20 ADE" in text  # noqa: E501
     assert "calibrated" in wr.calibration_table(r)
