@@ -183,9 +183,12 @@ def training_times(rows: Sequence[dict[str, Any]], fold: str = "eth") -> str:
     """One fold's training wall time per architecture (not the paper's variant), and how many
     times as long Social Attention took."""
     took = {}
+    heads = {(b.get("config") or {}).get("head", "rollout") for b in rows}
+    head = "modes" if "modes" in heads else "rollout"
     for b in rows:
         a = b.get("train_args") or {}
-        if b.get("fold") == fold and not a.get("paper") and b.get("log"):
+        if ((b.get("config") or {}).get("head", "rollout") == head and b.get("fold") == fold
+                and not a.get("paper") and b.get("log")):
             took[b["config"].get("arch", SA)] = (len(b["log"]), b["log"][-1]["wall_s"],
                                                  a.get("threads"))
     if SA not in took or len(took) < 2:
@@ -196,13 +199,14 @@ def training_times(rows: Sequence[dict[str, Any]], fold: str = "eth") -> str:
     each = and_list([f"{minutes(took[c][1])} ({ARCH_NAMES[c]}"
                      + ("" if len(epochs) == 1 else f", {took[c][0]} epochs") + ")"
                      for c in order])
-    head = (f"{epochs.pop()} epochs of fold {fold} took " if len(epochs) == 1
+    lead = (f"{epochs.pop()} epochs of fold {fold} took " if len(epochs) == 1
             else f"Fold {fold} took ")
     t = next(iter(threads))
     thr = f", {t} torch thread{'' if t == 1 else 's'} each" if len(threads) == 1 and t else ""
     others = [c for c in order if c != SA]
     ratios = and_list([f"{took[SA][1] / took[c][1]:.0f}" for c in others])
-    return (f"{head}{each} here{thr} (wall times from the checkpoints' logs): Social "
+    return (f"With the {head} head, " + lead[0].lower() + lead[1:] + f"{each} here{thr} "
+            "(wall times from the checkpoints' logs): Social "
             f"Attention took {ratios} times as long as {and_list([ARCH_NAMES[c] for c in others])}"
             + (" respectively." if len(others) > 1 else "."))
 
@@ -214,11 +218,16 @@ def training_table(rows: Sequence[dict[str, Any]]) -> str:
     for b in rows:
         arch = ARCH_NAMES[b["config"].get("arch", SA)]
         a, v, log = b.get("train_args") or {}, b.get("val") or {}, b.get("log") or []
+        cfg = b["config"]
+        modes = cfg.get("head") == "modes"
         flags = (f"lr {a.get('lr')} {a.get('lr_schedule')}, batch {a.get('batch')}, "
-                 f"clip {a.get('clip')}, ema {a.get('ema')}, ade-weight {a.get('ade_weight')}, "
-                 f"{'bf16' if a.get('bf16') else 'fp32'}, "
-                 f"{'rotation+flip' if a.get('augment') else 'no augmentation'}, "
-                 f"{'own-rollout' if a.get('rollout') else 'teacher-forced'} predicted steps")
+                 f"clip {a.get('clip')}, ema {a.get('ema')}, "
+                 + (f"modes head (K {cfg.get('modes')}, winner by {cfg.get('assign')}, agent "
+                    f"frame {cfg.get('agent_frame')})" if modes else
+                    f"ade-weight {a.get('ade_weight')}, "
+                    f"{'own-rollout' if a.get('rollout') else 'teacher-forced'} predicted steps")
+                 + f", {'bf16' if a.get('bf16') else 'fp32'}, "
+                 f"{'rotation+flip' if a.get('augment') else 'no augmentation'}")
         wall = log[-1]["wall_s"] / 60 if log else 0
         lines.append(
             f"| {b['name']} | {b.get('fold')} "
@@ -1100,7 +1109,11 @@ def results_md(res: Path = RES, checkpoints: Sequence[dict[str, Any]] = ()) -> s
                 "evaluations that ran beside them). all.pt is trained on every scene's train "
                 "split and selected on all val splits: it is the model the service will serve, "
                 "and it has no test numbers, since every test scene's train part is in its "
-                "training data.", "", training_table(checkpoints), ""]
+                "training data. That describes the rollout head's checkpoints (`rollout/`). The "
+                "modes head's (the others) follow the recipe of the multimodal section: 8 "
+                "epochs on every fold, the checkpoint the epoch with the least val ADE of the "
+                "most-likely future served, trained three or four runs at a time on the 2 cores "
+                "with one thread each.", "", training_table(checkpoints), ""]
         times = training_times(checkpoints)
         if times:
             out += [times, ""]

@@ -175,8 +175,13 @@ def ckpt(arch: str, wall_s: float) -> dict[str, Any]:
 def test_training_times_come_from_the_checkpoints() -> None:
     rows = [ckpt(wr.LSTM, 60.0), ckpt(wr.SLSTM, 120.0), ckpt(wr.SA, 1200.0)]
     line = wr.training_times(rows)
-    assert line.startswith("2 epochs of fold eth took 1.0 min (LSTM), 2.0 min (Social LSTM) "
-                           "and 20 min (Social Attention) here, 1 torch thread each")
+    assert line.startswith("With the rollout head, 2 epochs of fold eth took 1.0 min (LSTM), "
+                           "2.0 min (Social LSTM) and 20 min (Social Attention) here, 1 torch "
+                           "thread each")
+    modes = [{**r, "config": {**r["config"], "head": "modes"}, "log": r["log"][:1]}
+             for r in rows]  # the modes head's checkpoints win over the rollout's
+    assert wr.training_times(rows + modes).startswith(
+        "With the modes head, 1 epochs of fold eth took 0.5 min (LSTM)")
     assert line.endswith("Social Attention took 20 and 10 times as long as LSTM and Social "
                          "LSTM respectively.")
     assert wr.training_times(rows[:1]) == ""
