@@ -63,17 +63,24 @@ def _time(fn: Callable[[], Any], repeats: int, budget_s: float = 3.0) -> float:
     return sorted(times)[len(times) // 2]
 
 
-def _measure(
-    model: SocialAttention, b: int, n: int, bf16: bool, repeats: int
-) -> tuple[float, ...]:
-    """Seconds for one step, a 12-step rollout, a step plus its rollout, and a whole window;
-    with the modes head (model.modes_head set), a step plus the head and 8 steps plus it."""
+def _scene(b: int, n: int) -> tuple[torch.Tensor, torch.Tensor]:
+    """20 steps of b crowds of n walkers, all present: positions (b, 20, n, 2), present."""
     g = torch.Generator().manual_seed(n)
     pos = torch.cumsum(torch.randn(b, 20, n, 2, generator=g) * 0.4, 1)
     pos = pos + 5 * torch.randn(b, 1, n, 2, generator=g)
-    present = torch.ones(b, 20, n, dtype=torch.bool)
-    ctx = torch.autocast("cpu", dtype=torch.bfloat16) if bf16 else contextlib.nullcontext()
-    with torch.inference_mode(), ctx:
+    return pos, torch.ones(b, 20, n, dtype=torch.bool)
+
+
+def _autocast(bf16: bool) -> Any:
+    return torch.autocast("cpu", dtype=torch.bfloat16) if bf16 else contextlib.nullcontext()
+
+
+def _measure(
+    model: SocialAttention, b: int, n: int, bf16: bool, repeats: int
+) -> tuple[float, float, float, float]:
+    """Seconds for one step, a 12-step rollout, a step plus its rollout, and a whole window."""
+    pos, present = _scene(b, n)
+    with torch.inference_mode(), _autocast(bf16):
         state, out = model.observe(pos[:, :8], present[:, :8])
 
         def step() -> None:
@@ -90,16 +97,25 @@ def _measure(
             s, o = model.observe(pos[:, :8], present[:, :8])
             model.rollout(s, o, 12)
 
-        def stream_modes() -> None:
-            model.modes(model.step(state, pos[:, 8], present[:, 8])[0])
-
-        def window_modes() -> None:
-            model.modes(model.observe(pos[:, :8], present[:, :8])[0])
-
-        if model.modes_head is not None:
-            return _time(stream_modes, repeats), _time(window_modes, repeats)
         return (_time(step, repeats), _time(rollout, repeats), _time(stream, repeats),
                 _time(window, repeats))
+
+
+def _measure_modes(
+    model: SocialAttention, b: int, n: int, bf16: bool, repeats: int
+) -> tuple[float, float]:
+    """The modes head's seconds for a step plus the head, and 8 observed steps plus it."""
+    pos, present = _scene(b, n)
+    with torch.inference_mode(), _autocast(bf16):
+        state, _ = model.observe(pos[:, :8], present[:, :8])
+
+        def stream() -> None:
+            model.modes(model.step(state, pos[:, 8], present[:, 8])[0])
+
+        def window() -> None:
+            model.modes(model.observe(pos[:, :8], present[:, :8])[0])
+
+        return _time(stream, repeats), _time(window, repeats)
 
 
 def format_head(bench: Mapping[str, Any]) -> str:
@@ -154,7 +170,7 @@ def run_bench(
         for b in batches:
             for n in agents:
                 t_step, t_roll, t_stream, t_win = _measure(model, b, n, bf16, repeats)
-                t_stream_modes, t_win_modes = _measure(modes, b, n, bf16, repeats)
+                t_stream_modes, t_win_modes = _measure_modes(modes, b, n, bf16, repeats)
                 # the spatial edgeRNN's matmul, same shape, same dtype, same run
                 a = torch.randn(b * n * n, cfg.embed + cfg.edge_hidden).to(dtype)
                 w = torch.randn(cfg.embed + cfg.edge_hidden, 4 * cfg.edge_hidden).to(dtype)

@@ -17,7 +17,7 @@ for spec in "$@"; do
     if [ -f "runs/search/$ARCH-$name/$fold.val.json" ]; then continue; fi
     # shellcheck disable=SC2086
     sattn train --arch "$ARCH" --fold "$fold" --head modes --epochs "$EPOCHS" --stride 2 \
-      --batch 32 --lr 2e-3 --threads "${THREADS:-0}" $flags --out "$out" --resume >> "runs/search/$ARCH-$name/$fold.log" 2>&1
+      --batch 32 --lr 2e-3 --threads "$THREADS" $flags --out "$out" --resume >> "runs/search/$ARCH-$name/$fold.log" 2>&1
     sattn evaluate --model "$out" --arch "$ARCH" --fold "$fold" --split val --samples 20 \
       --json "runs/search/$ARCH-$name/$fold.val.json" >> "runs/search/$ARCH-$name/$fold.log" 2>&1
   done

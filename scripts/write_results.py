@@ -894,12 +894,10 @@ def head_choice(res: Path) -> list[str]:
     for name, x in (("modes (served)", m), ("rollout", r)):
         rows.append(f"| {name} | {f3(x['ade'])} | {f3(x['fde'])} | {f3(x['min_ade'])} "
                     f"| {f3(x['min_fde_field'])} | {f3(x['min_fde'])} | {x['nll']:.2f} |")
-    wins = [n for k, n in (("ade", "most-likely ADE"), ("fde", "most-likely FDE"),
-                           ("min_ade", "best-of-20 ADE"), ("min_fde_field", "best-of-20 FDE"),
-                           ("nll", "NLL")) if m[k] < r[k]]
-    loses = [n for k, n in (("ade", "most-likely ADE"), ("fde", "most-likely FDE"),
-                            ("min_ade", "best-of-20 ADE"), ("min_fde_field", "best-of-20 FDE"),
-                            ("nll", "NLL")) if m[k] > r[k]]
+    metrics = (("ade", "most-likely ADE"), ("fde", "most-likely FDE"),
+               ("min_ade", "best-of-20 ADE"), ("min_fde_field", "best-of-20 FDE"), ("nll", "NLL"))
+    wins = [n for k, n in metrics if m[k] < r[k]]
+    loses = [n for k, n in metrics if m[k] > r[k]]
     return ["### Which head is served", "",
             "Social Attention's two heads on the val splits, fold mean (`sattn evaluate --fold "
             "all --split val --samples 20 [--head rollout]`, the shipped checkpoints):", "",

@@ -46,16 +46,7 @@ def test_standard_layout_passes_and_missing_or_altered_files_are_named(
 
 
 def test_a_damaged_compact_copy_is_named(tmp_path: Path) -> None:
-    copy = tmp_path / "eth_ucy"
-    shutil.copytree(packaged_dir(), copy)
-    stored = copy / "files" / "biwi_eth.txt.gz"  # eth/test/biwi_eth.txt and raw/biwi_eth.txt
-    blob = bytearray(stored.read_bytes())
-    blob[len(blob) // 2] ^= 0xFF
-    stored.write_bytes(bytes(blob))
-    manifest = (copy / MANIFEST).read_text()
-    entry = '  "zara1/test/crowds_zara01.txt": "files/crowds_zara01.txt.gz",\n'
-    assert entry in manifest
-    (copy / MANIFEST).write_text(manifest.replace(entry, ""))
+    copy = _damaged_compact_copy(tmp_path)
     with pytest.raises(ValueError, match=r"compact copy at .*: 1 missing \(e\.g\. zara1/test/"
                        r"crowds_zara01\.txt\); 2 with a wrong checksum \(e\.g\. eth/test/"
                        r"biwi_eth\.txt, in files/biwi_eth\.txt\.gz\)"):

@@ -158,15 +158,16 @@ def test_a_pedestrian_standing_still_hears_its_neighbours_by_distance():
 
 def test_spread_puts_a_mode_ending_near_a_more_probable_one_after_the_distinct_ones():
     s, n = 12, 1
-    ends = torch.tensor([0.0, 0.2, 3.0, 0.1])  # x of each mode's endpoint, metres
+    ends = torch.tensor([0.0, 0.1, 3.0, 0.2])  # x of each mode's endpoint, metres
     mean = ends[None, :, None, None, None].expand(1, 4, s, n, 1)
     mean = torch.cat([mean, torch.zeros_like(mean)], -1)  # (1, K, S, N, 2)
     prob = torch.tensor([0.4, 0.3, 0.2, 0.1])[None, :, None]
     modes = Modes(prob.log(), prob, mean, torch.ones(1, 4, s, n, 2), torch.zeros(1, 4, s, n),
                   torch.zeros(1, s, n, 2), mean)
     order = lambda m: m.mean[0, :, -1, 0, 0].tolist()  # noqa: E731
-    assert order(modes.spread(0.0)) == pytest.approx([0.0, 0.2, 3.0, 0.1])  # by probability
-    assert order(modes.spread(0.5)) == pytest.approx([0.0, 3.0, 0.2, 0.1])
-    assert order(modes.spread(0.15)) == pytest.approx([0.0, 0.2, 3.0, 0.1])
+    assert order(modes.spread(0.0)) == pytest.approx([0.0, 0.1, 3.0, 0.2])  # by probability
+    # 0.15 m: only 0.1 is near a mode taken before it (0.0); 0.2 is kept since 0.1 was not
+    assert order(modes.spread(0.15)) == pytest.approx([0.0, 3.0, 0.2, 0.1])
+    assert order(modes.spread(0.5)) == pytest.approx([0.0, 3.0, 0.1, 0.2])  # 0.1, 0.2 both near
     spread = modes.spread(0.5)
     assert spread.prob[0, :, 0].tolist() == pytest.approx([0.4, 0.2, 0.3, 0.1])
