@@ -9,7 +9,7 @@ neighbour u, feature pos_u - pos_v.
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass, fields
+from dataclasses import asdict, dataclass, fields, replace
 from typing import Any, Literal
 
 import torch
@@ -33,6 +33,7 @@ __all__ = [
 ]
 
 NEG = -1e4  # masked score; finite so a row with no neighbour stays finite
+NO_EDGE = 2**40  # an empty neighbourhood slot (sorts after every agent index)
 Arch = Literal["social-attention", "social-lstm", "lstm"]
 ARCHS: tuple[Arch, ...] = ("social-attention", "social-lstm", "lstm")
 
@@ -77,6 +78,9 @@ class ModelConfig:
     # endpoint is within this of one already taken (0: by probability alone); chosen on val
     assign: Literal["mode", "anchor"] = "mode"  # training's winner: the refined mode closest to
     # the true future, or the mode whose anchor (unrefined) is (each mode keeps its own cell)
+    neighbours: int = 0  # Social Attention's spatial edges: to each pedestrian's k nearest
+    # neighbours only (0: to everyone, the paper's dense graph); chosen on val
+    radius_m: float = 0.0  # ... and only to those within this distance (0: no limit)
 
     @classmethod
     def paper(cls) -> ModelConfig:
@@ -111,6 +115,9 @@ class CrowdState:
     vel: Tensor  # (B, N, 2) last displacement, metres per step
     present: Tensor  # (B, N) bool, present at the last step
     heading: Tensor  # (B, N, 2) average displacement, metres per step (see update_heading)
+    edge_to: Tensor | None = None  # (B, N, K) long: with neighbourhoods (ModelConfig.neighbours)
+    # the edge state is (B, N, K, H), slot j of v being the edge to agent edge_to[b, v, j]
+    # (NO_EDGE: an empty slot); None: the dense layout (B, N, N, H), the edge to every agent
 
     @classmethod
     def empty(
@@ -118,14 +125,18 @@ class CrowdState:
     ) -> CrowdState:
         z = lambda *s: torch.zeros(*s, device=device)  # noqa: E731
         b, n, h, hn = batch, agents, cfg.edge_state, cfg.node_hidden
+        sparse = cfg.neighbours > 0 and h > 0
+        k = 0 if sparse else n  # a neighbourhood state starts with no edge slot at all
         return cls(
-            z(b, n, hn), z(b, n, hn), z(b, n, h), z(b, n, h), z(b, n, n, h), z(b, n, n, h),
+            z(b, n, hn), z(b, n, hn), z(b, n, h), z(b, n, h), z(b, n, k, h), z(b, n, k, h),
             z(b, n, 2), z(b, n, 2), torch.zeros(b, n, dtype=torch.bool, device=device),
             z(b, n, 2),
+            torch.zeros(b, n, 0, dtype=torch.long, device=device) if sparse else None,
         )
 
     def _map(self, fn: Any) -> CrowdState:
-        return CrowdState(**{f.name: fn(getattr(self, f.name)) for f in fields(self)})
+        return CrowdState(**{f.name: None if (t := getattr(self, f.name)) is None else fn(t)  # type: ignore[arg-type]
+                             for f in fields(self)})
 
     def clone(self) -> CrowdState:
         return self._map(lambda t: t.clone())
@@ -141,23 +152,47 @@ class CrowdState:
         """Keep agents index (B, M) of each crowd, in that order; entries not `valid` (B, M) are
         absent in the result."""
         a = lambda t: _take_agents(t, index)  # noqa: E731
+        if self.edge_to is None:
+            eh, ec, to = _take_pairs(self.edge_h, index), _take_pairs(self.edge_c, index), None
+        else:  # slots move with their agent; their neighbours are renumbered
+            eh, ec = a(self.edge_h), a(self.edge_c)
+            to = _renumber(a(self.edge_to), index, valid, self.pos.shape[1])
         return CrowdState(
-            a(self.node_h), a(self.node_c), a(self.temporal_h), a(self.temporal_c),
-            _take_pairs(self.edge_h, index), _take_pairs(self.edge_c, index),
-            a(self.pos), a(self.vel), a(self.present) & valid, a(self.heading),
+            a(self.node_h), a(self.node_c), a(self.temporal_h), a(self.temporal_c), eh, ec,
+            a(self.pos), a(self.vel), a(self.present) & valid, a(self.heading), to,
         )
 
     def crowd(self, b: int, n: int) -> CrowdState:
         """Crowd b alone (1, n, ...), its first n agents."""
-        return CrowdState(**{
-            f.name: (t[b:b + 1, :n, :n] if f.name.startswith("edge") else t[b:b + 1, :n])
-            for f in fields(self) for t in (getattr(self, f.name),)})
+        def cut(name: str, t: Tensor) -> Tensor:
+            if name == "edge_to":
+                t = t[b:b + 1, :n]
+                return torch.where(t < n, t, torch.full_like(t, NO_EDGE))
+            dense = name.startswith("edge") and self.edge_to is None
+            return t[b:b + 1, :n, :n] if dense else t[b:b + 1, :n]
+        return CrowdState(**{f.name: None if (t := getattr(self, f.name)) is None  # type: ignore[arg-type]
+                             else cut(f.name, t) for f in fields(self)})
 
     @classmethod
     def cat(cls, states: list[CrowdState]) -> CrowdState:
-        """Crowds of the same agent count side by side along the batch axis."""
-        return cls(**{f.name: torch.cat([getattr(s, f.name) for s in states])
+        """Crowds of the same agent count side by side along the batch axis (neighbourhood
+        states with fewer edge slots than the most get empty ones)."""
+        if states[0].edge_to is not None:
+            k = max(s.edge_to.shape[2] for s in states if s.edge_to is not None)
+            states = [s.with_slots(k) for s in states]
+        return cls(**{f.name: None if getattr(states[0], f.name) is None  # type: ignore[arg-type]
+                      else torch.cat([getattr(s, f.name) for s in states])
                       for f in fields(cls)})
+
+    def with_slots(self, k: int) -> CrowdState:
+        """A neighbourhood state with at least k edge slots (the new ones empty)."""
+        assert self.edge_to is not None
+        extra = k - self.edge_to.shape[2]
+        if extra <= 0:
+            return self
+        pad = lambda t: F.pad(t, (0, 0, 0, extra))  # noqa: E731
+        to = F.pad(self.edge_to, (0, extra), value=NO_EDGE)
+        return replace(self, edge_h=pad(self.edge_h), edge_c=pad(self.edge_c), edge_to=to)
 
     def repeat(self, k: int) -> CrowdState:
         """(B, ...) -> (B*K, ...), row b*K + j is copy j of crowd b."""
@@ -169,6 +204,20 @@ def _take_agents(t: Tensor, index: Tensor) -> Tensor:
     b, m = index.shape
     idx = index.view(b, m, *([1] * (t.dim() - 2))).expand(b, m, *t.shape[2:])
     return t.gather(1, idx)
+
+
+def _renumber(to: Tensor, index: Tensor, valid: Tensor, agents: int) -> Tensor:
+    """Slot neighbours to (B, M, K), numbered among `agents` old agents, renumbered after
+    CrowdState.take(index, valid): a neighbour not kept, and every slot of an agent not valid,
+    becomes NO_EDGE."""
+    b, m = index.shape
+    new = torch.arange(m, device=to.device).expand(b, m)
+    where = torch.where(valid, index, torch.full_like(index, agents))  # invalid: a spare column
+    inv = torch.full((b, agents + 1), NO_EDGE, dtype=torch.long, device=to.device)
+    inv.scatter_(1, where, new)
+    inv[:, agents] = NO_EDGE
+    out = inv.gather(1, to.clamp(max=agents).reshape(b, -1)).view_as(to)
+    return torch.where(valid[..., None], out, torch.full_like(out, NO_EDGE))
 
 
 def _take_pairs(t: Tensor, index: Tensor) -> Tensor:
@@ -637,16 +686,12 @@ class SocialAttention(CrowdModel):
         frame = Frame.of(heading) if cfg.agent_frame else None
         eye = torch.eye(n, dtype=torch.bool, device=pos.device)
         pair = present[:, :, None] & present[:, None, :] & ~eye  # (B, N, N)
-
-        # spatial edgeRNN over all (v, u); pairs that were not both present restart from zero.
-        # Non-pair entries carry values that no attention weight ever reads.
-        rel = (pos[:, None, :, :] - pos[:, :, None, :]) * s  # (B, N, N, 2) pos_u - pos_v
-        rel = frame.into(rel) if frame is not None else rel  # in v's frame
-        eh, ec = state.edge_h, state.edge_c  # (B, N, N, H)
-        if not (torch.equal(keep, present) and torch.equal(keep, state.present)):
-            kp = (keep[:, :, None] & keep[:, None, :] & ~eye)[..., None]  # (B, N, N, 1)
-            eh, ec = eh * kp, ec * kp  # (when nobody came or went, every read pair continues)
-        edge_h, edge_c = self.spatial(rel, eh, ec)  # (B, N, N, H)
+        if cfg.neighbours > 0:
+            edge_h, edge_c, edge_to, pair_k = self._neighbourhood_edges(
+                state, pos, keep, pair, frame)
+        else:
+            edge_h, edge_c = self._dense_edges(state, pos, keep, present, eye, frame)
+            edge_to, pair_k = None, pair
 
         # temporal edgeRNN
         m = present[..., None].float()  # (B, N, 1)
@@ -655,15 +700,65 @@ class SocialAttention(CrowdModel):
         th, tc = self.temporal(own * s, state.temporal_h * km, state.temporal_c * km)  # (B, N, H)
         th, tc = th * m, tc * m
 
-        # attention and nodeRNN
-        agg, w = self.attention(th, edge_h, pair)  # (B, N, H), (B, N, N)
+        # attention (over v's neighbourhood slots, or over all pairs) and nodeRNN
+        agg, w = self.attention(th, edge_h, pair_k)  # (B, N, H), (B, N, K or N)
+        if edge_to is not None:  # the weights by neighbour (B, N, N), as the dense model gives
+            w = torch.zeros_like(pair, dtype=w.dtype).scatter_add_(
+                2, edge_to.clamp(max=n - 1), w)
         x_v = own if cfg.node_input == "velocity" else pos
         out, nh, nc = self.node(x_v * s, th, agg, state.node_h * km, state.node_c * km)
         nh, nc = nh * m, nc * m
 
         mean, sigma, rho = gaussian_head(cfg, out, pos, vel, present, frame)
-        new = CrowdState(nh, nc, th, tc, edge_h, edge_c, pos, vel, present, heading)
+        new = CrowdState(nh, nc, th, tc, edge_h, edge_c, pos, vel, present, heading, edge_to)
         return new, StepOutput(mean, sigma, rho, w, present)
+
+    def _dense_edges(self, state: CrowdState, pos: Tensor, keep: Tensor, present: Tensor,
+                     eye: Tensor, frame: Frame | None) -> tuple[Tensor, Tensor]:
+        """The spatial edgeRNN over all (v, u) (B, N, N, H); pairs that were not both present
+        restart from zero. Non-pair entries carry values that no attention weight ever reads."""
+        rel = (pos[:, None, :, :] - pos[:, :, None, :]) * self.cfg.input_scale  # pos_u - pos_v
+        rel = frame.into(rel) if frame is not None else rel  # (B, N, N, 2) in v's frame
+        eh, ec = state.edge_h, state.edge_c  # (B, N, N, H)
+        if not (torch.equal(keep, present) and torch.equal(keep, state.present)):
+            kp = (keep[:, :, None] & keep[:, None, :] & ~eye)[..., None]  # (B, N, N, 1)
+            eh, ec = eh * kp, ec * kp  # (when nobody came or went, every read pair continues)
+        return self.spatial(rel, eh, ec)
+
+    def _neighbourhood_edges(self, state: CrowdState, pos: Tensor, keep: Tensor, pair: Tensor,
+                             frame: Frame | None) -> tuple[Tensor, Tensor, Tensor, Tensor]:
+        """The spatial edgeRNN over each v's K = min(k, N - 1) nearest neighbours within the
+        radius: state (B, N, K, H) twice, the slots' neighbours (B, N, K) in agent order
+        (NO_EDGE last), and which slots hold one (B, N, K). An edge whose pair was in the
+        previous step's neighbourhood (so both were present then) continues; a new one starts
+        from zero."""
+        cfg = self.cfg
+        b, n, _ = pos.shape
+        k = min(cfg.neighbours, max(n - 1, 0))
+        d2 = (pos[:, None, :, :] - pos[:, :, None, :]).pow(2).sum(-1)  # (B, N, N)
+        near = pair if cfg.radius_m <= 0 else pair & (d2 <= cfg.radius_m**2)
+        d2 = d2.masked_fill(~near, math.inf)
+        dist, nbr = d2.topk(k, dim=-1, largest=False)  # (B, N, K)
+        nbr = torch.where(dist.isfinite(), nbr, torch.full_like(nbr, NO_EDGE)).sort(-1).values
+        valid = nbr < NO_EDGE
+        at = nbr.clamp(max=n - 1)
+        pos_u = pos.gather(1, at.reshape(b, n * k, 1).expand(b, n * k, 2)).view(b, n, k, 2)
+        rel = (pos_u - pos[:, :, None, :]) * cfg.input_scale  # (B, N, K, 2) pos_u - pos_v
+        rel = frame.into(rel) if frame is not None else rel
+        old = state.edge_to  # (B, N, K') in the present numbering, any order
+        assert old is not None, "a neighbourhood model got a dense state"
+        hsize = state.edge_h.shape[-1]
+        if old.shape[2] == 0:
+            eh = ec = pos.new_zeros(b, n, k, hsize)
+        else:
+            old_sorted, perm = old.sort(-1)
+            i = torch.searchsorted(old_sorted, nbr).clamp(max=old.shape[2] - 1)  # (B, N, K)
+            found = (old_sorted.gather(2, i) == nbr) & valid & keep[:, :, None]
+            src = perm.gather(2, i)[..., None].expand(b, n, k, hsize)
+            f = found[..., None].to(state.edge_h.dtype)
+            eh, ec = state.edge_h.gather(2, src) * f, state.edge_c.gather(2, src) * f
+        edge_h, edge_c = self.spatial(rel, eh, ec)
+        return edge_h, edge_c, nbr, valid
 
 
 @dataclass

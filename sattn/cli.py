@@ -150,7 +150,8 @@ def _bench(a: argparse.Namespace) -> int:
     from .model.bench import run_bench
 
     run_bench(agents=a.agents, batches=a.batches, repeats=a.repeats, threads=a.threads,
-              json_path=a.json)
+              json_path=a.json, crowd=a.crowd, neighbours=a.neighbours, radius_m=a.radius,
+              dense_max=a.dense_max)
     return 0
 
 
@@ -283,8 +284,19 @@ def build_parser() -> argparse.ArgumentParser:
     b = sub.add_parser("bench", help="benchmarks")
     bsub = b.add_subparsers(dest="what", required=True)
     bm = bsub.add_parser("model", help="model step/rollout/window speed and GFLOP/s")
-    bm.add_argument("--agents", type=int, nargs="+", default=[5, 10, 20, 50])
-    bm.add_argument("--batches", type=int, nargs="+", default=[1, 32])
+    bm.add_argument("--crowd", type=int, nargs="*", default=[5, 10, 20, 50, 128, 256, 512],
+                    help="agent counts of the crowd-scale table (modes head, dense against "
+                    "neighbourhoods, batch 1); none: skip it")
+    bm.add_argument("--neighbours", type=int, help="k of the neighbourhoods (default: the "
+                    "served checkpoint's)")
+    bm.add_argument("--radius", type=float, help="R of the neighbourhoods, metres, 0: no limit "
+                    "(default: the served checkpoint's)")
+    bm.add_argument("--dense-max", type=int, default=512,
+                    help="the largest N the dense graph is timed at")
+    bm.add_argument("--agents", type=int, nargs="*", default=[5, 10, 20, 50],
+                    help="agent counts of the rollout-head table; none: skip it")
+    bm.add_argument("--batches", type=int, nargs="+", default=[1, 32],
+                    help="batch sizes of the rollout-head table")
     bm.add_argument("--repeats", type=int, default=5)
     bm.add_argument("--threads", type=int, default=0)
     bm.add_argument("--json", help="also write the numbers as JSON here (results/bench.json)")

@@ -9,8 +9,9 @@ from typing import Any
 
 __all__ = [
     "BATCH_WAIT_MS", "DRAIN_DELAY_S", "GRACE_S", "GRPC_PORT", "HTTP_PORT", "MAX_AGENTS",
-    "MAX_BATCH_AGENTS", "MAX_BODY_BYTES", "MAX_SESSIONS", "OBS_LEN", "PRED_LEN", "QUEUE_MAX",
-    "SAMPLES_MAX", "SEQ_LEN", "SESSION_TTL_S", "STEP_S", "TRACK_COAST_S", "TrainArgs",
+    "MAX_BATCH_AGENTS", "MAX_BODY_BYTES", "MAX_SESSIONS", "MAX_TIMEOUT_S", "OBS_LEN",
+    "PRED_LEN", "QUEUE_MAX", "SAMPLES_MAX", "SEQ_LEN", "SESSION_TTL_S", "STEP_S",
+    "TRACK_COAST_S", "TrainArgs", "WINDOW_CHUNK_AGENT_STEPS",
 ]
 
 # The time grid (the SDK's sattn_client.types states the same on the wire; a test checks).
@@ -27,6 +28,8 @@ MAX_SESSIONS = 1000
 MAX_AGENTS = 128  # pedestrians per window or session
 BATCH_WAIT_MS = 2.0  # how long a job waits for company
 MAX_BATCH_AGENTS = 2048
+WINDOW_CHUNK_AGENT_STEPS = 256  # a big window batch runs this many agents x steps at a time
+MAX_TIMEOUT_S = 3600.0  # the longest deadline a request may carry
 QUEUE_MAX = 4096  # jobs waiting for the model
 TRACK_COAST_S = 1.2  # seconds a missing track coasts before it is dropped
 SAMPLES_MAX = 20

@@ -11,7 +11,7 @@ from sattn_client.errors import SattnError, Unavailable
 from sattn_client.types import Frame, Prediction, SessionInfo, SessionUpdate, Window
 
 from .batcher import Batcher
-from .jobs import Forecast, Job
+from .jobs import ModelRunner
 from .metrics import Metrics
 from .predictions import check_forecast, to_prediction, window_job
 from .session import Limits
@@ -27,15 +27,15 @@ class Predictor:
     """What REST and gRPC both call; they only translate."""
 
     def __init__(
-        self, run: Callable[[list[Job]], list[Forecast]], settings: Settings,
+        self, runner: ModelRunner, settings: Settings,
         warm_up: Callable[[], None] | None = None, modes_max: int = 0,
     ) -> None:
         self.settings = s = settings
         self.metrics = Metrics()
         self.limits = Limits(s.max_agents, s.samples_max, s.track_coast_s, modes_max)
         self.store = SessionStore(self.limits, s.max_sessions, s.session_ttl_s, self.metrics)
-        self.batcher = Batcher(run, s.batch_wait_ms / 1000, s.max_batch_agents, s.queue_max,
-                               self.metrics)
+        self.batcher = Batcher(runner, s.batch_wait_ms / 1000, s.max_batch_agents, s.queue_max,
+                               self.metrics, s.window_chunk_agent_steps)
         self._warm_up = warm_up
         self._reaper: asyncio.Task[None] | None = None
         self.ready = False  # loaded and warmed up; False again once shutdown begins
@@ -73,7 +73,15 @@ class Predictor:
             self.metrics.errors.labels(kind="INTERNAL").inc()
             raise SattnError(f"internal error: {type(err).__name__}") from err
 
-    async def predict(self, window: Window, api: str = "rest") -> Prediction:
+    @staticmethod
+    def deadline(timeout_s: float | None) -> float | None:
+        """The event-loop time `timeout_s` seconds from now (None: no deadline)."""
+        return None if timeout_s is None else asyncio.get_running_loop().time() + timeout_s
+
+    async def predict(self, window: Window, api: str = "rest", deadline: float | None = None
+                      ) -> Prediction:
+        """deadline: event-loop time after which the caller no longer waits (Predictor.deadline);
+        work still queued then is dropped and answered DeadlineExceeded."""
         with self._counted():
             job = window_job(window, self.limits.max_agents, self.limits.samples_max,
                              self.limits.modes_max)
@@ -81,7 +89,7 @@ class Predictor:
             ids = [a.id for a in window.agents]
             if not ids:
                 return Prediction(0.0, 0.4, ())
-            forecast = await self.batcher.submit(job)
+            forecast = await self.batcher.submit(job, deadline)
             check_forecast(forecast, "agents")
             return to_prediction(ids, forecast, 0.0)
 
@@ -103,8 +111,10 @@ class Predictor:
             self.store.get(session_id)  # NotFound for an unknown one
             self.store.release(session_id)
 
-    async def push(self, session_id: str, frame: Frame, api: str = "rest") -> SessionUpdate:
-        """Apply one frame: every grid step it completes, then the latest prediction."""
+    async def push(self, session_id: str, frame: Frame, api: str = "rest",
+                   deadline: float | None = None) -> SessionUpdate:
+        """Apply one frame: every grid step it completes, then the latest prediction. A frame
+        whose deadline passes before its last step ran changes nothing (DeadlineExceeded)."""
         with self._counted():
             s = self.store.get(session_id)
             async with s.lock:
@@ -114,7 +124,7 @@ class Predictor:
                 while (job := draft.next_job()) is not None:
                     forecast = None
                     if job.agents:
-                        forecast = await self.batcher.submit(job)
+                        forecast = await self.batcher.submit(job, deadline)
                         check_forecast(forecast, "detections")
                     else:
                         await asyncio.sleep(0)  # never hold the event loop between steps

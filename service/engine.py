@@ -18,7 +18,7 @@ from ..model.checkpoint import load_model
 from ..model.network import CrowdModel, CrowdState, Rollout, StepOutput, draw_gaussian
 from .jobs import Forecast, Job, StepJob, WindowJob
 
-__all__ = ["Engine", "Forecast", "Job", "StepJob", "WindowJob", "pick_device"]
+__all__ = ["Engine", "Forecast", "Job", "StepJob", "WindowJob", "WindowRun", "pick_device"]
 
 
 def pick_device(name: str) -> torch.device:
@@ -30,8 +30,29 @@ def pick_device(name: str) -> torch.device:
     return torch.device(name)
 
 
+class WindowRun:
+    """Windows observed together, step by step (Engine.start_windows, advance, finish)."""
+
+    def __init__(self, jobs: list[WindowJob], pos: torch.Tensor, present: torch.Tensor,
+                 state: CrowdState) -> None:
+        self.jobs = jobs
+        self.pos, self.present = pos, present  # (B, T, N, 2), (B, T, N)
+        self.state = state
+        self.last: StepOutput | None = None
+        self.t = 0  # steps observed
+
+    @property
+    def agents(self) -> int:
+        return sum(j.agents for j in self.jobs)
+
+    @property
+    def steps_left(self) -> int:
+        return int(self.pos.shape[1]) - self.t
+
+
 class Engine:
-    """Runs lists of jobs as at most two padded batches (windows, steps); not thread-safe."""
+    """Runs lists of jobs as at most two padded batches (windows, steps), or windows a few
+    steps at a time (start_windows, advance, finish); not thread-safe."""
 
     def __init__(self, model: CrowdModel, device: torch.device, seed: int = 0) -> None:
         self.model = model.to(device).eval()
@@ -65,6 +86,13 @@ class Engine:
         self.run([StepJob(f.state, np.array([0, 1, -1]), np.zeros((3, 2), np.float32), 2)])
 
     def _windows(self, jobs: list[Any]) -> list[Forecast]:
+        run = self.start_windows(jobs)
+        self.advance(run, run.steps_left)
+        return self.finish(run)
+
+    @torch.no_grad()
+    def start_windows(self, jobs: list[WindowJob]) -> WindowRun:
+        """Windows padded into one batch, none of their steps observed yet."""
         t = max(j.positions.shape[0] for j in jobs)
         n = max(j.agents for j in jobs)
         pos = np.zeros((len(jobs), t, n, 2), np.float32)
@@ -72,8 +100,24 @@ class Engine:
         for b, j in enumerate(jobs):  # right-aligned in time: the last step is the present
             pos[b, t - j.positions.shape[0]:, :j.agents] = j.positions
             present[b, t - j.positions.shape[0]:, :j.agents] = j.present
-        state, last = self.model.observe(self._tensor(pos), self._tensor(present))
-        return self._forecasts(jobs, state, last, keep_state=False)
+        pos_t = self._tensor(pos)
+        state = self.model.initial_state(len(jobs), n, self.device).to(pos_t.dtype)
+        return WindowRun(jobs, pos_t, self._tensor(present), state)
+
+    @torch.no_grad()
+    def advance(self, run: WindowRun, steps: int) -> None:
+        """Observe up to `steps` more steps of the windows."""
+        for _ in range(min(steps, run.steps_left)):
+            run.state, run.last = self.model.step(
+                run.state, run.pos[:, run.t], run.present[:, run.t])
+            run.t += 1
+
+    @torch.no_grad()
+    def finish(self, run: WindowRun) -> list[Forecast]:
+        """The windows' forecasts, once every step is observed."""
+        self.advance(run, run.steps_left)
+        assert run.last is not None
+        return self._forecasts(run.jobs, run.state, run.last, keep_state=False)
 
     def _steps(self, jobs: list[Any]) -> list[Forecast]:
         n = max(j.agents for j in jobs)

@@ -103,7 +103,8 @@ class PredictorServicer:
     async def Predict(self, request: pb.PredictRequest, context: grpc.aio.ServicerContext,
                       ) -> pb.Prediction:
         async def call() -> pb.Prediction:
-            return prediction_to_pb(await self.core.predict(window_from_pb(request), "grpc"))
+            return prediction_to_pb(await self.core.predict(
+                window_from_pb(request), "grpc", self.core.deadline(context.time_remaining())))
         return await _answer(context, request, call)
 
     async def CreateSession(self, request: pb.CreateSessionRequest,
@@ -129,7 +130,8 @@ class PredictorServicer:
                         ) -> pb.SessionUpdate:
         async def call() -> pb.SessionUpdate:
             sid = _session_id(request)
-            return update_to_pb(await self.core.push(sid, frame_from_pb(request), "grpc"))
+            return update_to_pb(await self.core.push(
+                sid, frame_from_pb(request), "grpc", self.core.deadline(context.time_remaining())))
         return await _answer(context, request, call)
 
     async def StreamFrames(self, request_iterator: AsyncIterator[Any],
@@ -144,7 +146,8 @@ class PredictorServicer:
                     raise frame.error
                 if not sid:  # the stream's first frame opens a session
                     sid = current = self.core.create_session().session_id
-                update = await self.core.push(sid, frame_from_pb(frame), "grpc")
+                update = await self.core.push(sid, frame_from_pb(frame), "grpc",
+                                              self.core.deadline(context.time_remaining()))
                 current = sid
                 yield update_to_pb(update)
             except SattnError as err:

@@ -3,11 +3,11 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Protocol
 
 import numpy as np
 
-__all__ = ["Forecast", "Job", "StepJob", "WindowJob"]
+__all__ = ["Forecast", "Job", "ModelRunner", "StepJob", "WindowJob"]
 
 
 @dataclass
@@ -56,3 +56,23 @@ class Forecast:
     mode_mean: np.ndarray | None = None  # (M, 12, N, 2) metres
     mode_sigma: np.ndarray | None = None  # (M, 12, N, 2) metres
     mode_rho: np.ndarray | None = None  # (M, 12, N)
+
+
+class ModelRunner(Protocol):
+    """What the batcher runs jobs on (service/engine.py's Engine)."""
+
+    def run(self, jobs: list[Job]) -> list[Forecast]:
+        """Forecasts of the jobs, in their order, in one go."""
+        ...
+
+    def start_windows(self, jobs: list[WindowJob]) -> Any:
+        """A batch of windows to observe a few steps at a time (its `steps_left`)."""
+        ...
+
+    def advance(self, run: Any, steps: int) -> None:
+        """Observe up to `steps` more steps of a started batch."""
+        ...
+
+    def finish(self, run: Any) -> list[Forecast]:
+        """The rest of the steps, and the batch's forecasts."""
+        ...

@@ -19,8 +19,13 @@ class Metrics:
                                       buckets=_SIZES, registry=r)
         self.queue_wait = Histogram("sattn_queue_wait_seconds", "Time a job waited for its batch",
                                     buckets=_SECONDS, registry=r)
-        self.model_seconds = Histogram("sattn_model_seconds", "Model time per batch (step and "
-                                       "12-step rollout)", buckets=_SECONDS, registry=r)
+        self.model_seconds = Histogram("sattn_model_seconds", "Model time per batch, or per "
+                                       "chunk of a big window batch", buckets=_SECONDS,
+                                       registry=r)
+        self.agent_steps = Counter("sattn_agent_steps", "Agents x observed steps the model ran, "
+                                   "by lane (session steps, windows)", ["lane"], registry=r)
+        self.dropped = Counter("sattn_jobs_dropped", "Jobs never run: their caller had gone "
+                               "(cancelled) or their deadline passed", ["reason"], registry=r)
         self.sessions = Gauge("sattn_sessions_active", "Open sessions", registry=r)
         self.tracks = Gauge("sattn_tracks_active", "Tracks over all open sessions", registry=r)
         self.evictions = Counter("sattn_sessions_evicted", "Sessions released by the reaper "

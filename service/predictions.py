@@ -127,5 +127,6 @@ def to_prediction(ids: list[str], f: Forecast, t0: float) -> Prediction:
             i, times, tuple((m[v][0], m[v][1]) for m in mean),
             tuple((s[v][0], s[v][1]) for s in sigma), tuple(r[v] for r in rho),
             tuple(tuple((p[v][0], p[v][1]) for p in smp) for smp in samples),
-            {u: attn[v][k] for k, u in enumerate(ids) if k != v}, tuple(modes[v])))
+            {u: attn[v][k] for k, u in enumerate(ids) if k != v and attn[v][k] > 0},
+            tuple(modes[v])))
     return Prediction(t0, DT, tuple(agents))

@@ -2,8 +2,9 @@
 
 from __future__ import annotations
 
+import asyncio
 import math
-from collections.abc import MutableMapping
+from collections.abc import Awaitable, MutableMapping
 from http import HTTPStatus
 from typing import Annotated, Any
 
@@ -17,10 +18,11 @@ from sattn_client.convert_json import (
     update_to_json,
     window_from_agents,
 )
-from sattn_client.errors import SattnError
-from sattn_client.types import Frame
+from sattn_client.errors import InvalidArgument, SattnError
+from sattn_client.types import TIMEOUT_HEADER, Frame
 from starlette.exceptions import HTTPException
 
+from ..defaults import MAX_TIMEOUT_S
 from .core import Predictor
 from .schemas import CreatedOut, FrameIn, PredictionOut, SessionOut, UpdateOut, WindowIn
 
@@ -54,7 +56,51 @@ _ERRORS: dict[int | str, dict[str, Any]] = {
         (404, "unknown or expired session"), (409, "time going backwards"),
         (415, "a body sent with a content type other than application/json"),
         (413, "body too large"), (422, "invalid input; `field` names it"),
-        (429, "too many sessions or tracks"), (503, "overloaded or draining; see Retry-After"))}
+        (429, "too many sessions or tracks"), (503, "overloaded or draining; see Retry-After"),
+        (504, f"the {TIMEOUT_HEADER} deadline passed before the model answered; nothing "
+              "changed"))}
+CLIENT_GONE = 499  # (nginx's status for a client that closed the connection; nobody reads it)
+
+
+def _timeout(request: Request) -> float | None:
+    """The request's own deadline, seconds from now (X-Request-Timeout), or None."""
+    raw = request.headers.get(TIMEOUT_HEADER)
+    if raw is None:
+        return None
+    try:
+        value = float(raw)
+    except ValueError:
+        value = math.nan
+    if not (math.isfinite(value) and 0 < value <= MAX_TIMEOUT_S):
+        raise InvalidArgument(f"{TIMEOUT_HEADER}: must be seconds, more than 0 and at most "
+                              f"{MAX_TIMEOUT_S:g}, not {raw[:40]!r}", TIMEOUT_HEADER)
+    return value
+
+
+async def _while_connected(request: Request, work: Awaitable[Any]) -> Any:
+    """work's result; cancelled (and None) if the client disconnects first, so that what it
+    queued for the model is dropped before it runs."""
+    task = asyncio.ensure_future(work)
+
+    async def disconnected() -> None:
+        while (await request.receive())["type"] != "http.disconnect":
+            pass
+
+    watch = asyncio.ensure_future(disconnected())
+    try:
+        await asyncio.wait({task, watch}, return_when=asyncio.FIRST_COMPLETED)
+    finally:
+        watch.cancel()
+        if not task.done():
+            task.cancel()
+            request.app.state.predictor.metrics.errors.labels(kind="CANCELLED").inc()
+    try:
+        return await task
+    except asyncio.CancelledError:
+        if task.cancelled():  # (the client left; our own cancellation goes on up)
+            return None
+        raise
+
 
 predict = APIRouter(tags=["predict"])
 sessions = APIRouter(prefix="/v1/sessions", tags=["sessions"])
@@ -62,10 +108,12 @@ health = APIRouter(tags=["health"])
 
 
 @predict.post("/v1/predict", response_model=PredictionOut, responses=_ERRORS)
-async def post_predict(body: WindowIn, core: Core) -> Response:
+async def post_predict(body: WindowIn, core: Core, request: Request) -> Response:
     """Predict the next 4.8 s of every pedestrian of one observation window (no session)."""
     window = window_from_agents([a.model_dump() for a in body.agents], body.samples, body.modes)
-    return JSONResponse(prediction_to_json(await core.predict(window)))
+    deadline = core.deadline(_timeout(request))
+    p = await _while_connected(request, core.predict(window, "rest", deadline))
+    return Response(status_code=CLIENT_GONE) if p is None else JSONResponse(prediction_to_json(p))
 
 
 @sessions.post("", status_code=201, response_model=CreatedOut, responses=_ERRORS)
@@ -87,11 +135,13 @@ async def delete_session(session_id: str, core: Core) -> Response:
 
 
 @sessions.post("/{session_id}/frames", response_model=UpdateOut, responses=_ERRORS)
-async def post_frame(session_id: str, body: FrameIn, core: Core) -> Response:
+async def post_frame(session_id: str, body: FrameIn, core: Core, request: Request) -> Response:
     """One frame of detections; the latest prediction (a new one every completed 0.4 s step)."""
     frame = Frame(body.t, detections_from_json([d.model_dump() for d in body.detections]),
                   body.samples, body.modes)
-    return JSONResponse(update_to_json(await core.push(session_id, frame)))
+    deadline = core.deadline(_timeout(request))
+    u = await _while_connected(request, core.push(session_id, frame, "rest", deadline))
+    return Response(status_code=CLIENT_GONE) if u is None else JSONResponse(update_to_json(u))
 
 
 @health.get("/livez")

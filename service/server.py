@@ -48,7 +48,7 @@ class Service:
         if self.engine is None:
             self.engine = await asyncio.get_running_loop().run_in_executor(
                 None, Engine.load, s.model, s.device, s.threads)
-        self.core = Predictor(self.engine.run, s, warm_up=self.engine.warm_up,
+        self.core = Predictor(self.engine, s, warm_up=self.engine.warm_up,
                               modes_max=self.engine.modes_max)
         await self.core.start()
 

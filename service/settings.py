@@ -38,6 +38,9 @@ class Settings(BaseSettings):
         d.BATCH_WAIT_MS, ge=0, description="how long a job waits for company")
     max_batch_agents: int = Field(
         d.MAX_BATCH_AGENTS, ge=1, description="agents per model batch at most")
+    window_chunk_agent_steps: int = Field(
+        d.WINDOW_CHUNK_AGENT_STEPS, ge=1, description="a window batch bigger than this (agents "
+        "x steps) is observed this much at a time, with session steps served between chunks")
     queue_max: int = Field(d.QUEUE_MAX, ge=1, description="jobs waiting for the model at most; "
                            "beyond that requests get 503 / UNAVAILABLE")
     track_coast_s: float = Field(d.TRACK_COAST_S, ge=0, le=30, description="seconds a missing "

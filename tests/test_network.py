@@ -51,8 +51,21 @@ def cell(lin: torch.nn.Linear, x: torch.Tensor, h: torch.Tensor, c: torch.Tensor
     return torch.sigmoid(o) * torch.tanh(c), c
 
 
+def neighbours_of(cfg: ModelConfig, pos: torch.Tensor, v: int, here: list[int]) -> list[int]:
+    """v's spatial neighbours among `here`: everyone else, or (cfg.neighbours) its k nearest
+    within cfg.radius_m."""
+    others = [u for u in here if u != v]
+    if cfg.neighbours <= 0:
+        return others
+    dist = {u: float((pos[u] - pos[v]).norm()) for u in others}
+    near = sorted((u for u in others if cfg.radius_m <= 0 or dist[u] <= cfg.radius_m),
+                  key=dist.__getitem__)
+    return near[:cfg.neighbours]
+
+
 def reference(m: SocialAttention, pos: torch.Tensor, present: torch.Tensor):
-    """Per-agent, per-edge loops over the paper's equations: means, sigmas, rhos, weights."""
+    """Per-agent, per-edge loops over the paper's equations: means, sigmas, rhos, weights. With
+    neighbourhoods, an edge exists to v's neighbours only, and continues while it stays one."""
     cfg = m.cfg
     b_n, t_n, n_n, _ = pos.shape
     relu = torch.relu
@@ -73,14 +86,12 @@ def reference(m: SocialAttention, pos: torch.Tensor, present: torch.Tensor):
                 h0, c0 = hvv[v] if cont else (z, z)
                 e = relu(m.temporal.embed(vel))
                 new_hvv[v] = cell(m.temporal.cell.linear, e, h0, c0)
-                for u in here:
-                    if u == v:
-                        continue
-                    h0, c0 = huv[(v, u)] if (cont and u in last) else (z, z)
+                for u in neighbours_of(cfg, pos[b, t], v, here):
+                    h0, c0 = huv[(v, u)] if (cont and u in last and (v, u) in huv) else (z, z)
                     e = relu(m.spatial.embed(pos[b, t, u] - pos[b, t, v]))
                     new_huv[(v, u)] = cell(m.spatial.cell.linear, e, h0, c0)
             for v in here:
-                nbrs = [u for u in here if u != v]
+                nbrs = neighbours_of(cfg, pos[b, t], v, here)
                 q = m.attention.w1.weight @ new_hvv[v][0]
                 w = torch.zeros(n_n, dtype=pos.dtype)
                 agg = torch.zeros(cfg.edge_hidden, dtype=pos.dtype)
@@ -116,11 +127,12 @@ def reference(m: SocialAttention, pos: torch.Tensor, present: torch.Tensor):
 
 
 @pytest.mark.parametrize("cfg", [ModelConfig(**SMALL), ModelConfig(**{**SMALL, **{
-    "node_input": "position", "attention_scale": "paper", "residual": False}})],
-    ids=["ours", "paper"])
+    "node_input": "position", "attention_scale": "paper", "residual": False}}),
+    ModelConfig(**SMALL, neighbours=2), ModelConfig(**SMALL, neighbours=3, radius_m=4.0)],
+    ids=["ours", "paper", "2-nearest", "3-nearest-within-4m"])
 def test_step_matches_per_edge_reference(cfg: ModelConfig) -> None:
     m = make(cfg)
-    pos, present = scene()
+    pos, present = scene(t=10)
     ref = reference(m, pos, present)
     state = m.initial_state(pos.shape[0], pos.shape[2]).to(torch.double)
     with torch.no_grad():

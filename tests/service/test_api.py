@@ -220,7 +220,7 @@ def test_generated_code_matches_the_proto():
 
 
 def test_a_baseline_checkpoint_serves_windows_and_sessions():
-    """SATTN_MODEL may name a baseline: no attention (all weights 0), sessions step the same."""
+    """SATTN_MODEL may name a baseline: no attention (an empty map), sessions step the same."""
     from sattn.model.checkpoint import default_checkpoint
     from sattn.service.engine import Engine
 
@@ -232,7 +232,7 @@ def test_a_baseline_checkpoint_serves_windows_and_sessions():
         resp = r.http.post("/v1/predict", json={"agents": agents, "samples": 2})
         assert resp.status_code == 200, resp.text
         window = prediction_from_json(resp.json())
-        assert all(set(a.attention.values()) == {0.0} for a in window.agents)
+        assert all(not a.attention for a in window.agents)
         sid = r.http.post("/v1/sessions", json={}).json()["session_id"]
         for k in range(8):
             dets = [{"id": a["id"], "x": a["positions"][i][0], "y": a["positions"][i][1]}

@@ -134,7 +134,7 @@ def test_many_sessions_from_concurrent_clients_are_batched(make_server):
         (as if the model were slow), so that the next batch takes them all together."""
         if not firsts:
             deadline = time.monotonic() + 60
-            while len(jobs) + s.core.batcher._queue.qsize() < 12 and time.monotonic() < deadline:
+            while len(jobs) + s.core.batcher.queued < 12 and time.monotonic() < deadline:
                 time.sleep(0.005)
         firsts.append(sum(j.state is None for j in jobs))  # sessions' first steps
         return run(jobs)
@@ -199,10 +199,10 @@ async def expire(store):
 
 
 s = Running(settings(session_ttl_s=600), Engine.load(default_checkpoint("all"), "cpu"))
-crowd = [{"id": str(k), "x": float(k), "y": 0.0} for k in range(40)]
+crowd = [{"id": str(k), "x": float(k % 16), "y": float(k // 16)} for k in range(128)]
 
 
-def fill(n=15):
+def fill(n=40):
     for _ in range(n):
         sid = s.http.post("/v1/sessions").json()["session_id"]
         assert s.http.post(f"/v1/sessions/{sid}/frames",
@@ -235,5 +235,5 @@ def test_the_memory_of_expired_sessions_goes_back_to_the_system():
                        cwd=root, timeout=300)
     assert r.returncode == 0, r.stderr[-2000:]
     m = json.loads(r.stdout.strip().splitlines()[-1])
-    assert m["sessions"] == 0 and m["grown"] > 40  # 15 sessions of 40 hold ~5 MB each
+    assert m["sessions"] == 0 and m["grown"] > 40  # 40 sessions of 128 hold ~2.5 MB each
     assert m["left"] <= 30, m  # MiB: within 30 of where it was before the round

@@ -12,6 +12,7 @@ Positions and sigmas are metres, times seconds; predictions are 12 points 0.4 s 
 from .aio import AsyncClient, AsyncSession
 from .client import Client, Session
 from .errors import (
+    DeadlineExceeded,
     FailedPrecondition,
     InvalidArgument,
     NotFound,
@@ -38,9 +39,8 @@ from .types import (
 
 __all__ = [
     "DT", "HORIZON", "OBS_LEN", "AgentPrediction", "AgentWindow", "AsyncClient", "AsyncSession",
-    "Client", "Detection", "FailedPrecondition", "Frame", "InvalidArgument", "Mode", "NotFound",
-    "Point",
-    "Prediction", "ResourceExhausted", "SattnError", "Session", "SessionInfo", "SessionUpdate",
-    "Track", "Unavailable", "Window",
+    "Client", "DeadlineExceeded", "Detection", "FailedPrecondition", "Frame", "InvalidArgument",
+    "Mode", "NotFound", "Point", "Prediction", "ResourceExhausted", "SattnError", "Session",
+    "SessionInfo", "SessionUpdate", "Track", "Unavailable", "Window",
 ]
 __version__ = "0.1.0"

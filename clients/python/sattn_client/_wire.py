@@ -12,14 +12,15 @@ from typing import Any
 from urllib.parse import urlsplit
 
 import grpc
+import httpx
 from google.protobuf.message import DecodeError
 from google.rpc import error_details_pb2, status_pb2
 
 from . import convert_json as js
 from . import convert_pb as cv
-from .errors import SattnError, Unavailable, error_for_code
+from .errors import DeadlineExceeded, SattnError, Unavailable, error_for_code
 from .proto import predictor_pb2 as pb
-from .types import DT, OBS_LEN, AgentWindow, Detection, Frame, Window
+from .types import DT, OBS_LEN, TIMEOUT_HEADER, AgentWindow, Detection, Frame, Window
 
 __all__ = ["CHANNEL_OPTIONS", "Budget", "DetectionLike", "History", "Target", "WindowLike",
            "backoff_s", "to_frame", "to_window"]
@@ -27,6 +28,22 @@ __all__ = ["CHANNEL_OPTIONS", "Budget", "DetectionLike", "History", "Target", "W
 WindowLike = Window | Mapping[str, Sequence[Sequence[float] | None]]
 DetectionLike = Detection | Mapping[str, Any] | tuple[str, float, float]
 SESSION_HEADER = "x-sattn-session"  # gRPC metadata, for session-affinity routing
+
+
+def http_headers(timeout: float) -> dict[str, str]:
+    """Headers of every REST request: the client's timeout, so the server drops work that
+    nobody will read."""
+    return {TIMEOUT_HEADER: f"{timeout:g}"}
+
+
+def http_transport_error(err: Exception) -> SattnError:
+    """An httpx transport failure: waiting past the timeout for an answer is DeadlineExceeded
+    (the server dropped the work, or will); anything else (refused, reset, no connection in
+    time) is Unavailable, which is retried."""
+    text = f"{type(err).__name__}: {err}"
+    if isinstance(err, httpx.TimeoutException) and not isinstance(err, httpx.ConnectTimeout):
+        return DeadlineExceeded(text)
+    return Unavailable(text)
 
 
 class Target:

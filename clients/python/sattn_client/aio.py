@@ -33,7 +33,8 @@ class AsyncClient:
             self._channel = grpc.aio.insecure_channel(self.target.netloc, w.CHANNEL_OPTIONS)
             self._stub = pb_grpc.PredictorStub(self._channel)
         else:
-            self._http = httpx.AsyncClient(base_url=self.target.url, timeout=timeout)
+            self._http = httpx.AsyncClient(base_url=self.target.url, timeout=timeout,
+                                    headers=w.http_headers(timeout))
 
     async def __aenter__(self) -> AsyncClient:
         return self
@@ -53,7 +54,7 @@ class AsyncClient:
             try:
                 r = await self._http.request(method, path, **w.http_body(body))
             except httpx.TransportError as err:
-                raise Unavailable(f"{type(err).__name__}: {err}") from err
+                raise w.http_transport_error(err) from err
             return w.http_decode(op, r.status_code, r.content)
         name, req, meta = w.grpc_request(op, **kw)
         try:

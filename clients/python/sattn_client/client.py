@@ -42,7 +42,8 @@ class Client:
             self._channel.subscribe(self._on_state)
             self._stub = pb_grpc.PredictorStub(self._channel)
         else:
-            self._http = httpx.Client(base_url=self.target.url, timeout=timeout)
+            self._http = httpx.Client(base_url=self.target.url, timeout=timeout,
+                                      headers=w.http_headers(timeout))
 
     def __enter__(self) -> Client:
         return self
@@ -66,7 +67,7 @@ class Client:
             try:
                 r = self._http.request(method, path, **w.http_body(body))
             except httpx.TransportError as err:
-                raise Unavailable(f"{type(err).__name__}: {err}") from err
+                raise w.http_transport_error(err) from err
             return w.http_decode(op, r.status_code, r.content)
         name, req, meta = w.grpc_request(op, **kw)
         try:

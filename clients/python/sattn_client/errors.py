@@ -5,8 +5,8 @@ from __future__ import annotations
 from typing import ClassVar
 
 __all__ = [
-    "FailedPrecondition", "InvalidArgument", "NotFound", "ResourceExhausted", "SattnError",
-    "Unavailable", "error_for_code",
+    "DeadlineExceeded", "FailedPrecondition", "InvalidArgument", "NotFound",
+    "ResourceExhausted", "SattnError", "Unavailable", "error_for_code",
 ]
 
 
@@ -54,9 +54,15 @@ class Unavailable(SattnError):
     code, http_status = "UNAVAILABLE", 503
 
 
+class DeadlineExceeded(SattnError):
+    """The request's deadline passed before the model answered it; it changed nothing."""
+
+    code, http_status = "DEADLINE_EXCEEDED", 504
+
+
 _BY_CODE: dict[str, type[SattnError]] = {
     c.code: c for c in (InvalidArgument, NotFound, FailedPrecondition, ResourceExhausted,
-                        Unavailable)
+                        Unavailable, DeadlineExceeded)
 }
 
 

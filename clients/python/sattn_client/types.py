@@ -14,8 +14,8 @@ if TYPE_CHECKING:
     import numpy as np
 
 __all__ = [
-    "DT", "HORIZON", "MAX_COORD_M", "MAX_ID_CHARS", "MAX_TIME_S", "OBS_LEN", "AgentPrediction",
-    "AgentWindow", "Detection", "Frame", "Mode", "Point",
+    "DT", "HORIZON", "MAX_COORD_M", "MAX_ID_CHARS", "MAX_TIME_S", "OBS_LEN", "TIMEOUT_HEADER",
+    "AgentPrediction", "AgentWindow", "Detection", "Frame", "Mode", "Point",
     "Prediction", "SessionInfo", "SessionUpdate", "Track", "Window",
 ]
 
@@ -26,6 +26,7 @@ HORIZON = 12  # predicted steps (4.8 s)
 # What the service accepts (larger values are refused, naming the field):
 MAX_COORD_M = 1e4  # |x|, |y| metres: float32 still resolves a millimetre there
 MAX_TIME_S = 4e9  # |t| seconds (Unix time until 2096): 0.4 s steps stay exact to under 1 us
+TIMEOUT_HEADER = "X-Request-Timeout"  # REST: seconds the caller waits (gRPC: its deadline)
 MAX_ID_CHARS = 128  # an id is 1 to 128 characters of valid Unicode (no lone surrogates)
 
 Point = tuple[float, float]  # (x, y) metres
@@ -90,6 +91,7 @@ class AgentPrediction:
     rho: tuple[float, ...]  # correlation of x and y
     samples: tuple[tuple[Point, ...], ...] = ()  # K futures of 12 points
     attention: Mapping[str, float] = field(default_factory=dict)  # neighbour id -> weight
+    # (over the neighbours attended to: the k nearest within R)
     modes: tuple[Mode, ...] = ()  # the most probable modes first, when asked for
 
     def as_numpy(self) -> dict[str, np.ndarray]:
