@@ -24,8 +24,10 @@ evaluate:  # what RESULTS.md is written from (the per-fold scripts write the sam
 	sattn evaluate --fold all --head rollout --protocol paper --samples 20 --bf16 --json results/paper.json
 	$(PY) scripts/write_results.py
 
-bench:  # what RESULTS.md's speed and load sections are written from
+bench:  # what RESULTS.md's crowd-scale, speed and load sections are written from
 	sattn bench model --json results/bench.json > results/bench.md
+	$(PY) scripts/plot_bench.py
+	$(PY) scripts/profile_window.py > results/bf16_profile.md
 	sattn bench load --json results/load.json > results/load.md
 	$(PY) scripts/write_results.py
 

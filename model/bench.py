@@ -27,8 +27,9 @@ import torch
 
 from .network import ModelConfig, SocialAttention
 
-__all__ = ["CROWD_TARGETS", "TARGETS", "TARGET_AGENTS", "crowd_flops", "format_crowd_table",
-           "format_head", "format_row", "format_table", "run_bench", "step_flops"]
+__all__ = ["CROWD_TARGETS", "TARGETS", "TARGET_AGENTS", "crowd_flops", "crowd_rows",
+           "crowd_targets", "format_crowd_row", "format_crowd_table", "format_head",
+           "format_row", "format_table", "run_bench", "step_flops"]
 
 # Crowd-scale targets (ms at most, batch 1; the served head, its neighbourhoods): (what, dtype
 # or "any" for the faster of fp32 and bf16, agents, column, ms).
@@ -78,8 +79,21 @@ def crowd_flops(cfg: ModelConfig, agents: int, edges: int) -> float:
     return 2.0 * (8 * (spatial + temporal + attention + node) + head)
 
 
-def _time(fn: Callable[[], Any], repeats: int, budget_s: float = 3.0) -> float:
-    """Median seconds of fn() over up to `repeats` runs (fewer once budget_s is spent)."""
+_DEVICE = torch.device("cpu")  # where run_bench measures (--device)
+
+
+def _sync() -> None:
+    if _DEVICE.type == "cuda":
+        torch.cuda.synchronize(_DEVICE)
+
+
+def _time(call: Callable[[], Any], repeats: int, budget_s: float = 3.0) -> float:
+    """Median seconds of call() over up to `repeats` runs (fewer once budget_s is spent); on a
+    GPU each run waits for the device."""
+    def fn() -> None:
+        call()
+        _sync()
+
     fn()  # warm-up
     times: list[float] = []
     start = time.perf_counter()
@@ -100,11 +114,13 @@ def _scene(b: int, n: int) -> tuple[torch.Tensor, torch.Tensor]:
     heading = torch.randn(b, 1, n, 2, generator=g) * 0.5
     pos = torch.cumsum(heading + torch.randn(b, 20, n, 2, generator=g) * 0.05, 1)
     pos = pos + side * torch.rand(b, 1, n, 2, generator=g)
-    return pos, torch.ones(b, 20, n, dtype=torch.bool)
+    return pos.to(_DEVICE), torch.ones(b, 20, n, dtype=torch.bool, device=_DEVICE)
 
 
 def _autocast(bf16: bool) -> Any:
-    return torch.autocast("cpu", dtype=torch.bfloat16) if bf16 else contextlib.nullcontext()
+    if not bf16:
+        return contextlib.nullcontext()
+    return torch.autocast(_DEVICE.type, dtype=torch.bfloat16)
 
 
 def _measure(
@@ -176,9 +192,9 @@ def crowd_rows(agents: Sequence[int], repeats: int, neighbours: int, radius_m: f
     """One row per dtype, N and graph (dense up to dense_max agents), printed as it comes."""
     torch.manual_seed(0)
     base = ModelConfig(head="modes", agent_frame=True)
-    dense = SocialAttention(base).eval()
+    dense = SocialAttention(base).eval().to(_DEVICE)
     sparse = SocialAttention(ModelConfig(**{**base.to_dict(), "neighbours": neighbours,
-                                            "radius_m": radius_m})).eval()
+                                            "radius_m": radius_m})).eval().to(_DEVICE)
     sparse.load_state_dict(dense.state_dict())
     cfg = base
     rows: list[dict[str, Any]] = []
@@ -191,8 +207,9 @@ def crowd_rows(agents: Sequence[int], repeats: int, neighbours: int, radius_m: f
                 if graph == "dense" and n > dense_max:
                     continue
                 t_stream, t_win, edges = _measure_crowd(model, n, bf16, repeats)
-                a = torch.randn(max(edges, 1), cfg.embed + cfg.edge_hidden).to(dtype)
-                w = torch.randn(cfg.embed + cfg.edge_hidden, 4 * cfg.edge_hidden).to(dtype)
+                a = torch.randn(max(edges, 1), cfg.embed + cfg.edge_hidden).to(_DEVICE, dtype)
+                w = torch.randn(cfg.embed + cfg.edge_hidden, 4 * cfg.edge_hidden).to(_DEVICE,
+                                                                                     dtype)
                 with torch.inference_mode():
                     t_mm = _time(partial(torch.matmul, a, w), max(repeats, 10), 1.0)
                 mm_rate = 2 * a.shape[0] * a.shape[1] * w.shape[1] / t_mm / 1e9
@@ -240,9 +257,10 @@ def crowd_targets(bench: Mapping[str, Any]) -> list[tuple[str, float, float, boo
 
 
 def format_head(bench: Mapping[str, Any]) -> str:
-    """The line above the table: torch, threads, CPU capability."""
+    """The line above the table: torch, threads, CPU capability (and the GPU's name)."""
+    gpu = f", device {bench['device_name']}" if bench.get("device", "cpu") != "cpu" else ""
     return (f"torch {bench['torch']}, {bench['threads']} threads, "
-            f"CPU capability {bench['cpu_capability']}")
+            f"CPU capability {bench['cpu_capability']}{gpu}")
 
 
 def format_row(row: Mapping[str, Any]) -> str:
@@ -274,11 +292,18 @@ def run_bench(
     neighbours: int | None = None,
     radius_m: float | None = None,
     dense_max: int = 512,
+    device: str = "cpu",
 ) -> dict[str, Any]:
     """Print the crowd-scale table, then the rollout table (one row per dtype, batch and agent
     count); return (and, given json_path, write) the numbers as {"torch", "threads",
     "cpu_capability", "neighbours", "radius_m", "crowd", "rows"}. neighbours and radius_m
     default to the served checkpoint's."""
+    global _DEVICE
+    if device == "auto":
+        device = "cuda" if torch.cuda.is_available() else "cpu"
+    if device == "cuda" and not torch.cuda.is_available():
+        raise ValueError("--device cuda asked for, but torch sees no CUDA device")
+    _DEVICE = torch.device(device)
     if threads:
         torch.set_num_threads(threads)
     if neighbours is None or radius_m is None:
@@ -289,7 +314,9 @@ def run_bench(
     if neighbours <= 0:
         raise ValueError("the crowd bench needs neighbourhoods: give --neighbours K")
     head = {"torch": torch.__version__, "threads": torch.get_num_threads(),
-            "cpu_capability": torch.backends.cpu.get_cpu_capability(),
+            "cpu_capability": torch.backends.cpu.get_cpu_capability(), "device": str(_DEVICE),
+            "device_name": (torch.cuda.get_device_name(_DEVICE) if _DEVICE.type == "cuda"
+                            else "cpu"),
             "neighbours": neighbours, "radius_m": radius_m}
     print(format_head(head))
     print()
@@ -298,8 +325,8 @@ def run_bench(
     crowd_table = crowd_rows(crowd, repeats, neighbours, radius_m, dense_max) if crowd else []
     print()
     torch.manual_seed(0)
-    model = SocialAttention(ModelConfig()).eval()
-    modes = SocialAttention(ModelConfig(head="modes", agent_frame=True)).eval()
+    model = SocialAttention(ModelConfig()).eval().to(_DEVICE)
+    modes = SocialAttention(ModelConfig(head="modes", agent_frame=True)).eval().to(_DEVICE)
     cfg = model.cfg
     rows: list[dict[str, Any]] = []
     bench: dict[str, Any] = {**head, "crowd": crowd_table, "rows": rows}
@@ -312,8 +339,9 @@ def run_bench(
                 t_step, t_roll, t_stream, t_win = _measure(model, b, n, bf16, repeats)
                 t_stream_modes, t_win_modes = _measure_modes(modes, b, n, bf16, repeats)
                 # the spatial edgeRNN's matmul, same shape, same dtype, same run
-                a = torch.randn(b * n * n, cfg.embed + cfg.edge_hidden).to(dtype)
-                w = torch.randn(cfg.embed + cfg.edge_hidden, 4 * cfg.edge_hidden).to(dtype)
+                a = torch.randn(b * n * n, cfg.embed + cfg.edge_hidden).to(_DEVICE, dtype)
+                w = torch.randn(cfg.embed + cfg.edge_hidden, 4 * cfg.edge_hidden).to(_DEVICE,
+                                                                                     dtype)
                 with torch.inference_mode():
                     t_mm = _time(partial(torch.matmul, a, w), max(repeats, 10))
                 mm_rate = 2 * a.shape[0] * a.shape[1] * w.shape[1] / t_mm / 1e9

@@ -3,7 +3,9 @@
 Shapes: B batch, N agents (padded; `present` masks who is there), E embedding (64),
 H edge hidden (256), Hn node hidden (128), D attention dim (64). Positions in metres,
 one step = 0.4 s. Edge tensors are indexed [b, v, u]: the edge from node v to its
-neighbour u, feature pos_u - pos_v.
+neighbour u, feature pos_u - pos_v. With neighbourhoods (ModelConfig.neighbours = k), v has K =
+min(k, N - 1) edge slots instead of N: [b, v, j] is the edge to agent edge_to[b, v, j], one of
+its k nearest within radius_m, so a step costs O(N k) instead of O(N^2).
 """
 
 from __future__ import annotations

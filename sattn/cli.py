@@ -151,7 +151,7 @@ def _bench(a: argparse.Namespace) -> int:
 
     run_bench(agents=a.agents, batches=a.batches, repeats=a.repeats, threads=a.threads,
               json_path=a.json, crowd=a.crowd, neighbours=a.neighbours, radius_m=a.radius,
-              dense_max=a.dense_max)
+              dense_max=a.dense_max, device=a.device)
     return 0
 
 
@@ -168,7 +168,8 @@ def _bench_load(a: argparse.Namespace) -> int:
 
     run_load(sessions=a.sessions, agents=a.agents, seconds=a.seconds, rate_hz=a.rate,
              batching=a.batching, device=a.device, threads=a.threads, json_path=a.json,
-             model=a.model)
+             model=a.model, window_agents=a.window_agents, capacity=a.capacity,
+             calls=a.calls, bf16=a.bf16)
     return 0
 
 
@@ -293,6 +294,7 @@ def build_parser() -> argparse.ArgumentParser:
                     "(default: the served checkpoint's)")
     bm.add_argument("--dense-max", type=int, default=512,
                     help="the largest N the dense graph is timed at")
+    bm.add_argument("--device", default="cpu", help="cpu, cuda or auto")
     bm.add_argument("--agents", type=int, nargs="*", default=[5, 10, 20, 50],
                     help="agent counts of the rollout-head table; none: skip it")
     bm.add_argument("--batches", type=int, nargs="+", default=[1, 32],
@@ -302,9 +304,18 @@ def build_parser() -> argparse.ArgumentParser:
     bm.add_argument("--json", help="also write the numbers as JSON here (results/bench.json)")
     bm.set_defaults(fn=_bench)
     bl = bsub.add_parser("load", help="a server under S gRPC streams at 10 Hz, batching on and off")
-    bl.add_argument("--sessions", type=int, nargs="+", default=[32, 64])
-    bl.add_argument("--agents", type=int, nargs="+", default=[10, 5],
+    bl.add_argument("--sessions", type=int, nargs="+", default=[32, 64, 1])
+    bl.add_argument("--agents", type=int, nargs="+", default=[10, 10, 10],
                     help="pedestrians per session, one per --sessions entry")
+    bl.add_argument("--window-agents", type=int, nargs="+", default=[0, 0, 128],
+                    help="a window Predict of this many pedestrians every second beside the "
+                    "streams, one per --sessions entry (0: none)")
+    bl.add_argument("--capacity", type=int, nargs="*", default=[10, 50],
+                    help="pedestrians per session to find the most sessions for (p99 under "
+                    "100 ms), batching on and off; none: skip")
+    bl.add_argument("--bf16", action="store_true", help="serve with precision bf16")
+    bl.add_argument("--calls", type=int, default=200,
+                    help="calls per transport in the per-call overhead table (0: skip)")
     bl.add_argument("--seconds", type=float, default=10.0, help="duration of each run")
     bl.add_argument("--rate", type=float, default=10.0, help="frames per second per session")
     bl.add_argument("--batching", choices=("both", "on", "off"), default="both")

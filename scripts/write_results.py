@@ -29,7 +29,12 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
 from sattn.model.attention_stats import format_summaries  # noqa: E402
-from sattn.model.bench import TARGET_AGENTS, TARGETS  # noqa: E402
+from sattn.model.bench import (  # noqa: E402
+    TARGET_AGENTS,
+    TARGETS,
+    crowd_targets,
+    format_crowd_table,
+)
 from sattn.model.bench import format_table as bench_table  # noqa: E402
 from sattn.model.checkpoint import CHECKPOINT_DIR, load_checkpoint  # noqa: E402
 from sattn.model.data import FOLDS  # noqa: E402
@@ -509,10 +514,74 @@ def speed_summary(bench: dict[str, Any]) -> str:
     return out
 
 
+def neighbourhood_table(val: dict[str, Any]) -> str:
+    """The val search of k and R (scripts/neighbourhood_val.py's JSON) as its table."""
+    sys.path.insert(0, str(ROOT / "scripts"))
+    from neighbourhood_val import table  # (a script of its own; its table, written once)
+
+    return table(val["rows"], sorted({r["fold"] for r in val["rows"]}, key=FOLDS.index))
+
+
+def crowd_section(bench: dict[str, Any] | None, val: dict[str, Any] | None,
+                  res: Path = RES) -> list[str]:
+    """Neighbourhoods: the val table that chose k and R, the crowd-scale bench and its
+    targets, the plot, and where bf16's time goes."""
+    out = ["## Crowd scale", ""]
+    if val:
+        out += ["Social Attention's spatial edges, and its attention, only to each pedestrian's "
+                "k nearest neighbours within R metres (`ModelConfig.neighbours`, `radius_m`, in "
+                "the checkpoint). Each fold's shipped checkpoint (trained on all pairs) on its "
+                "val split, k and R set at inference (`python scripts/neighbourhood_val.py`; "
+                "ADE/FDE of the most-likely future and best-of-20 field, fold mean, and the "
+                "largest change of one fold's ADE against all pairs, whose bar is 0.005 m):", "",
+                neighbourhood_table(val), "",
+                "Every setting is within the bar, and by far: the trained model takes little "
+                "from its neighbours (the multimodal section), so val cannot tell them apart. "
+                "The served value, k = 8 within 6 m (`python scripts/set_neighbourhood.py --k 8 "
+                "--radius 6`, in eth..zara2.pt and all.pt), is chosen for cost with a margin: "
+                "half the edges of k = 16, twice the neighbours of k = 4 for crowds denser than "
+                "val's (a median of 6 pedestrians per window, at most 42). The test numbers of "
+                "the multimodal section are those checkpoints with it "
+                "(`scripts/evaluate_sa_modes.sh FOLD...`).", ""]
+    if bench and bench.get("crowd"):
+        k, r = bench["neighbours"], bench["radius_m"]
+        out += [f"`sattn bench model --json results/bench.json > results/bench.md`, the served "
+                f"head (modes) at batch 1, all pairs against {k}-nearest within {r:g} m, with "
+                f"the same weights, in one run ({bench['threads']} torch threads, "
+                f"CPU capability {bench['cpu_capability']}; the matmul column is the spatial "
+                "edgeRNN's matmul at that row's edge count, measured beside it; edges/step "
+                "counts the dense graph's N x N, which it computes):", "",
+                format_crowd_table(bench), ""]
+        got = crowd_targets(bench)
+        if got:
+            each = [f"{what} {x:.1f} ms (at most {t:g}: {met(ok)})" for what, x, t, ok in got]
+            out += [f"Against the crowd-scale targets (`sattn.model.bench.CROWD_TARGETS`, "
+                    f"{k}-nearest): {and_list(each, '; ')}. {sum(ok for *_, ok in got)} of "
+                    f"{len(got)} met.", ""]
+        if (ROOT / "docs" / "figures" / "bench_scale.png").is_file():
+            out += ["Time against crowd size (`python scripts/plot_bench.py`):", "",
+                    "![window and step time against N, dense and neighbourhoods]"
+                    "(docs/figures/bench_scale.png)", ""]
+        pairs = [(a, b) for a in bench["crowd"] for b in bench["crowd"]
+                 if a["agents"] == b["agents"] and a["graph"] == b["graph"]
+                 and a["dtype"] == "fp32" and b["dtype"] == "bf16" and not a["dense"]]
+        if pairs:
+            each = [f"{a['window_ms'] / b['window_ms']:.1f}x at N = {a['agents']}"
+                    for a, b in pairs]
+            line = f"bf16 against fp32, the neighbourhood window: {and_list(each)}."
+            prof = res / "bf16_profile.md"
+            if prof.is_file():
+                line += (" Where the time goes ([results/bf16_profile.md](results/bf16_profile.md)"
+                         ", `python scripts/profile_window.py`): "
+                         + prof.read_text().strip().splitlines()[-1])
+            out += [line, ""]
+    return out
+
+
 def speed_section(bench: dict[str, Any]) -> list[str]:
-    return ["## Speed", "",
-            "`sattn bench model --json results/bench.json > results/bench.md` "
-            f"({bench['threads']} torch threads; one run, so the matmul column is measured "
+    return ["## Speed of the paper's rollout head", "",
+            "The second table of `sattn bench model` (the paper's rollout head, all pairs; "
+            f"{bench['threads']} torch threads; one run, so the matmul column is measured "
             "beside each row):", "", bench_table(bench), "", speed_summary(bench), "",
             *modes_speed(bench)]
 
@@ -570,7 +639,14 @@ def load_section(load: dict[str, Any]) -> list[str]:
     for (s, n, mode), r in load_runs(load).items():
         need = r["needed_steps_per_s"]
         p99 = "-" if r["p99_ms"] is None else f"{r['p99_ms']:.1f}"
-        out.append(f"- {s} sessions x {n} pedestrians, batching {mode}: {r['answered']} of "
+        beside = ""
+        if r.get("window_agents"):
+            w99 = r.get("window_p99_ms")
+            beside = (f" beside a {r['window_agents']}-agent window every second ("
+                      f"{r['windows']} answered, p99 "
+                      + ("-" if w99 is None else f"{w99:.0f} ms") + ")")
+        out.append(f"- {s} sessions x {n} pedestrians{beside}, batching {mode}: "
+                   f"{r['answered']} of "
                    f"{r['offered']} frames answered, {r['steps_per_s']:.1f} of the {need:.0f} "
                    f"steps/s needed ({100 * r['steps_per_s'] / need:.0f} %), p99 {p99} ms: "
                    f"the p99 < {t:g} ms target is {met(p99_ok(load, r))}.")
@@ -578,7 +654,33 @@ def load_section(load: dict[str, Any]) -> list[str]:
     if gains:
         each = [f"{g:.1f}x" + (" the steps per second of batching off" if i == 0 else "")
                 + f" at {s} x {n}" for i, (s, n, g) in enumerate(gains)]
-        out += ["", f"Batching on gives {and_list(each)}."]
+        out += ["", f"Batching on gives {and_list(each)} (steps/s is capped by what the "
+                "sessions offer, so where batching off keeps up the ratio is about 1; the "
+                "capacity below compares the two at saturation)."]
+    cap = load.get("capacity") or []
+    if cap:
+        out += ["", "Capacity: the most sessions whose p99 stays under "
+                f"{t:g} ms (up a ladder of session counts until one misses it twice in a "
+                f"row; runs of {cap[0]['seconds']:g} s):", ""]
+        by = {(c["agents"], c["batching"]): c for c in cap}
+        for c in cap:
+            p = "-" if c["p99_ms"] is None else f"{c['p99_ms']:.0f} ms"
+            out.append(f"- {c['agents']} pedestrians per session, batching {c['batching']}: "
+                       f"{c['sessions']} sessions ({c['per_core']:.1f} per core), p99 {p}; "
+                       f"{c['failed_at']} missed it.")
+        ratios = [f"{by[(n, 'on')]['sessions'] / by[(n, 'off')]['sessions']:.1f}x at N = {n}"
+                  for n in sorted({c["agents"] for c in cap})
+                  if (n, "on") in by and (n, "off") in by and by[(n, "off")]["sessions"]]
+        if ratios:
+            out += ["", f"Batching on holds {and_list(ratios)} the sessions of batching off."]
+    calls = load.get("calls") or []
+    if calls:
+        out += ["", "Per-call cost of a 2-agent window (median ms on loopback; the overhead is "
+                "the call minus the engine alone):", "", "| path | ms | overhead ms |",
+                "|---|---:|---:|"]
+        out += [f"| {c['path']} | {c['ms']:.2f} | "
+                + (f"{c['overhead_ms']:.2f}" if "overhead_ms" in c else "-") + " |"
+                for c in calls]
     return [*out, ""]
 
 
@@ -1119,7 +1221,10 @@ def results_md(res: Path = RES, checkpoints: Sequence[dict[str, Any]] = ()) -> s
         out += ["Val ADE per epoch (`python scripts/plot_training.py`):", "",
                 "![val ADE per epoch](docs/figures/training.png)", ""]
     bench = load("bench", res)
-    if bench:
+    val = load("neighbourhood_val", res)
+    if val or (bench and bench.get("crowd")):
+        out += crowd_section(bench, val, res)
+    if bench and bench.get("rows"):
         out += speed_section(bench)
     load_run = load("load", res)
     if load_run:

@@ -7,6 +7,7 @@ keeps and hands back with its next step.
 
 from __future__ import annotations
 
+import contextlib
 import os
 from typing import Any
 
@@ -54,21 +55,33 @@ class Engine:
     """Runs lists of jobs as at most two padded batches (windows, steps), or windows a few
     steps at a time (start_windows, advance, finish); not thread-safe."""
 
-    def __init__(self, model: CrowdModel, device: torch.device, seed: int = 0) -> None:
+    def __init__(self, model: CrowdModel, device: torch.device, seed: int = 0,
+                 bf16: bool = False) -> None:
         self.model = model.to(device).eval()
         self.device = device
+        self.bf16 = bf16  # the model's matmuls in bfloat16 (autocast); states and outputs fp32
         self.generator = torch.Generator(device=device).manual_seed(seed)
 
     @classmethod
-    def load(cls, path: str | os.PathLike[str], device: str = "auto", threads: int = 0) -> Engine:
+    def load(cls, path: str | os.PathLike[str], device: str = "auto", threads: int = 0,
+             bf16: bool = False) -> Engine:
         if threads > 0:
             torch.set_num_threads(threads)
         dev = pick_device(device)
-        return cls(load_model(path, dev), dev)
+        return cls(load_model(path, dev), dev, bf16=bf16)
+
+    def _precision(self) -> Any:
+        if not self.bf16:
+            return contextlib.nullcontext()
+        return torch.autocast(self.device.type, dtype=torch.bfloat16)
 
     @torch.no_grad()
     def run(self, jobs: list[Job]) -> list[Forecast]:
         """Forecasts in the order of the jobs."""
+        with self._precision():
+            return self._run(jobs)
+
+    def _run(self, jobs: list[Job]) -> list[Forecast]:
         out: list[Forecast | None] = [None] * len(jobs)
         windows = [i for i, j in enumerate(jobs) if isinstance(j, WindowJob)]
         steps = [i for i, j in enumerate(jobs) if isinstance(j, StepJob)]
@@ -107,17 +120,19 @@ class Engine:
     @torch.no_grad()
     def advance(self, run: WindowRun, steps: int) -> None:
         """Observe up to `steps` more steps of the windows."""
-        for _ in range(min(steps, run.steps_left)):
-            run.state, run.last = self.model.step(
-                run.state, run.pos[:, run.t], run.present[:, run.t])
-            run.t += 1
+        with self._precision():
+            for _ in range(min(steps, run.steps_left)):
+                run.state, run.last = self.model.step(
+                    run.state, run.pos[:, run.t], run.present[:, run.t])
+                run.t += 1
 
     @torch.no_grad()
     def finish(self, run: WindowRun) -> list[Forecast]:
         """The windows' forecasts, once every step is observed."""
         self.advance(run, run.steps_left)
         assert run.last is not None
-        return self._forecasts(run.jobs, run.state, run.last, keep_state=False)
+        with self._precision():
+            return self._forecasts(run.jobs, run.state, run.last, keep_state=False)
 
     def _steps(self, jobs: list[Any]) -> list[Forecast]:
         n = max(j.agents for j in jobs)

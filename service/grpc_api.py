@@ -136,8 +136,10 @@ class PredictorServicer:
 
     async def StreamFrames(self, request_iterator: AsyncIterator[Any],
                            context: grpc.aio.ServicerContext) -> AsyncIterator[pb.SessionUpdate]:
-        """One update per frame; a rejected frame's update carries the error instead."""
+        """One update per frame; a rejected frame's update carries the error instead. The
+        frames between two grid steps get the same prediction: it is converted once."""
         current = ""
+        last: tuple[Any, pb.Prediction] | None = None  # (a Prediction, its message)
         async for frame in request_iterator:
             sid = "" if isinstance(frame, _Malformed) else frame.session_id or current
             t = 0.0 if isinstance(frame, _Malformed) else frame.t
@@ -149,7 +151,12 @@ class PredictorServicer:
                 update = await self.core.push(sid, frame_from_pb(frame), "grpc",
                                               self.core.deadline(context.time_remaining()))
                 current = sid
-                yield update_to_pb(update)
+                if last is None or last[0] is not update.prediction:
+                    last = (update.prediction, prediction_to_pb(update.prediction))
+                m = pb.SessionUpdate(session_id=update.session_id, t=update.t,
+                                     steps=update.steps)
+                m.prediction.CopyFrom(last[1])
+                yield m
             except SattnError as err:
                 yield self._refused(sid, t, pb.Error(code=err.code, message=err.message,
                                                      field=err.field or ""))

@@ -21,7 +21,7 @@ import sys
 import threading
 import time
 from collections.abc import AsyncIterator, Coroutine
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any, TypeVar
 
@@ -50,17 +50,22 @@ TARGET_MS = 100.0  # the p99 latency a run should stay under
 NOISE_M = 0.03  # metres, standard deviation of the detection noise
 BATCH_AGENTS_ON = 2048  # max_batch_agents with batching on (the default)
 BATCH_WAIT_MS = 2.0  # batch_wait_ms in both modes (the default)
+WINDOW_EVERY_S = 1.0  # seconds between the big windows of a case that has them
+CALL_REPEATS = 200  # calls per transport in the per-call overhead table
+CAPACITY_LADDER = (4, 8, 12, 16, 24, 32, 40, 48, 64, 80, 96, 128, 160, 192, 256, 320, 384, 512)
 SAMPLES = ("sattn_steps_total", "sattn_batch_jobs_sum", "sattn_batch_jobs_count",
            "sattn_model_seconds_sum", "sattn_model_seconds_count")
 
 
 @dataclass(frozen=True)
 class Case:
-    """One run: S sessions of N pedestrians, batching 'on' or 'off'."""
+    """One run: S sessions of N pedestrians, batching 'on' or 'off'; and, beside them, a
+    `window_agents`-agent window Predict every WINDOW_EVERY_S seconds (0: none)."""
 
     sessions: int
     agents: int
     batching: str
+    window_agents: int = 0
 
 
 @dataclass
@@ -96,6 +101,8 @@ class Result:
     jobs_per_batch: float  # mean jobs per model batch
     model_ms: float  # mean model time per batch, milliseconds
     cpu_pct: float  # process CPU time over wall time, percent of one core
+    window_p99_ms: float = math.nan  # the big windows' p99 latency (a case with them)
+    windows: int = 0  # big windows answered
 
 
 class Crowd:
@@ -139,28 +146,44 @@ class Background:
 def run_load(sessions: list[int], agents: list[int], seconds: float, rate_hz: float,
              batching: str, device: str, threads: int,
              json_path: str | Path | None = None,
-             model: str | Path | None = None) -> dict[str, Any]:
-    """Run every (sessions, agents) pair with batching on and/or off; print a Markdown table;
-    return (and, given json_path, write) the numbers as JSON (`report_json`). model: the
-    checkpoint served (default the shipped all.pt)."""
-    if len(sessions) != len(agents):
-        raise ValueError(f"--agents: one per --sessions entry ({len(sessions)}), "
-                         f"not {len(agents)}")
+             model: str | Path | None = None,
+             window_agents: list[int] | None = None,
+             capacity: list[int] | None = None,
+             calls: int = CALL_REPEATS, bf16: bool = False) -> dict[str, Any]:
+    """Run every (sessions, agents) pair with batching on and/or off (with a big window every
+    second beside it where window_agents says so); then, for each N in `capacity`, the most
+    sessions of N that keep p99 under the target; then the per-call overhead of each transport
+    (`calls` calls each, 0: skip). Print Markdown tables; return (and, given json_path, write)
+    the numbers as JSON (`report_json`). model: the checkpoint served (default all.pt)."""
+    window_agents = window_agents or [0] * len(sessions)
+    if not len(sessions) == len(agents) == len(window_agents):
+        raise ValueError(f"--agents and --window-agents: one per --sessions entry "
+                         f"({len(sessions)}), not {len(agents)} and {len(window_agents)}")
     if seconds <= WARM_UP_S:
         raise ValueError(f"--seconds: must be more than the {WARM_UP_S} s warm-up")
     if rate_hz <= 0 or min(sessions + agents) < 1:
         raise ValueError("--rate, --sessions and --agents must be positive")
     modes = ("on", "off") if batching == "both" else (batching,)
-    cases = [Case(s, n, m) for s, n in zip(sessions, agents, strict=True) for m in modes]
+    cases = [Case(s, n, m, w) for s, n, w in zip(sessions, agents, window_agents, strict=True)
+             for m in modes]
     start = time.perf_counter()
     path = Path(model) if model else default_checkpoint("all")
-    engine = Engine.load(path, device, threads)
+    engine = Engine.load(path, device, threads, bf16)
     engine.warm_up()
     results = asyncio.run(_run_all(cases, engine, seconds, rate_hz))
     print(_report(results, engine, seconds, rate_hz))
+    found = asyncio.run(_capacity(capacity or [], engine, min(seconds, 6.0), rate_hz))
+    if found:
+        print("\n" + _capacity_report(found))
+    overhead = measure_calls(engine, calls) if calls else []
+    if overhead:
+        print("\n" + _calls_report(overhead, calls))
     out = report_json(results, engine, seconds, rate_hz, time.perf_counter() - start)
+    out["capacity"] = found
+    out["calls"] = overhead
     out["model"] = str(model) if model else "model/checkpoints/all.pt"
     out["head"] = engine.model.cfg.head
+    out["precision"] = "bf16" if bf16 else "fp32"
     if json_path is not None:
         Path(json_path).write_text(json.dumps(out, indent=1) + "\n")
     return out
@@ -216,6 +239,9 @@ async def _drive(service: Service, case: Case, seconds: float, rate_hz: float) -
                                            origin + rng.uniform(0.0, DT), rate_hz, end))
                  for s in streams]
         tasks = [asyncio.create_task(_receive(c, s)) for c, s in zip(calls, streams, strict=True)]
+        big: list[float] = []
+        if case.window_agents:
+            tasks.append(asyncio.create_task(_windows(stub, case.window_agents, origin, end, big)))
         await _sleep_until(warm)
         before = _snapshot(metrics)
         await _sleep_until(end)
@@ -225,7 +251,42 @@ async def _drive(service: Service, case: Case, seconds: float, rate_hz: float) -
         for c in calls:
             c.cancel()
         await asyncio.gather(*tasks, return_exceptions=True)
-    return _result(case, streams, before, after, cutoff)
+    result = _result(case, streams, before, after, cutoff)
+    if case.window_agents:
+        result = replace(result, windows=len(big), window_p99_ms=(
+            float(np.percentile(big, 99)) * 1000 if big else math.nan))
+    return result
+
+
+def big_window(agents: int) -> pb.PredictRequest:
+    """A crowd of `agents` walkers, 8 observed steps, about 1.5 m^2 each."""
+    rng = np.random.default_rng(agents)
+    crowd = Crowd(agents, rng)
+    side = math.sqrt(1.5 * agents)
+    crowd.start = rng.uniform(0.0, side, (agents, 2))
+    frames = [crowd.frame(k * DT) for k in range(8)]
+    return pb.PredictRequest(agents=[pb.AgentWindow(id=i, positions=[
+        pb.Observation(x=f.detections[j].x, y=f.detections[j].y) for f in frames])
+        for j, i in enumerate(crowd.ids)])
+
+
+async def _windows(stub: Any, agents: int, first: float, end: float, latency: list[float]
+                   ) -> None:
+    """A big window Predict every WINDOW_EVERY_S from `first` until `end`, each on schedule
+    (open loop); their latencies (seconds) in `latency`."""
+    request = big_window(agents)
+
+    async def one(due: float) -> None:
+        await stub.Predict(request, timeout=30)
+        latency.append(time.perf_counter() - due)
+
+    pending = []
+    k = 0
+    while (due := first + k * WINDOW_EVERY_S) < end:
+        await _sleep_until(due)
+        pending.append(asyncio.create_task(one(due)))
+        k += 1
+    await asyncio.gather(*pending, return_exceptions=True)
 
 
 async def _frames(crowd: Crowd, stream: Stream, first: float, rate_hz: float,
@@ -304,6 +365,134 @@ def _result(case: Case, streams: list[Stream], before: Snapshot, after: Snapshot
         cpu_pct=100 * (after.cpu - before.cpu) / wall)
 
 
+async def _capacity(agents: list[int], engine: Engine, seconds: float, rate_hz: float
+                    ) -> list[dict[str, Any]]:
+    """For each N, batching on and off, the most sessions of N pedestrians whose p99 stays
+    under TARGET_MS: up CAPACITY_LADDER until a count misses it twice in a row."""
+    background = Background()
+    found = []
+    try:
+        for n, mode in [(n, m) for n in agents for m in ("on", "off")]:
+            runs: dict[int, Result] = {}
+
+            async def ok(s: int, n: int = n, mode: str = mode,
+                         runs: dict[int, Result] = runs) -> bool:
+                print(f"capacity: {s} sessions x {n}, batching {mode} ...", file=sys.stderr,
+                      flush=True)
+                r = await _run_case(background, Case(s, n, mode), engine, seconds, rate_hz)
+                print(f"capacity:   {_summary(r)}", file=sys.stderr, flush=True)
+                runs[s] = r
+                return r.p99_ms < TARGET_MS and r.answered == r.offered and not r.errors
+
+            good, bad = 0, 0  # the most that passed, the least that failed (twice)
+            for sessions in CAPACITY_LADDER:
+                if await ok(sessions) or await ok(sessions):  # (one rerun: a hiccup is not a limit)
+                    good = sessions
+                else:
+                    bad = sessions
+                    break
+            cores = os.cpu_count() or 1
+            found.append({"agents": n, "batching": mode, "sessions": good, "per_core": good / cores,
+                          "p99_ms": _finite(runs[good].p99_ms) if good in runs else None,
+                          "failed_at": bad, "failed_p99_ms": _finite(runs[bad].p99_ms)
+                          if bad in runs else None, "seconds": seconds})
+    finally:
+        background.close()
+    return found
+
+
+def _capacity_report(found: list[dict[str, Any]]) -> str:
+    cores = os.cpu_count()
+    lines = [f"Capacity ({found[0]['seconds']:g} s runs, {cores} cores): the most sessions "
+             f"whose p99 stays under {TARGET_MS:g} ms, at the frame rate above (up the ladder "
+             f"{', '.join(map(str, CAPACITY_LADDER[:8]))}, ... until a count misses twice)", "",
+             "| pedestrians per session | batching | sessions | sessions per core "
+             "| p99 ms there | first miss (sessions, p99 ms) |", "|---:|---|---:|---:|---:|---|"]
+    for f in found:
+        p99 = "-" if f["p99_ms"] is None else f"{f['p99_ms']:.1f}"
+        miss = "-" if f["failed_p99_ms"] is None else f"{f['failed_at']}, {f['failed_p99_ms']:.0f}"
+        lines.append(f"| {f['agents']} | {f['batching']} | {f['sessions']} "
+                     f"| {f['per_core']:.1f} | {p99} | {miss} |")
+    by = {(f["agents"], f["batching"]): f["sessions"] for f in found}
+    for n in sorted({f["agents"] for f in found}):
+        on, off = by.get((n, "on")), by.get((n, "off"))
+        if on is not None and off:
+            lines.append(f"\nAt N = {n}, batching on holds {on / off:.1f}x the sessions of "
+                         "batching off.")
+    return "\n".join(lines)
+
+
+def measure_calls(engine: Engine, repeats: int) -> list[dict[str, Any]]:
+    """The median ms of one 2-agent window Predict through each transport (the SDK over REST
+    and over gRPC, curl, a raw grpc stub) and of the engine alone, on a fresh server."""
+    import shutil
+    import subprocess
+
+    from sattn_client import Client
+
+    request = big_window(2)
+    window = {a.id: [[o.x, o.y] for o in a.positions] for a in request.agents}
+    body = json.dumps({"agents": [{"id": k, "positions": v} for k, v in window.items()]})
+    background = Background()
+    service = Service(_settings(Case(1, 2, "on"), engine), engine)
+    asyncio.run_coroutine_threadsafe(service.start(), background.loop).result(60)
+    rest, target = f"http://127.0.0.1:{service.http_port}", f"127.0.0.1:{service.grpc_port}"
+    rows: list[dict[str, Any]] = []
+
+    def median_ms(fn: Any, n: int = repeats) -> float:
+        fn()
+        times = []
+        for _ in range(n):
+            t = time.perf_counter()
+            fn()
+            times.append(time.perf_counter() - t)
+        return 1000 * float(np.median(times))
+
+    try:
+        from sattn_client.convert_pb import window_from_pb
+
+        from .predictions import window_job
+        wjob = window_job(window_from_pb(request), 128, 20, engine.modes_max)
+        rows.append({"path": "engine alone (the model's work)", "ms": median_ms(
+            lambda: engine.run([wjob]))})
+        with Client(rest) as c:
+            rows.append({"path": "SDK, REST (httpx, keep-alive)", "ms": median_ms(
+                lambda: c.predict(window))})
+        with Client(f"grpc://{target}") as c:
+            rows.append({"path": "SDK, gRPC", "ms": median_ms(lambda: c.predict(window))})
+        with grpc.insecure_channel(target) as ch:
+            stub = pb_grpc.PredictorStub(ch)
+            rows.append({"path": "raw grpc stub (Python)", "ms": median_ms(
+                lambda: stub.Predict(request, timeout=10))})
+        curl = shutil.which("curl")
+        if curl:
+            n = min(repeats, 50)
+            args = [curl, "-s", "-w", "%{time_total}\n", "-H",
+                    "Content-Type: application/json", "--data", body]
+            urls = [x for _ in range(n) for x in ("-o", "/dev/null", f"{rest}/v1/predict")]
+            out = subprocess.run(args + urls, capture_output=True, text=True,
+                                 check=True).stdout.split()
+            rows.append({"path": "curl (one process, keep-alive)",
+                         "ms": 1000 * float(np.median([float(x) for x in out[1:]]))})
+    finally:
+        asyncio.run_coroutine_threadsafe(service.stop(), background.loop).result(60)
+        background.close()
+    model = rows[0]["ms"]
+    for r in rows[1:]:
+        r["overhead_ms"] = r["ms"] - model
+    return rows
+
+
+def _calls_report(rows: list[dict[str, Any]], repeats: int) -> str:
+    lines = [f"Per-call overhead: one 2-agent window Predict, median of {repeats} calls on "
+             "loopback (curl: of up to 50 in one curl process), against the engine alone", "",
+             "| path | ms per call | overhead over the engine, ms |", "|---|---:|---:|"]
+    for r in rows:
+        over = f"{r['overhead_ms']:.2f}" if "overhead_ms" in r else "-"
+        lines.append(f"| {r['path']} | {r['ms']:.2f} | {over} |")
+    return "\n".join(lines)
+
+
 def _summary(r: Result) -> str:
     """One line for stderr."""
     return (f"{r.answered}/{r.offered} frames answered, p50 {r.p50_ms:.1f} ms, p99 "
@@ -318,7 +507,9 @@ def _row(r: Result, rate_hz: float) -> str:
     cells = [c.sessions, c.agents, c.batching, f"{r.answered}/{r.offered}", r.errors,
              f"{r.p50_ms:.1f}", f"{r.p99_ms:.1f}", "yes" if r.p99_ms < TARGET_MS else "no",
              f"{r.achieved_hz:.2f} / {rate_hz:g}", f"{r.steps_per_s:.1f} / {c.sessions / DT:.0f}",
-             f"{r.jobs_per_batch:.1f}", f"{r.model_ms:.1f}", f"{r.cpu_pct:.0f}"]
+             f"{r.jobs_per_batch:.1f}", f"{r.model_ms:.1f}", f"{r.cpu_pct:.0f}",
+             f"{c.window_agents} ({r.windows}), p99 {r.window_p99_ms:.0f} ms"
+             if c.window_agents else "-"]
     return "| " + " | ".join(str(x) for x in cells) + " |"
 
 
@@ -348,7 +539,7 @@ def report_json(results: list[Result], engine: Engine, seconds: float, rate_hz: 
         nums = {k: (_finite(v) if isinstance(v, float) else v)
                 for k, v in asdict(r).items() if k != "case"}
         rows.append({"sessions": r.case.sessions, "agents": r.case.agents,
-                     "batching": r.case.batching, **nums,
+                     "batching": r.case.batching, "window_agents": r.case.window_agents, **nums,
                      "needed_steps_per_s": r.case.sessions / DT})
     return {"torch": torch.__version__, "device": str(engine.device),
             "torch_threads": torch.get_num_threads(), "cpu_count": os.cpu_count(),
@@ -367,9 +558,10 @@ def _report(results: list[Result], engine: Engine, seconds: float, rate_hz: floa
             "(off: one session per batch)")
     cols = ["sessions", "pedestrians", "batching", "frames answered", "errors", "p50 ms",
             "p99 ms", f"p99 < {TARGET_MS:g} ms", "frames/s per session (achieved / offered)",
-            "steps/s (achieved / needed)", "jobs/batch", "model ms/batch", "CPU % of one core"]
+            "steps/s (achieved / needed)", "jobs/batch", "model ms/batch", "CPU % of one core",
+            f"a window every {WINDOW_EVERY_S:g} s beside: agents (answered), latency"]
     table = ["| " + " | ".join(cols) + " |",
-             "|---|---:|---|---:|---:|---:|---:|---|---:|---:|---:|---:|---:|"]
+             "|---|---:|---|---:|---:|---:|---:|---|---:|---:|---:|---:|---:|---|"]
     table += [_row(r, rate_hz) for r in results]
     ratios = _ratios(results)
     notes = [
@@ -383,6 +575,9 @@ def _report(results: list[Result], engine: Engine, seconds: float, rate_hz: floa
         "capacity, so steps/s is its throughput; with batching off that is expected.",
         "CPU %: process CPU time over wall time (100 = one core); the load generator runs in "
         "the same process as the server and shares its cores.",
+        f"A window beside: a gRPC Predict of that many pedestrians every {WINDOW_EVERY_S:g} s, "
+        "open loop, while the streams run (the head-of-line case: session steps are served "
+        "between the window's chunks); its latency from its scheduled send to its answer.",
     ]
     parts = [head, "", *table, ""]
     if ratios:

@@ -8,6 +8,7 @@ import logging
 import os
 import signal
 import socket
+import sys
 import threading
 from collections.abc import Iterator
 
@@ -33,6 +34,12 @@ class _Uvicorn(uvicorn.Server):
         yield
 
 
+# The model thread takes the GIL back hundreds of times per batch (between torch ops); at
+# Python's default switch interval (5 ms) each of those can wait up to 5 ms behind the event loop,
+# which made a 64-session batch 2 to 4 times slower than the engine alone (sattn bench load).
+GIL_SWITCH_S = 0.001
+
+
 class Service:
     """Both servers; `start` binds the ports (0: any free one), `stop` drains them."""
 
@@ -45,9 +52,10 @@ class Service:
 
     async def start(self) -> None:
         s = self.settings
+        sys.setswitchinterval(min(sys.getswitchinterval(), GIL_SWITCH_S))  # (process-wide)
         if self.engine is None:
             self.engine = await asyncio.get_running_loop().run_in_executor(
-                None, Engine.load, s.model, s.device, s.threads)
+                None, Engine.load, s.model, s.device, s.threads, s.precision == "bf16")
         self.core = Predictor(self.engine, s, warm_up=self.engine.warm_up,
                               modes_max=self.engine.modes_max)
         await self.core.start()

@@ -29,6 +29,9 @@ class Settings(BaseSettings):
                         "model trained on all five scenes)")
     device: Literal["auto", "cpu", "cuda"] = Field("auto", description="where the model runs")
     threads: int = Field(0, ge=0, description="torch CPU threads (0: torch's default)")
+    precision: Literal["fp32", "bf16"] = Field("fp32", description="the model's matmuls: fp32, "
+                                               "or bf16 (autocast; pays on a GPU, and on a CPU "
+                                               "with AMX / AVX512-BF16 at 128+ pedestrians)")
     session_ttl_s: float = Field(
         d.SESSION_TTL_S, gt=0, description="idle seconds before a session is released")
     max_sessions: int = Field(d.MAX_SESSIONS, ge=1, description="open sessions at most")

@@ -115,7 +115,7 @@ def test_load_verdicts_follow_the_numbers(tmp_path: Path) -> None:
            "p99 400.0 ms: the p99 < 100 ms target is not met." in text
     assert "p99 - ms: the p99 < 100 ms target is not met." in text  # no latency: not met
     assert "Batching on gives 4.0x the steps per second of batching off at 8 x 4 and 3.0x at " \
-           "16 x 2." in text
+           "16 x 2 (steps/s is capped" in text
     readme = wr.readme_blocks(tmp_path)["load"]
     assert readme.startswith("On a 7-core machine, device cpu")
     assert "target is met at 8 x 4 and not met at 16 x 2." in readme
@@ -123,6 +123,52 @@ def test_load_verdicts_follow_the_numbers(tmp_path: Path) -> None:
     load["target_p99_ms"] = 300.0
     (tmp_path / "load.json").write_text(json.dumps(load))
     assert "target is met at 8 x 4 and 16 x 2." in wr.readme_blocks(tmp_path)["load"]
+
+
+def test_capacity_and_window_lines_follow_the_numbers(tmp_path: Path) -> None:
+    load = fake_load()
+    load["results"].append({**load_run(1, 10, "on", 2.5, 60.0), "window_agents": 128,
+                            "windows": 9, "window_p99_ms": 70.0})
+    load["capacity"] = [
+        {"agents": 10, "batching": "on", "sessions": 96, "per_core": 48.0, "p99_ms": 80.0,
+         "failed_at": 112, "failed_p99_ms": 300.0, "seconds": 6.0},
+        {"agents": 10, "batching": "off", "sessions": 24, "per_core": 12.0, "p99_ms": 90.0,
+         "failed_at": 28, "failed_p99_ms": 900.0, "seconds": 6.0}]
+    load["calls"] = [{"path": "engine alone", "ms": 5.0},
+                     {"path": "SDK, gRPC", "ms": 7.5, "overhead_ms": 2.5}]
+    (tmp_path / "load.json").write_text(json.dumps(load))
+    text = wr.results_md(tmp_path)
+    assert "- 1 sessions x 10 pedestrians beside a 128-agent window every second (9 answered, " \
+           "p99 70 ms), batching on:" in text
+    assert "- 10 pedestrians per session, batching on: 96 sessions (48.0 per core), p99 80 ms; " \
+           "112 missed it." in text
+    assert "Batching on holds 4.0x at N = 10 the sessions of batching off." in text
+    assert "| SDK, gRPC | 7.50 | 2.50 |" in text
+
+
+def crowd_row(dtype: str, agents: int, dense: bool, stream: float, window: float
+              ) -> dict[str, Any]:
+    return {"dtype": dtype, "agents": agents, "graph": "dense" if dense else "8-nearest",
+            "dense": dense, "edges": agents * 8, "stream_ms": stream, "window_ms": window,
+            "window_gflop": 1.0, "gflops": 10.0, "matmul_gflops": 100.0, "pct_of_matmul": 10.0}
+
+
+def test_crowd_targets_follow_the_neighbourhood_rows(tmp_path: Path) -> None:
+    rows = [crowd_row("fp32", 20, True, 1.0, 1.0),  # dense rows never count
+            crowd_row("fp32", 20, False, 4.0, 30.0), crowd_row("bf16", 20, False, 6.0, 10.0),
+            crowd_row("fp32", 128, False, 9.0, 260.0), crowd_row("bf16", 128, False, 8.0, 240.0),
+            crowd_row("fp32", 512, False, 20.0, 2000.0)]
+    got = {what: (x, ok) for what, x, _, ok in wr.crowd_targets({"crowd": rows})}
+    assert got["streaming step at N = 20 (fp32)"] == (4.0, True)  # the faster dtype
+    assert got["window at N = 20 (fp32)"] == (30.0, False)  # fp32 only, over 25 ms
+    assert got["window at N = 128 (bf16)"] == (240.0, True)
+    assert got["window at N = 512 (fp32)"] == (2000.0, False)
+    bench = {"torch": "9.9", "threads": 3, "cpu_capability": "TEST", "neighbours": 8,
+             "radius_m": 6.0, "crowd": rows, "rows": []}
+    (tmp_path / "bench.json").write_text(json.dumps(bench))
+    text = wr.results_md(tmp_path)
+    assert "## Crowd scale" in text and "2 of 4 met." in text
+    assert "window at N = 512 (fp32) 2000.0 ms (at most 1500: not met)" in text
 
 
 def fold(sa_ade: float, cv_ade: float) -> dict[str, Any]:
