@@ -551,7 +551,8 @@ def report_json(results: list[Result], engine: Engine, seconds: float, rate_hz: 
 
 def _report(results: list[Result], engine: Engine, seconds: float, rate_hz: float) -> str:
     """The Markdown table, the on/off ratios and how to read them."""
-    head = (f"torch {torch.__version__}, device {engine.device}, {torch.get_num_threads()} "
+    head = (f"torch {torch.__version__}, device {engine.device}, precision "
+            f"{'bf16' if engine.bf16 else 'fp32'}, {torch.get_num_threads()} "
             f"torch threads, os.cpu_count() = {os.cpu_count()}; each run {seconds:g} s "
             f"({WARM_UP_S:g} s warm-up not measured), {rate_hz:g} frames/s per session, "
             f"batch_wait_ms {BATCH_WAIT_MS:g}, max_batch_agents {BATCH_AGENTS_ON} (on) or N "
