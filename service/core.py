@@ -93,9 +93,10 @@ class Predictor:
             check_forecast(forecast, "agents")
             return to_prediction(ids, forecast, 0.0)
 
-    def create_session(self) -> SessionInfo:
+    def create_session(self, session_id: str | None = None) -> SessionInfo:
+        """A new session; with the caller's id, that one (or the open session of that id)."""
         with self._counted():
-            return self.store.create().info()
+            return self.store.create(session_id).info()
 
     def get_session(self, session_id: str) -> SessionInfo:
         with self._counted():

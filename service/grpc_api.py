@@ -78,9 +78,13 @@ def _parser(cls: Any) -> Callable[[bytes], Any]:
     return parse
 
 
-async def _answer(context: grpc.aio.ServicerContext, request: Any, call: Callable[[], Awaitable[T]]
-                  ) -> T:
+REPLICA_KEY = "x-sattn-replica"  # initial metadata of every Predictor call: the replica's name
+
+
+async def _answer(context: grpc.aio.ServicerContext, request: Any, call: Callable[[], Awaitable[T]],
+                  replica: str) -> T:
     """The call's answer; a SattnError (or a malformed request) aborts with its status."""
+    await context.send_initial_metadata(((REPLICA_KEY, replica),))
     try:
         if isinstance(request, _Malformed):
             raise request.error
@@ -105,26 +109,26 @@ class PredictorServicer:
         async def call() -> pb.Prediction:
             return prediction_to_pb(await self.core.predict(
                 window_from_pb(request), "grpc", self.core.deadline(context.time_remaining())))
-        return await _answer(context, request, call)
+        return await _answer(context, request, call, self.core.settings.replica)
 
     async def CreateSession(self, request: pb.CreateSessionRequest,
                             context: grpc.aio.ServicerContext) -> pb.Session:
         async def call() -> pb.Session:
-            return session_to_pb(self.core.create_session())
-        return await _answer(context, request, call)
+            return session_to_pb(self.core.create_session(request.session_id or None))
+        return await _answer(context, request, call, self.core.settings.replica)
 
     async def GetSession(self, request: pb.GetSessionRequest,
                          context: grpc.aio.ServicerContext) -> pb.Session:
         async def call() -> pb.Session:
             return session_to_pb(self.core.get_session(_session_id(request)))
-        return await _answer(context, request, call)
+        return await _answer(context, request, call, self.core.settings.replica)
 
     async def DeleteSession(self, request: pb.DeleteSessionRequest,
                             context: grpc.aio.ServicerContext) -> pb.DeleteSessionResponse:
         async def call() -> pb.DeleteSessionResponse:
             self.core.delete_session(_session_id(request))
             return pb.DeleteSessionResponse()
-        return await _answer(context, request, call)
+        return await _answer(context, request, call, self.core.settings.replica)
 
     async def PushFrame(self, request: pb.Frame, context: grpc.aio.ServicerContext,
                         ) -> pb.SessionUpdate:
@@ -132,7 +136,7 @@ class PredictorServicer:
             sid = _session_id(request)
             return update_to_pb(await self.core.push(
                 sid, frame_from_pb(request), "grpc", self.core.deadline(context.time_remaining())))
-        return await _answer(context, request, call)
+        return await _answer(context, request, call, self.core.settings.replica)
 
     async def StreamFrames(self, request_iterator: AsyncIterator[Any],
                            context: grpc.aio.ServicerContext) -> AsyncIterator[pb.SessionUpdate]:
@@ -140,6 +144,7 @@ class PredictorServicer:
         frames between two grid steps get the same prediction: it is converted once."""
         current = ""
         last: tuple[Any, pb.Prediction] | None = None  # (a Prediction, its message)
+        await context.send_initial_metadata(((REPLICA_KEY, self.core.settings.replica),))
         async for frame in request_iterator:
             sid = "" if isinstance(frame, _Malformed) else frame.session_id or current
             t = 0.0 if isinstance(frame, _Malformed) else frame.t

@@ -122,6 +122,17 @@ async def create_session(core: Core) -> Response:
     return JSONResponse({"session_id": core.create_session().session_id}, 201)
 
 
+@sessions.put("/{session_id}", status_code=201, response_model=CreatedOut, responses={
+    **_ERRORS, 200: {"description": "the session of that id was open already"}})
+async def put_session(session_id: str, core: Core) -> Response:
+    """Open a session with the caller's id (1 to 64 of A-Z a-z 0-9 _ -): 201, or 200 when it is
+    open already. Behind a proxy that routes on the session id, this is how a session lands on
+    the replica that every later call of it reaches (deploy/README.md)."""
+    existed = core.peek_session(session_id) is not None
+    info = core.create_session(session_id)
+    return JSONResponse({"session_id": info.session_id}, 200 if existed else 201)
+
+
 @sessions.get("/{session_id}", response_model=SessionOut, responses=_ERRORS)
 async def get_session(session_id: str, core: Core) -> Response:
     """The session's tracks and latest prediction."""
@@ -270,6 +281,27 @@ class BodyLimit:
         await r(scope, receive, send)
 
 
+REPLICA_HEADER = "X-Sattn-Replica"
+
+
+class NameReplica:
+    """ASGI middleware: every HTTP answer names the replica that gave it."""
+
+    def __init__(self, app: Any, name: str) -> None:
+        self.app, self.header = app, (REPLICA_HEADER.lower().encode(), name.encode())
+
+    async def __call__(self, scope: MutableMapping[str, Any], receive: Any, send: Any) -> None:
+        if scope["type"] != "http":
+            return await self.app(scope, receive, send)
+
+        async def named(message: MutableMapping[str, Any]) -> None:
+            if message["type"] == "http.response.start":
+                message["headers"] = [*message.get("headers", []), self.header]
+            await send(message)
+
+        await self.app(scope, receive, named)
+
+
 def create_app(core: Predictor) -> FastAPI:
     app = FastAPI(title="sattn", version="0.1.0", description=(
         "Social Attention trajectory prediction for robots in crowds. Metres in the client's "
@@ -282,5 +314,6 @@ def create_app(core: Predictor) -> FastAPI:
     app.add_exception_handler(HTTPException, _http_error)
     app.add_exception_handler(Exception, _internal_error)
     app.add_middleware(BodyLimit, max_bytes=core.settings.max_body_bytes)
+    app.add_middleware(NameReplica, name=core.settings.replica)
     return app
 

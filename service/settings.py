@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import importlib.resources
+import socket
 from pathlib import Path
 from typing import Any, Literal
 
@@ -58,6 +59,9 @@ class Settings(BaseSettings):
                                  "between failing readiness (gRPC health NOT_SERVING) and "
                                  "refusing new work, for proxies to stop sending any")
     log_level: str = Field("info", description="uvicorn log level")
+    replica: str = Field(default_factory=socket.gethostname, description="this server's name in "
+                         "every answer (REST header X-Sattn-Replica, gRPC metadata "
+                         "x-sattn-replica); default the host name")
 
 
 def add_settings_flags(p: argparse.ArgumentParser) -> None:

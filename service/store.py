@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import asyncio
+import re
 import time
 import uuid
 from collections import OrderedDict
@@ -18,6 +19,17 @@ from .session import Limits, Session
 __all__ = ["SessionStore"]
 
 _REMEMBER = 10_000  # released ids kept, to say "expired" rather than "unknown"
+
+
+SESSION_ID = re.compile(r"[A-Za-z0-9_-]{1,64}")
+
+
+def check_session_id(session_id: str) -> None:
+    """A caller's session id: 1 to 64 of A-Z a-z 0-9 _ - (safe in a URL, a header, a hash)."""
+    if not SESSION_ID.fullmatch(session_id):
+        shown = session_id[:80]
+        raise InvalidArgument(f"session_id: {shown!r} is not 1 to 64 characters of A-Z a-z 0-9 "
+                              "_ -", "session_id")
 
 
 class SessionStore:
@@ -41,14 +53,22 @@ class SessionStore:
     def __len__(self) -> int:
         return len(self._sessions)
 
-    def create(self) -> Session:
+    def create(self, session_id: str | None = None) -> Session:
+        """A new session: with a server-made id, or with the caller's (check_session_id); a
+        caller's id that is open already gives that session back (creating is idempotent)."""
+        if session_id is not None:
+            check_session_id(session_id)
+            if (old := self._sessions.get(session_id)) is not None:
+                old.last_used = self.clock()
+                return old
         if len(self._sessions) >= self.max_sessions:
             oldest = min(s.last_used for s in self._sessions.values())
             raise ResourceExhausted(
                 f"{len(self._sessions)} sessions are open, MAX_SESSIONS = {self.max_sessions}; "
                 "delete one or wait for idle ones to expire",
                 retry_after_s=max(1.0, oldest + self.ttl_s - self.clock()))
-        s = Session(uuid.uuid4().hex, self.limits, self.clock())
+        s = Session(session_id or uuid.uuid4().hex, self.limits, self.clock())
+        self._released.pop(s.id, None)
         self._sessions[s.id] = s
         self.metrics.sessions.set(len(self._sessions))
         return s

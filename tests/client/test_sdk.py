@@ -280,3 +280,13 @@ def test_an_async_stream_survives_a_real_server_restart(engine):
         assert box["server"].core.store.get(s.session_id)  # it lives on the new server
     finally:
         box["server"].close()
+
+
+@pytest.mark.parametrize("scheme", ["http", "grpc"])
+def test_the_sdk_proposes_a_random_session_id(server, scheme):
+    url = server.url if scheme == "http" else f"grpc://{server.target}"
+    with Client(url) as c:
+        a, b = c.create_session(), c.create_session()
+        assert a != b and len(a) == 32 and int(a, 16) >= 0  # 128 random bits, hex
+        assert server.core.peek_session(a) is not None
+        assert c.create_session("mine-1") == "mine-1"

@@ -21,6 +21,7 @@ import ctypes
 import json
 import logging
 import math
+import re
 import time
 from collections.abc import Callable, Iterator
 from typing import Any, NoReturn
@@ -196,7 +197,8 @@ def assert_still_healthy(r: Running) -> None:
 # --- 1. the REST API from its OpenAPI document (schemathesis) -------------------------------
 
 OPERATIONS = [
-    ("POST", "/v1/predict"), ("POST", "/v1/sessions"), ("GET", "/v1/sessions/{session_id}"),
+    ("POST", "/v1/predict"), ("POST", "/v1/sessions"), ("PUT", "/v1/sessions/{session_id}"),
+    ("GET", "/v1/sessions/{session_id}"),
     ("DELETE", "/v1/sessions/{session_id}"), ("POST", "/v1/sessions/{session_id}/frames"),
     ("GET", "/livez"), ("GET", "/readyz"), ("GET", "/metrics"),
 ]
@@ -484,17 +486,23 @@ def field(n: int, payload: bytes) -> bytes:
     return varint(n << 3 | 2) + varint(len(payload)) + payload
 
 
-# CreateSessionRequest has no fields: valid encodings of unknown ones instead
-unknown_fields = st.lists(st.tuples(st.integers(1, 2**29 - 1), st.binary(max_size=16)),
+# CreateSessionRequest: an optional proposed session_id (field 1), and unknown fields beside it
+unknown_fields = st.lists(st.tuples(st.integers(2, 2**29 - 1), st.binary(max_size=16)),
                           max_size=3).map(lambda fs: b"".join(field(n, v) for n, v in fs))
+proposed_ids = st.one_of(st.none(), st.binary(max_size=70),
+                         st.from_regex(r"[A-Za-z0-9_-]{1,64}", fullmatch=True).map(str.encode))
 
 
 def test_grpc_fuzz_create_session(fuzz_server):
     @FUZZ
-    @given(request=unknown_fields)
-    def fuzz(request: bytes) -> None:
+    @given(extra=unknown_fields, proposed=proposed_ids)
+    def fuzz(extra: bytes, proposed: bytes | None) -> None:
+        request = (b"" if proposed is None else field(1, proposed)) + extra
         raw = rpc(fuzz_server, "CreateSession", request, raw=True)
-        assert raw is not None, "an empty message with unknown fields is a valid one"
+        valid = not proposed or re.fullmatch(rb"[A-Za-z0-9_-]{1,64}", proposed) is not None
+        assert (raw is not None) == valid, "a valid id (or none) creates; any other is refused"
+        if raw is None:
+            return
         sid = pb.Session.FromString(raw)
         info = rpc(fuzz_server, "GetSession", pb.GetSessionRequest(session_id=sid.session_id))
         assert info.steps == 0 and not info.tracks

@@ -237,3 +237,43 @@ def test_the_memory_of_expired_sessions_goes_back_to_the_system():
     m = json.loads(r.stdout.strip().splitlines()[-1])
     assert m["sessions"] == 0 and m["grown"] > 40  # 40 sessions of 128 hold ~2.5 MB each
     assert m["left"] <= 30, m  # MiB: within 30 of where it was before the round
+
+
+def test_a_caller_may_name_its_session_and_creating_it_again_is_harmless(server):
+    r = server.http.put("/v1/sessions/robot-7_a")
+    assert r.status_code == 201 and r.json() == {"session_id": "robot-7_a"}
+    frame = {"t": 0.0, "detections": [{"id": "a", "x": 0, "y": 0}]}
+    assert server.http.post("/v1/sessions/robot-7_a/frames", json=frame).json()["steps"] == 1
+    again = server.http.put("/v1/sessions/robot-7_a")
+    assert again.status_code == 200  # the open session, unchanged
+    assert server.http.get("/v1/sessions/robot-7_a").json()["steps"] == 1
+    for bad in ("a" * 65, "no%20spaces", "dots.not.ok"):
+        r = server.http.put(f"/v1/sessions/{bad}")
+        assert r.status_code == 422 and r.json()["field"] == "session_id", bad
+    server.http.delete("/v1/sessions/robot-7_a")
+
+
+def test_grpc_creates_the_session_a_caller_names_but_a_stream_never_does(server):
+    s = server.grpc.CreateSession(pb.CreateSessionRequest(session_id="g-1"), timeout=10)
+    assert s.session_id == "g-1"
+    assert server.grpc.CreateSession(pb.CreateSessionRequest(session_id="g-1"),
+                                     timeout=10).session_id == "g-1"
+    frames = [pb.Frame(session_id="g-1", t=0.4 * k, detections=[pb.Detection(id="a", x=k, y=0)])
+              for k in range(3)]
+    ups = list(server.grpc.StreamFrames(iter(frames), timeout=30))
+    assert [u.session_id for u in ups] == ["g-1"] * 3 and [u.steps for u in ups] == [1, 2, 3]
+    # a stream that names a session nobody created is NOT_FOUND (a lost session heals)
+    ups = list(server.grpc.StreamFrames(iter([pb.Frame(session_id="g-unknown", t=0.0)]),
+                                        timeout=30))
+    assert ups[0].error.code == "NOT_FOUND"
+
+
+def test_every_answer_names_its_replica(make_server):
+    s = make_server(replica="replica-a")
+    assert s.http.get("/livez").headers["x-sattn-replica"] == "replica-a"
+    assert s.http.put("/v1/sessions/x1").headers["x-sattn-replica"] == "replica-a"
+    _, call = s.grpc.CreateSession.with_call(pb.CreateSessionRequest(), timeout=10)
+    assert ("x-sattn-replica", "replica-a") in call.initial_metadata()
+    stream = s.grpc.StreamFrames(iter([pb.Frame(t=0.0)]), timeout=10)
+    assert ("x-sattn-replica", "replica-a") in stream.initial_metadata()
+    list(stream)

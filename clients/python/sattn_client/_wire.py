@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import random
+import secrets
 import time
 from collections import deque
 from collections.abc import Iterable, Mapping, Sequence
@@ -28,6 +29,11 @@ __all__ = ["CHANNEL_OPTIONS", "Budget", "DetectionLike", "History", "Target", "W
 WindowLike = Window | Mapping[str, Sequence[Sequence[float] | None]]
 DetectionLike = Detection | Mapping[str, Any] | tuple[str, float, float]
 SESSION_HEADER = "x-sattn-session"  # gRPC metadata, for session-affinity routing
+
+
+def new_session_id() -> str:
+    """A random session id for the client to propose (128 bits, hex)."""
+    return secrets.token_hex(16)
 
 
 def http_headers(timeout: float) -> dict[str, str]:
@@ -91,8 +97,8 @@ def http_request(op: str, **kw: Any) -> tuple[str, str, Any]:
     sid = kw.get("session_id", "")
     if op == "predict":
         return "POST", "/v1/predict", js.window_to_json(kw["window"])
-    if op == "create":
-        return "POST", "/v1/sessions", None
+    if op == "create":  # with an id the client proposes (what a proxy routes on)
+        return "PUT", f"/v1/sessions/{sid}", None
     if op == "get":
         return "GET", f"/v1/sessions/{sid}", None
     if op == "delete":
@@ -135,7 +141,7 @@ def grpc_request(op: str, **kw: Any) -> tuple[str, Any, tuple[tuple[str, str], .
     if op == "predict":
         return "Predict", cv.window_to_pb(kw["window"]), meta
     if op == "create":
-        return "CreateSession", pb.CreateSessionRequest(), meta
+        return "CreateSession", pb.CreateSessionRequest(session_id=sid), meta
     if op == "get":
         return "GetSession", pb.GetSessionRequest(session_id=sid), meta
     if op == "delete":

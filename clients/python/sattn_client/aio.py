@@ -88,8 +88,9 @@ class AsyncClient:
         return await self._call(
             "predict", window=w.to_window(window, samples, modes))
 
-    async def create_session(self) -> str:
-        return await self._call("create")
+    async def create_session(self, session_id: str | None = None) -> str:
+        """As Client.create_session."""
+        return await self._call("create", session_id=session_id or w.new_session_id())
 
     async def get_session(self, session_id: str) -> SessionInfo:
         return await self._call("get", session_id=session_id)

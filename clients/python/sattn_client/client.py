@@ -102,8 +102,10 @@ class Client:
         oldest first, the last at the present, None where not seen."""
         return self._call("predict", window=w.to_window(window, samples, modes))
 
-    def create_session(self) -> str:
-        return self._call("create")
+    def create_session(self, session_id: str | None = None) -> str:
+        """A new session, with the id given or a random one the client makes (so that a proxy
+        routing on the session id sends every call of it, the first too, to one replica)."""
+        return self._call("create", session_id=session_id or w.new_session_id())
 
     def get_session(self, session_id: str) -> SessionInfo:
         return self._call("get", session_id=session_id)

@@ -101,7 +101,9 @@ class PredictorServicer:
         with reason = the code and domain "sattn", BadRequest naming the field, RetryInfo), and a
         request that is not a valid message is INVALID_ARGUMENT (field "request").
         A new, empty session. RESOURCE_EXHAUSTED when MAX_SESSIONS are open (RetryInfo: when the
-        oldest idle session expires).
+        oldest idle session expires). With a session_id proposed by the caller (what a proxy
+        routes on, from the first call: deploy/README.md) the session gets that id; if it is open
+        already, it is answered as it is (creating is idempotent).
         """
         context.set_code(grpc.StatusCode.UNIMPLEMENTED)
         context.set_details('Method not implemented!')
@@ -134,7 +136,9 @@ class PredictorServicer:
     def StreamFrames(self, request_iterator, context):
         """Frames in, one update out per frame, in order. The first frame may leave session_id empty
         to create a session (its id comes back in every update); later frames may leave it empty
-        to mean the stream's session. A bad frame gets its error inside its update (field error,
+        to mean the stream's session. (A session with an id of the caller's is created first, by
+        CreateSession: a stream never creates one it names, so that a session lost with its
+        replica is NOT_FOUND, and the client knows to heal it.) A bad frame gets its error inside its update (field error,
         with the session's unchanged steps and latest prediction) and the stream goes on. A
         session outlives the stream that opened it: another stream or call may go on with its id,
         and it is released after SESSION_TTL_S idle (or by DeleteSession).
