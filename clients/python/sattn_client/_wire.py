@@ -123,8 +123,13 @@ def http_decode(op: str, status: int, content: bytes) -> Any:
         try:
             body = json.loads(content)
             raise error_for_code(body.get("code", ""), body.get("detail", ""), body.get("field"))
-        except (ValueError, AttributeError):
-            raise SattnError(f"HTTP {status}: {content[:200]!r}") from None
+        except (ValueError, AttributeError):  # not ours: a proxy's page
+            text = f"HTTP {status}: {content[:200]!r}"
+            if status in (502, 503):  # (the proxy found no replica: retried, as our 503 is)
+                raise Unavailable(text) from None
+            if status == 504:
+                raise DeadlineExceeded(text) from None
+            raise SattnError(text) from None
     if op == "delete":
         return None
     body = json.loads(content)
@@ -182,14 +187,29 @@ def _rich_details(err: grpc.RpcError) -> tuple[str | None, float | None]:
 
 def grpc_error(err: grpc.RpcError) -> SattnError:
     """The typed error of a failed call, with the field at fault and the retry delay when the
-    server sent them (deadline and connection failures are Unavailable)."""
+    server sent them (a connection failure is Unavailable; a deadline that passed is
+    DeadlineExceeded, not retried, as a REST timeout)."""
     code = err.code() if hasattr(err, "code") else None
     details = err.details() if hasattr(err, "details") else str(err)
     name = code.name if code is not None else "UNKNOWN"
     field, retry = _rich_details(err)
-    if name in ("DEADLINE_EXCEEDED", "UNAVAILABLE"):
+    if name == "UNAVAILABLE":
         return Unavailable(f"{name}: {details}", field, retry)
+    if name == "DEADLINE_EXCEEDED":
+        return DeadlineExceeded(f"{name}: {details}", field, retry)
     return error_for_code(name, details or name, field, retry)
+
+
+def stream_error(err: grpc.RpcError) -> SattnError:
+    """The error that ended a StreamFrames call. Our server ends a stream with no error status
+    of its own (a frame's error comes inside its update), so INTERNAL there is the transport's:
+    a proxy resetting the stream when its replica went away. That is Unavailable, like a
+    connection lost: the stream is reopened."""
+    e = grpc_error(err)
+    code = err.code() if hasattr(err, "code") else None
+    if code == grpc.StatusCode.INTERNAL:
+        return Unavailable(f"the stream was reset: {e.message}")
+    return e
 
 
 def update_error(m: pb.SessionUpdate) -> SattnError | None:

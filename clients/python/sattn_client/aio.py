@@ -192,7 +192,7 @@ class AsyncSession:
                 else:
                     return
             except grpc.RpcError as rpc:
-                e = w.grpc_error(rpc)
+                e = w.stream_error(rpc)
                 if not isinstance(e, Unavailable):
                     raise e from rpc
                 await self.client._wait(budget, e)

@@ -268,7 +268,7 @@ class Session:
                 else:
                     return  # every frame sent and answered
             except grpc.RpcError as rpc:
-                e = w.grpc_error(rpc)
+                e = w.stream_error(rpc)
                 if not isinstance(e, Unavailable):
                     raise e from rpc
                 self.client._wait(budget, e)
