@@ -10,6 +10,7 @@ from collections.abc import Callable, Iterator
 from sattn_client.errors import SattnError, Unavailable
 from sattn_client.types import Frame, Prediction, SessionInfo, SessionUpdate, Window
 
+from . import logs
 from .batcher import Batcher
 from .jobs import ModelRunner
 from .metrics import Metrics
@@ -93,10 +94,15 @@ class Predictor:
             check_forecast(forecast, "agents")
             return to_prediction(ids, forecast, 0.0)
 
-    def create_session(self, session_id: str | None = None) -> SessionInfo:
-        """A new session; with the caller's id, that one (or the open session of that id)."""
+    def create_session(self, session_id: str | None = None, heals: str | None = None
+                       ) -> SessionInfo:
+        """A new session; with the caller's id, that one (or the open session of that id).
+        heals: the id of the session a client lost and rebuilds in this one (logged)."""
         with self._counted():
-            return self.store.create(session_id).info()
+            info = self.store.create(session_id).info()
+            if heals:
+                logs.event("healed", info.session_id, healed_from=heals[:128])
+            return info
 
     def get_session(self, session_id: str) -> SessionInfo:
         with self._counted():

@@ -7,7 +7,9 @@ the field at fault. A request that is not a valid message is INVALID_ARGUMENT, n
 
 from __future__ import annotations
 
+import asyncio
 import math
+import time
 from collections.abc import AsyncIterator, Awaitable, Callable
 from typing import Any, TypeVar
 
@@ -28,6 +30,7 @@ from sattn_client.convert_pb import (
 from sattn_client.errors import InvalidArgument, SattnError
 from sattn_client.proto import predictor_pb2 as pb
 
+from . import logs
 from .core import Predictor
 
 __all__ = ["SERVICE", "add_services", "rich_status", "set_serving"]
@@ -79,19 +82,22 @@ def _parser(cls: Any) -> Callable[[bytes], Any]:
 
 
 REPLICA_KEY = "x-sattn-replica"  # initial metadata of every Predictor call: the replica's name
+HEALS_KEY = "x-sattn-heals"  # CreateSession metadata: the id of the session it rebuilds
 
 
-async def _answer(context: grpc.aio.ServicerContext, request: Any, call: Callable[[], Awaitable[T]],
-                  replica: str) -> T:
-    """The call's answer; a SattnError (or a malformed request) aborts with its status."""
-    await context.send_initial_metadata(((REPLICA_KEY, replica),))
-    try:
-        if isinstance(request, _Malformed):
-            raise request.error
-        return await call()
-    except SattnError as err:
-        await context.abort_with_status(rich_status(err))
-        raise
+def _metadata(context: grpc.aio.ServicerContext, key: str) -> str | None:
+    for k, v in context.invocation_metadata() or ():
+        if k == key:
+            return v if isinstance(v, str) else v.decode("latin-1")
+    return None
+
+
+def _log_call(method: str, status: str, start: float, request_id: str | None,
+              session_id: str | None, frames: int | None = None) -> None:
+    ms = round(1000 * (time.perf_counter() - start), 2)
+    logs.requests_log.info("%s %s", method, status, extra={
+        "api": "grpc", "method": method, "status": status, "ms": ms, "session_id": session_id,
+        "request_id": logs.request_id(request_id), **({"frames": frames} if frames else {})})
 
 
 def _session_id(request: Any) -> str:
@@ -104,31 +110,53 @@ class PredictorServicer:
     def __init__(self, core: Predictor) -> None:
         self.core = core
 
+    async def _answer(self, method: str, context: grpc.aio.ServicerContext, request: Any,
+                      call: Callable[[], Awaitable[T]]) -> T:
+        """The call's answer; a SattnError (or a malformed request) aborts with its status.
+        One log line per call."""
+        await context.send_initial_metadata(((REPLICA_KEY, self.core.settings.replica),))
+        start, status = time.perf_counter(), "OK"
+        try:
+            if isinstance(request, _Malformed):
+                raise request.error
+            return await call()
+        except SattnError as err:
+            status = err.code
+            await context.abort_with_status(rich_status(err))
+            raise
+        except asyncio.CancelledError:
+            status = "CANCELLED"
+            raise
+        finally:
+            _log_call(method, status, start, _metadata(context, "x-request-id"),
+                      getattr(request, "session_id", None) or None)
+
     async def Predict(self, request: pb.PredictRequest, context: grpc.aio.ServicerContext,
                       ) -> pb.Prediction:
         async def call() -> pb.Prediction:
             return prediction_to_pb(await self.core.predict(
                 window_from_pb(request), "grpc", self.core.deadline(context.time_remaining())))
-        return await _answer(context, request, call, self.core.settings.replica)
+        return await self._answer("Predict", context, request, call)
 
     async def CreateSession(self, request: pb.CreateSessionRequest,
                             context: grpc.aio.ServicerContext) -> pb.Session:
         async def call() -> pb.Session:
-            return session_to_pb(self.core.create_session(request.session_id or None))
-        return await _answer(context, request, call, self.core.settings.replica)
+            return session_to_pb(self.core.create_session(
+                request.session_id or None, _metadata(context, HEALS_KEY)))
+        return await self._answer("CreateSession", context, request, call)
 
     async def GetSession(self, request: pb.GetSessionRequest,
                          context: grpc.aio.ServicerContext) -> pb.Session:
         async def call() -> pb.Session:
             return session_to_pb(self.core.get_session(_session_id(request)))
-        return await _answer(context, request, call, self.core.settings.replica)
+        return await self._answer("GetSession", context, request, call)
 
     async def DeleteSession(self, request: pb.DeleteSessionRequest,
                             context: grpc.aio.ServicerContext) -> pb.DeleteSessionResponse:
         async def call() -> pb.DeleteSessionResponse:
             self.core.delete_session(_session_id(request))
             return pb.DeleteSessionResponse()
-        return await _answer(context, request, call, self.core.settings.replica)
+        return await self._answer("DeleteSession", context, request, call)
 
     async def PushFrame(self, request: pb.Frame, context: grpc.aio.ServicerContext,
                         ) -> pb.SessionUpdate:
@@ -136,7 +164,7 @@ class PredictorServicer:
             sid = _session_id(request)
             return update_to_pb(await self.core.push(
                 sid, frame_from_pb(request), "grpc", self.core.deadline(context.time_remaining())))
-        return await _answer(context, request, call, self.core.settings.replica)
+        return await self._answer("PushFrame", context, request, call)
 
     async def StreamFrames(self, request_iterator: AsyncIterator[Any],
                            context: grpc.aio.ServicerContext) -> AsyncIterator[pb.SessionUpdate]:
@@ -145,30 +173,39 @@ class PredictorServicer:
         current = ""
         last: tuple[Any, pb.Prediction] | None = None  # (a Prediction, its message)
         await context.send_initial_metadata(((REPLICA_KEY, self.core.settings.replica),))
-        async for frame in request_iterator:
-            sid = "" if isinstance(frame, _Malformed) else frame.session_id or current
-            t = 0.0 if isinstance(frame, _Malformed) else frame.t
-            try:
-                if isinstance(frame, _Malformed):
-                    raise frame.error
-                if not sid:  # the stream's first frame opens a session
-                    sid = current = self.core.create_session().session_id
-                update = await self.core.push(sid, frame_from_pb(frame), "grpc",
-                                              self.core.deadline(context.time_remaining()))
-                current = sid
-                if last is None or last[0] is not update.prediction:
-                    last = (update.prediction, prediction_to_pb(update.prediction))
-                m = pb.SessionUpdate(session_id=update.session_id, t=update.t,
-                                     steps=update.steps)
-                m.prediction.CopyFrom(last[1])
-                yield m
-            except SattnError as err:
-                yield self._refused(sid, t, pb.Error(code=err.code, message=err.message,
-                                                     field=err.field or ""))
-            except Exception as err:  # a failure of the model: this frame only
-                self.core.metrics.errors.labels(kind="INTERNAL").inc()
-                yield self._refused(sid, t, pb.Error(
-                    code="INTERNAL", message=f"internal error: {type(err).__name__}"))
+        begun, frames, status = time.perf_counter(), 0, "OK"
+        try:
+            async for frame in request_iterator:
+                frames += 1
+                sid = "" if isinstance(frame, _Malformed) else frame.session_id or current
+                t = 0.0 if isinstance(frame, _Malformed) else frame.t
+                try:
+                    if isinstance(frame, _Malformed):
+                        raise frame.error
+                    if not sid:  # the stream's first frame opens a session
+                        sid = current = self.core.create_session().session_id
+                    update = await self.core.push(sid, frame_from_pb(frame), "grpc",
+                                                  self.core.deadline(context.time_remaining()))
+                    current = sid
+                    if last is None or last[0] is not update.prediction:
+                        last = (update.prediction, prediction_to_pb(update.prediction))
+                    m = pb.SessionUpdate(session_id=update.session_id, t=update.t,
+                                         steps=update.steps)
+                    m.prediction.CopyFrom(last[1])
+                    yield m
+                except SattnError as err:
+                    yield self._refused(sid, t, pb.Error(code=err.code, message=err.message,
+                                                         field=err.field or ""))
+                except Exception as err:  # a failure of the model: this frame only
+                    self.core.metrics.errors.labels(kind="INTERNAL").inc()
+                    yield self._refused(sid, t, pb.Error(
+                        code="INTERNAL", message=f"internal error: {type(err).__name__}"))
+        except asyncio.CancelledError:
+            status = "CANCELLED"
+            raise
+        finally:
+            _log_call("StreamFrames", status, begun, _metadata(context, "x-request-id"),
+                      current or None, frames)
 
     def _refused(self, sid: str, t: float, error: pb.Error) -> pb.SessionUpdate:
         """The update of a refused frame: the error, and the unchanged session's steps and

@@ -23,7 +23,9 @@ from sattn_client.types import TIMEOUT_HEADER, Frame
 from starlette.exceptions import HTTPException
 
 from ..defaults import MAX_TIMEOUT_S
+from .auth import Keys, RestKeys, load_keys
 from .core import Predictor
+from .logs import AccessLog
 from .schemas import CreatedOut, FrameIn, PredictionOut, SessionOut, UpdateOut, WindowIn
 
 __all__ = ["create_app"]
@@ -53,6 +55,7 @@ Core = Annotated[Predictor, Depends(_predictor)]
 _ERRORS: dict[int | str, dict[str, Any]] = {
     s: {"description": d, "content": {PROBLEM: {}}} for s, d in (
         (400, "the body is not JSON (malformed, not UTF-8, nested too deeply)"),
+        (401, "API keys are on, and the request brought no known one"),
         (404, "unknown or expired session"), (409, "time going backwards"),
         (415, "a body sent with a content type other than application/json"),
         (413, "body too large"), (422, "invalid input; `field` names it"),
@@ -124,12 +127,12 @@ async def create_session(core: Core) -> Response:
 
 @sessions.put("/{session_id}", status_code=201, response_model=CreatedOut, responses={
     **_ERRORS, 200: {"description": "the session of that id was open already"}})
-async def put_session(session_id: str, core: Core) -> Response:
+async def put_session(session_id: str, core: Core, heals: str | None = None) -> Response:
     """Open a session with the caller's id (1 to 64 of A-Z a-z 0-9 _ -): 201, or 200 when it is
     open already. Behind a proxy that routes on the session id, this is how a session lands on
     the replica that every later call of it reaches (deploy/README.md)."""
     existed = core.peek_session(session_id) is not None
-    info = core.create_session(session_id)
+    info = core.create_session(session_id, heals)
     return JSONResponse({"session_id": info.session_id}, 200 if existed else 201)
 
 
@@ -314,6 +317,9 @@ def create_app(core: Predictor) -> FastAPI:
     app.add_exception_handler(HTTPException, _http_error)
     app.add_exception_handler(Exception, _internal_error)
     app.add_middleware(BodyLimit, max_bytes=core.settings.max_body_bytes)
+    app.add_middleware(RestKeys, keys=Keys(load_keys(core.settings), core.settings.auth_health),
+                       problem=problem)
     app.add_middleware(NameReplica, name=core.settings.replica)
+    app.add_middleware(AccessLog)
     return app
 

@@ -15,6 +15,8 @@ from collections.abc import Iterator
 import grpc
 import uvicorn
 
+from . import logs
+from .auth import GrpcKeys, Keys, load_keys
 from .core import Predictor
 from .engine import Engine
 from .grpc_api import add_services, set_serving
@@ -52,6 +54,8 @@ class Service:
 
     async def start(self) -> None:
         s = self.settings
+        if (s.tls_cert is None) != (s.tls_key is None):
+            raise ValueError("tls_cert and tls_key go together: give both, or neither")
         sys.setswitchinterval(min(sys.getswitchinterval(), GIL_SWITCH_S))  # (process-wide)
         if self.engine is None:
             self.engine = await asyncio.get_running_loop().run_in_executor(
@@ -62,9 +66,15 @@ class Service:
 
         opts = [("grpc.max_receive_message_length", s.max_body_bytes),
                 ("grpc.so_reuseport", 0)]
-        self.grpc = grpc.aio.server(options=opts)
+        keys = Keys(load_keys(s), s.auth_health)
+        self.grpc = grpc.aio.server(options=opts, interceptors=[GrpcKeys(keys)])
         self.health = add_services(self.grpc, self.core)
-        self.grpc_port = self.grpc.add_insecure_port(f"{s.host}:{s.grpc_port}")
+        address = f"{s.host}:{s.grpc_port}"
+        if s.tls_cert is not None and s.tls_key is not None:
+            creds = grpc.ssl_server_credentials([(s.tls_key.read_bytes(), s.tls_cert.read_bytes())])
+            self.grpc_port = self.grpc.add_secure_port(address, creds)
+        else:
+            self.grpc_port = self.grpc.add_insecure_port(address)
         await self.grpc.start()
         await set_serving(self.health, True)
 
@@ -76,8 +86,11 @@ class Service:
         sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
         sock.bind((s.host, s.http_port))
         self.http_port = sock.getsockname()[1]
-        config = uvicorn.Config(create_app(self.core), log_level=s.log_level, lifespan="off",
-                                timeout_graceful_shutdown=int(s.grace_s))
+        config = uvicorn.Config(
+            create_app(self.core), log_level=s.log_level, lifespan="off", access_log=False,
+            timeout_graceful_shutdown=int(s.grace_s),
+            ssl_certfile=None if s.tls_cert is None else str(s.tls_cert),
+            ssl_keyfile=None if s.tls_key is None else str(s.tls_key))
         self.http = _Uvicorn(config)
         self._http_task = asyncio.get_running_loop().create_task(self.http.serve([sock]))
         while not self.http.started:
@@ -139,5 +152,5 @@ async def _run(settings: Settings) -> None:
 
 
 def serve(settings: Settings) -> None:
-    logging.basicConfig(level=settings.log_level.upper(), format="%(asctime)s %(name)s %(message)s")
+    logs.configure(settings.log_level, settings.log_format, settings.replica)
     asyncio.run(_run(settings))

@@ -58,7 +58,19 @@ class Settings(BaseSettings):
     drain_delay_s: float = Field(d.DRAIN_DELAY_S, ge=0, le=60, description="seconds on shutdown "
                                  "between failing readiness (gRPC health NOT_SERVING) and "
                                  "refusing new work, for proxies to stop sending any")
-    log_level: str = Field("info", description="uvicorn log level")
+    log_level: str = Field("info", description="log level")
+    log_format: Literal["json", "text"] = Field("json", description="logs as JSON lines (one "
+                                                "per request and per session event) or text")
+    api_keys: str = Field("", description="API keys, comma-separated: when any is set (here or "
+                          "in api_keys_file), every call needs one (REST Authorization: Bearer "
+                          "KEY or X-API-Key: KEY, gRPC metadata authorization / x-api-key)")
+    api_keys_file: Path | None = Field(None, description="a file of API keys, one per line "
+                                       "(# comments)")
+    auth_health: bool = Field(False, description="health, readiness and metrics need a key too "
+                              "(default: they stay open, for probes and scrapers)")
+    tls_cert: Path | None = Field(None, description="PEM certificate (chain): serve HTTPS and "
+                                  "gRPC over TLS (with tls_key)")
+    tls_key: Path | None = Field(None, description="PEM private key of tls_cert")
     replica: str = Field(default_factory=socket.gethostname, description="this server's name in "
                          "every answer (REST header X-Sattn-Replica, gRPC metadata "
                          "x-sattn-replica); default the host name")

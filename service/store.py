@@ -12,7 +12,7 @@ from collections.abc import Callable
 from sattn_client.errors import InvalidArgument, NotFound, ResourceExhausted
 from sattn_client.types import MAX_ID_CHARS
 
-from . import memory
+from . import logs, memory
 from .metrics import Metrics
 from .session import Limits, Session
 
@@ -69,6 +69,7 @@ class SessionStore:
                 retry_after_s=max(1.0, oldest + self.ttl_s - self.clock()))
         s = Session(session_id or uuid.uuid4().hex, self.limits, self.clock())
         self._released.pop(s.id, None)
+        logs.event("created", s.id)
         self._sessions[s.id] = s
         self.metrics.sessions.set(len(self._sessions))
         return s
@@ -98,6 +99,7 @@ class SessionStore:
         self.metrics.tracks.dec(s.tracks)
         self.released_since_trim += 1
         self._released[session_id] = why
+        logs.event("expired" if why.startswith("expired") else "deleted", session_id, why=why)
         while len(self._released) > _REMEMBER:
             self._released.popitem(last=False)
         self.metrics.sessions.set(len(self._sessions))

@@ -18,6 +18,7 @@ from .errors import (
     NotFound,
     ResourceExhausted,
     SattnError,
+    Unauthenticated,
     Unavailable,
 )
 from .types import (
@@ -41,6 +42,6 @@ __all__ = [
     "DT", "HORIZON", "OBS_LEN", "AgentPrediction", "AgentWindow", "AsyncClient", "AsyncSession",
     "Client", "DeadlineExceeded", "Detection", "FailedPrecondition", "Frame", "InvalidArgument",
     "Mode", "NotFound", "Point", "Prediction", "ResourceExhausted", "SattnError", "Session",
-    "SessionInfo", "SessionUpdate", "Track", "Unavailable", "Window",
+    "SessionInfo", "SessionUpdate", "Track", "Unauthenticated", "Unavailable", "Window",
 ]
 __version__ = "0.1.0"

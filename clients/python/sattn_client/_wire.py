@@ -6,9 +6,11 @@ from __future__ import annotations
 import json
 import random
 import secrets
+import ssl
 import time
 from collections import deque
 from collections.abc import Iterable, Mapping, Sequence
+from pathlib import Path
 from typing import Any
 from urllib.parse import urlsplit
 
@@ -29,6 +31,7 @@ __all__ = ["CHANNEL_OPTIONS", "Budget", "DetectionLike", "History", "Target", "W
 WindowLike = Window | Mapping[str, Sequence[Sequence[float] | None]]
 DetectionLike = Detection | Mapping[str, Any] | tuple[str, float, float]
 SESSION_HEADER = "x-sattn-session"  # gRPC metadata, for session-affinity routing
+HEALS_KEY = "x-sattn-heals"  # gRPC metadata of a CreateSession that heals a lost session
 
 
 def new_session_id() -> str:
@@ -36,10 +39,13 @@ def new_session_id() -> str:
     return secrets.token_hex(16)
 
 
-def http_headers(timeout: float) -> dict[str, str]:
+def http_headers(timeout: float, api_key: str | None = None) -> dict[str, str]:
     """Headers of every REST request: the client's timeout, so the server drops work that
-    nobody will read."""
-    return {TIMEOUT_HEADER: f"{timeout:g}"}
+    nobody will read; and the API key, if any."""
+    out = {TIMEOUT_HEADER: f"{timeout:g}"}
+    if api_key is not None:
+        out["Authorization"] = f"Bearer {api_key}"
+    return out
 
 
 def http_transport_error(err: Exception) -> SattnError:
@@ -53,17 +59,37 @@ def http_transport_error(err: Exception) -> SattnError:
 
 
 class Target:
-    """'http://host:port' or 'grpc://host:port'."""
+    """'http(s)://host:port' or 'grpc(s)://host:port' (s: over TLS)."""
 
     def __init__(self, url: str) -> None:
         u = urlsplit(url)
-        if u.scheme not in ("http", "https", "grpc") or not u.netloc:
-            raise ValueError(f"url must be http(s)://host:port or grpc://host:port, not {url!r}")
+        if u.scheme not in ("http", "https", "grpc", "grpcs") or not u.netloc:
+            raise ValueError(f"url must be http(s)://host:port or grpc(s)://host:port, not "
+                             f"{url!r}")
         self.scheme, self.netloc, self.url = u.scheme, u.netloc, url.rstrip("/")
 
     @property
     def is_grpc(self) -> bool:
-        return self.scheme == "grpc"
+        return self.scheme in ("grpc", "grpcs")
+
+    @property
+    def tls(self) -> bool:
+        return self.scheme in ("https", "grpcs")
+
+
+def grpc_credentials(ca: str | None) -> grpc.ChannelCredentials:
+    """TLS credentials trusting the CA certificate file `ca` (None: the system's roots)."""
+    return grpc.ssl_channel_credentials(None if ca is None else Path(ca).read_bytes())
+
+
+def http_verify(ca: str | None) -> ssl.SSLContext | bool:
+    """httpx's verify: a context trusting the CA certificate file `ca`, or the system's roots."""
+    return True if ca is None else ssl.create_default_context(cafile=ca)
+
+
+def auth_metadata(api_key: str | None) -> tuple[tuple[str, str], ...]:
+    """gRPC metadata carrying the API key (none without one)."""
+    return () if api_key is None else (("authorization", f"Bearer {api_key}"),)
 
 
 def to_window(window: WindowLike, samples: int = 0, modes: int = 0) -> Window:
@@ -98,7 +124,8 @@ def http_request(op: str, **kw: Any) -> tuple[str, str, Any]:
     if op == "predict":
         return "POST", "/v1/predict", js.window_to_json(kw["window"])
     if op == "create":  # with an id the client proposes (what a proxy routes on)
-        return "PUT", f"/v1/sessions/{sid}", None
+        heals = kw.get("heals")
+        return "PUT", f"/v1/sessions/{sid}" + (f"?heals={heals}" if heals else ""), None
     if op == "get":
         return "GET", f"/v1/sessions/{sid}", None
     if op == "delete":
@@ -145,8 +172,9 @@ def grpc_request(op: str, **kw: Any) -> tuple[str, Any, tuple[tuple[str, str], .
     meta = ((SESSION_HEADER, sid),) if sid else ()
     if op == "predict":
         return "Predict", cv.window_to_pb(kw["window"]), meta
-    if op == "create":
-        return "CreateSession", pb.CreateSessionRequest(session_id=sid), meta
+    if op == "create":  # (healing: the lost session's id, for the server's log)
+        heals = ((HEALS_KEY, kw["heals"]),) if kw.get("heals") else ()
+        return "CreateSession", pb.CreateSessionRequest(session_id=sid), meta + heals
     if op == "get":
         return "GetSession", pb.GetSessionRequest(session_id=sid), meta
     if op == "delete":

@@ -24,17 +24,22 @@ class AsyncClient:
     """`AsyncClient("http://host:8000")` or `AsyncClient("grpc://host:50051")`; see Client."""
 
     def __init__(self, url: str, timeout: float = 10.0, reconnect_s: float = 30.0,
-                 backoff_s: float = 0.1) -> None:
+                 backoff_s: float = 0.1, api_key: str | None = None,
+                 ca: str | None = None) -> None:
         self.target = w.Target(url)
+        self._auth = w.auth_metadata(api_key)
         self.timeout, self.reconnect_s, self.backoff_s = timeout, reconnect_s, backoff_s
         self._http: httpx.AsyncClient | None = None
         self._channel: grpc.aio.Channel | None = None
         if self.target.is_grpc:
-            self._channel = grpc.aio.insecure_channel(self.target.netloc, w.CHANNEL_OPTIONS)
+            self._channel = (grpc.aio.secure_channel(self.target.netloc, w.grpc_credentials(ca),
+                                                  w.CHANNEL_OPTIONS) if self.target.tls
+                             else grpc.aio.insecure_channel(self.target.netloc, w.CHANNEL_OPTIONS))
             self._stub = pb_grpc.PredictorStub(self._channel)
         else:
             self._http = httpx.AsyncClient(base_url=self.target.url, timeout=timeout,
-                                    headers=w.http_headers(timeout))
+                                    headers=w.http_headers(timeout, api_key),
+                                    verify=w.http_verify(ca))
 
     async def __aenter__(self) -> AsyncClient:
         return self
@@ -58,7 +63,8 @@ class AsyncClient:
             return w.http_decode(op, r.status_code, r.content)
         name, req, meta = w.grpc_request(op, **kw)
         try:
-            m = await getattr(self._stub, name)(req, timeout=self.timeout, metadata=meta)
+            m = await getattr(self._stub, name)(req, timeout=self.timeout,
+                                                metadata=meta + self._auth)
         except grpc.RpcError as err:
             raise w.grpc_error(err) from err
         return w.grpc_decode(op, m)
@@ -145,7 +151,8 @@ class AsyncSession:
         return u
 
     async def _heal(self) -> None:
-        self.session_id = await self.client.create_session()
+        self.session_id = await self.client._call("create", session_id=w.new_session_id(),
+                                                  heals=self.session_id)
         self.healed += 1
         for f in self._history.replay():
             with contextlib.suppress(SattnError):
@@ -174,7 +181,8 @@ class AsyncSession:
         budget = w.Budget(self.client.reconnect_s, self.client.backoff_s)
         while True:
             call = self.client._stub.StreamFrames(
-                feed.requests(self.session_id), metadata=((w.SESSION_HEADER, self.session_id),))
+                feed.requests(self.session_id),
+                metadata=((w.SESSION_HEADER, self.session_id), *self.client._auth))
             lost: list[Frame] = []
             try:
                 async for m in call:

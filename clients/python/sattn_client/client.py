@@ -28,22 +28,29 @@ class Client:
     timeout: seconds, the deadline of every unary call. reconnect_s: seconds for which a call
     that meets UNAVAILABLE / 503 (overloaded, restarting, unreachable) is retried, with backoff
     from `backoff_s` doubling up to 1 s; a gRPC client retries as soon as its channel is back.
+    api_key: sent with every call, when the server wants one. https:// and grpcs:// speak TLS,
+    trusting the CA certificate file `ca` (default: the system's roots).
     """
 
     def __init__(self, url: str, timeout: float = 10.0, reconnect_s: float = 30.0,
-                 backoff_s: float = 0.1) -> None:
+                 backoff_s: float = 0.1, api_key: str | None = None,
+                 ca: str | None = None) -> None:
         self.target = w.Target(url)
+        self._auth = w.auth_metadata(api_key)
         self.timeout, self.reconnect_s, self.backoff_s = timeout, reconnect_s, backoff_s
         self._http: httpx.Client | None = None
         self._channel: grpc.Channel | None = None
         if self.target.is_grpc:
-            self._channel = grpc.insecure_channel(self.target.netloc, w.CHANNEL_OPTIONS)
+            self._channel = (grpc.secure_channel(self.target.netloc, w.grpc_credentials(ca),
+                                                  w.CHANNEL_OPTIONS) if self.target.tls
+                             else grpc.insecure_channel(self.target.netloc, w.CHANNEL_OPTIONS))
             self._state = grpc.ChannelConnectivity.IDLE
             self._channel.subscribe(self._on_state)
             self._stub = pb_grpc.PredictorStub(self._channel)
         else:
             self._http = httpx.Client(base_url=self.target.url, timeout=timeout,
-                                      headers=w.http_headers(timeout))
+                                      headers=w.http_headers(timeout, api_key),
+                                    verify=w.http_verify(ca))
 
     def __enter__(self) -> Client:
         return self
@@ -72,7 +79,7 @@ class Client:
         name, req, meta = w.grpc_request(op, **kw)
         try:
             return w.grpc_decode(op, getattr(self._stub, name)(req, timeout=self.timeout,
-                                                               metadata=meta))
+                                                               metadata=meta + self._auth))
         except grpc.RpcError as err:
             raise w.grpc_error(err) from err
 
@@ -227,7 +234,8 @@ class Session:
             return SessionUpdate(info.session_id, frame.t, info.steps, info.prediction)
 
     def _heal(self) -> None:
-        self.session_id = self.client.create_session()
+        self.session_id = self.client._call("create", session_id=w.new_session_id(),
+                                            heals=self.session_id)
         self.healed += 1
         for f in self._history.replay():
             with contextlib.suppress(SattnError):  # a frame it cannot take changes nothing
@@ -250,7 +258,8 @@ class Session:
         budget = w.Budget(self.client.reconnect_s, self.client.backoff_s)
         while True:
             call = self.client._stub.StreamFrames(
-                feed.requests(self.session_id), metadata=((w.SESSION_HEADER, self.session_id),))
+                feed.requests(self.session_id),
+                metadata=((w.SESSION_HEADER, self.session_id), *self.client._auth))
             lost: list[Frame] = []
             try:
                 for m in call:

@@ -6,7 +6,7 @@ from typing import ClassVar
 
 __all__ = [
     "DeadlineExceeded", "FailedPrecondition", "InvalidArgument", "NotFound",
-    "ResourceExhausted", "SattnError", "Unavailable", "error_for_code",
+    "ResourceExhausted", "SattnError", "Unauthenticated", "Unavailable", "error_for_code",
 ]
 
 
@@ -60,9 +60,15 @@ class DeadlineExceeded(SattnError):
     code, http_status = "DEADLINE_EXCEEDED", 504
 
 
+class Unauthenticated(SattnError):
+    """The server wants an API key, and the call brought none that it knows."""
+
+    code, http_status = "UNAUTHENTICATED", 401
+
+
 _BY_CODE: dict[str, type[SattnError]] = {
     c.code: c for c in (InvalidArgument, NotFound, FailedPrecondition, ResourceExhausted,
-                        Unavailable, DeadlineExceeded)
+                        Unavailable, DeadlineExceeded, Unauthenticated)
 }
 
 

@@ -1,0 +1,67 @@
+"""Structured logs: a line per request and per session event, as JSON with the replica."""
+
+from __future__ import annotations
+
+import json
+import logging
+
+import pytest
+from sattn_client import Client
+
+from sattn.service.logs import JsonFormatter
+
+from .conftest import Running
+
+
+def lines(caplog: pytest.LogCaptureFixture, logger: str) -> list[dict]:
+    """The captured records of one logger, as the JSON lines `sattn serve` writes."""
+    fmt = JsonFormatter("replica-x")
+    return [json.loads(fmt.format(r)) for r in caplog.records if r.name == logger]
+
+
+def test_each_rest_request_is_one_json_line_with_its_request_id(server: Running, caplog):
+    with caplog.at_level(logging.INFO):
+        r = server.http.put("/v1/sessions/log-1", headers={"X-Request-Id": "req-42"})
+        assert r.headers["x-request-id"] == "req-42"
+        server.http.post("/v1/sessions/log-1/frames", json={"t": 0.0, "detections": []})
+        assert len(server.http.get("/livez").headers["x-request-id"]) == 32  # made here
+        server.http.delete("/v1/sessions/log-1")
+    got = lines(caplog, "sattn.requests")
+    put = next(x for x in got if x["method"] == "PUT")
+    assert put == {**put, "api": "rest", "path": "/v1/sessions/log-1", "status": 201,
+                   "request_id": "req-42", "session_id": "log-1", "replica": "replica-x"}
+    assert put["ms"] >= 0
+    events = [(x["event"], x["session_id"]) for x in lines(caplog, "sattn")
+              if "event" in x]
+    assert ("created", "log-1") in events and ("deleted", "log-1") in events
+
+
+def test_grpc_calls_and_streams_are_logged(server: Running, caplog):
+    from sattn_client.proto import predictor_pb2 as pb
+
+    with caplog.at_level(logging.INFO):
+        server.grpc.CreateSession(pb.CreateSessionRequest(session_id="log-g"), timeout=10,
+                                  metadata=(("x-request-id", "g-7"),))
+        list(server.grpc.StreamFrames(iter([pb.Frame(session_id="log-g", t=0.0)] * 1),
+                                      timeout=10))
+    got = lines(caplog, "sattn.requests")
+    create = next(x for x in got if x["method"] == "CreateSession")
+    assert create["api"] == "grpc" and create["status"] == "OK"
+    assert create["request_id"] == "g-7"
+    stream = next(x for x in got if x["method"] == "StreamFrames")
+    assert stream["session_id"] == "log-g" and stream["frames"] == 1
+
+
+@pytest.mark.parametrize("scheme", ["http", "grpc"])
+def test_a_session_the_sdk_heals_is_logged_as_healed(server: Running, caplog, scheme):
+    url = server.url if scheme == "http" else f"grpc://{server.target}"
+    with caplog.at_level(logging.INFO), Client(url) as c:
+        s = c.session()
+        s.push(0.0, [("a", 0.0, 0.0)])
+        lost = s.session_id
+        server.http.delete(f"/v1/sessions/{lost}")
+        s.push(0.4, [("a", 0.4, 0.0)])
+        assert s.healed == 1
+    healed = [x for x in lines(caplog, "sattn") if x.get("event") == "healed"]
+    assert healed and healed[-1]["healed_from"] == lost
+    assert healed[-1]["session_id"] == s.session_id != lost
