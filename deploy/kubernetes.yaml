@@ -1,15 +1,30 @@
-# sattn on Kubernetes: a Deployment of replicas behind the nginx router of deploy/nginx.conf
-# (sessions live in one replica's memory, so requests are routed by session id; a session lost
-# to a restart is rebuilt by the client SDK from its last 8 steps).
+# sattn on Kubernetes (deploy/README.md): replicas that keep their sessions in memory, behind an
+# nginx router that sends every call of a session to one replica (consistent hashing on the
+# session id the client proposes). tests/deploy/test_manifests.py checks every object against
+# the Kubernetes schema, and that the router's routing is deploy/nginx.conf's.
+apiVersion: v1
+kind: ConfigMap
+metadata:
+  name: sattn-settings
+data:
+  SATTN_DEVICE: cpu
+  SATTN_SESSION_TTL_S: "30"
+  SATTN_MAX_SESSIONS: "1000"
+  SATTN_GRACE_S: "10"
+  SATTN_DRAIN_DELAY_S: "2"
+  SATTN_LOG_FORMAT: json
+---
 apiVersion: apps/v1
 kind: Deployment
 metadata:
   name: sattn
   labels: {app: sattn}
 spec:
-  replicas: 2
+  replicas: 3
   selector:
     matchLabels: {app: sattn}
+  strategy:
+    rollingUpdate: {maxUnavailable: 1, maxSurge: 1}
   template:
     metadata:
       labels: {app: sattn}
@@ -18,18 +33,23 @@ spec:
         prometheus.io/port: "8000"
         prometheus.io/path: /metrics
     spec:
-      terminationGracePeriodSeconds: 15
+      # preStop (5) + drain delay (2) + twice the grace (10) + 5, the server's own watchdog
+      terminationGracePeriodSeconds: 35
       containers:
         - name: sattn
           image: sattn:latest
           ports:
             - {name: http, containerPort: 8000}
             - {name: grpc, containerPort: 50051}
+          envFrom:
+            - configMapRef: {name: sattn-settings}
           env:
-            - {name: SATTN_DEVICE, value: cpu}
-            - {name: SATTN_SESSION_TTL_S, value: "30"}
-            - {name: SATTN_MAX_SESSIONS, value: "1000"}
-            - {name: SATTN_GRACE_S, value: "10"}
+            - name: SATTN_REPLICA  # every answer names its pod
+              valueFrom: {fieldRef: {fieldPath: metadata.name}}
+          lifecycle:
+            # the endpoints drop the pod while it still serves; then SIGTERM drains it
+            preStop:
+              exec: {command: ["sleep", "5"]}
           readinessProbe:
             httpGet: {path: /readyz, port: http}
             periodSeconds: 5
@@ -45,7 +65,48 @@ spec:
             requests: {cpu: "2", memory: 2Gi}
             limits: {memory: 4Gi}
 ---
-# Headless: nginx resolves every replica's address and hashes sessions over them.
+# The GPU variant: the same server on one GPU (the image built with a CUDA torch base:
+# docker build --build-arg BASE=...); scale it up instead of, or beside, the CPU one.
+apiVersion: apps/v1
+kind: Deployment
+metadata:
+  name: sattn-gpu
+  labels: {app: sattn, variant: gpu}
+spec:
+  replicas: 0
+  selector:
+    matchLabels: {app: sattn, variant: gpu}
+  template:
+    metadata:
+      labels: {app: sattn, variant: gpu}
+    spec:
+      terminationGracePeriodSeconds: 35
+      containers:
+        - name: sattn
+          image: sattn:gpu
+          ports:
+            - {name: http, containerPort: 8000}
+            - {name: grpc, containerPort: 50051}
+          envFrom:
+            - configMapRef: {name: sattn-settings}
+          env:
+            - {name: SATTN_DEVICE, value: cuda}
+            - name: SATTN_REPLICA
+              valueFrom: {fieldRef: {fieldPath: metadata.name}}
+          lifecycle:
+            preStop:
+              exec: {command: ["sleep", "5"]}
+          readinessProbe:
+            httpGet: {path: /readyz, port: http}
+            periodSeconds: 5
+          livenessProbe:
+            httpGet: {path: /livez, port: http}
+            periodSeconds: 10
+          resources:
+            requests: {cpu: "4", memory: 8Gi}
+            limits: {memory: 16Gi, nvidia.com/gpu: 1}
+---
+# Headless: the router resolves every ready replica's address and hashes sessions over them.
 apiVersion: v1
 kind: Service
 metadata:
@@ -56,3 +117,126 @@ spec:
   ports:
     - {name: http, port: 8000}
     - {name: grpc, port: 50051}
+---
+apiVersion: autoscaling/v2
+kind: HorizontalPodAutoscaler
+metadata:
+  name: sattn
+spec:
+  scaleTargetRef: {apiVersion: apps/v1, kind: Deployment, name: sattn}
+  minReplicas: 3
+  maxReplicas: 12
+  metrics:
+    - type: Resource
+      resource:
+        name: cpu
+        target: {type: Utilization, averageUtilization: 70}
+  behavior:
+    # scaling down moves sessions (their SDKs heal them elsewhere): slowly
+    scaleDown:
+      stabilizationWindowSeconds: 300
+      policies:
+        - {type: Pods, value: 1, periodSeconds: 120}
+---
+apiVersion: policy/v1
+kind: PodDisruptionBudget
+metadata:
+  name: sattn
+spec:
+  maxUnavailable: 1
+  selector:
+    matchLabels: {app: sattn}
+---
+# The router: deploy/nginx.conf's routing, with the replicas found through the headless service
+# (nginx >= 1.27.3 re-resolves `server ... resolve` names as pods come and go).
+apiVersion: v1
+kind: ConfigMap
+metadata:
+  name: sattn-router
+data:
+  nginx.conf: |
+    events {}
+
+    http {
+      resolver kube-dns.kube-system.svc.cluster.local valid=5s;
+      map $uri $sattn_session {
+        ~^/v1/sessions/(?<sid>[A-Za-z0-9_-]+)  $sid;
+        default                                $request_id;
+      }
+      upstream sattn_http {
+        zone sattn_http 64k;
+        hash $sattn_session consistent;
+        server sattn-replicas.default.svc.cluster.local:8000 resolve max_fails=1 fail_timeout=10s;
+        keepalive 32;
+      }
+      map $http_x_sattn_session $sattn_grpc_session {
+        ""      $request_id;
+        default $http_x_sattn_session;
+      }
+      upstream sattn_grpc {
+        zone sattn_grpc 64k;
+        hash $sattn_grpc_session consistent;
+        server sattn-replicas.default.svc.cluster.local:50051 resolve max_fails=1 fail_timeout=10s;
+      }
+      server {
+        listen 8000;
+        client_max_body_size 1m;
+        location / {
+          proxy_pass http://sattn_http;
+          proxy_http_version 1.1;
+          proxy_set_header Connection "";
+          proxy_next_upstream error timeout;
+          proxy_connect_timeout 2s;
+        }
+      }
+      server {
+        listen 50051 http2;
+        location / {
+          grpc_pass grpc://sattn_grpc;
+          grpc_next_upstream error timeout;
+          grpc_connect_timeout 2s;
+          grpc_read_timeout 1h;
+          grpc_send_timeout 1h;
+        }
+      }
+    }
+---
+apiVersion: apps/v1
+kind: Deployment
+metadata:
+  name: sattn-router
+  labels: {app: sattn-router}
+spec:
+  replicas: 2
+  selector:
+    matchLabels: {app: sattn-router}
+  template:
+    metadata:
+      labels: {app: sattn-router}
+    spec:
+      containers:
+        - name: nginx
+          image: nginx:1.27.4
+          ports:
+            - {name: http, containerPort: 8000}
+            - {name: grpc, containerPort: 50051}
+          volumeMounts:
+            - {name: config, mountPath: /etc/nginx/nginx.conf, subPath: nginx.conf}
+          readinessProbe:
+            tcpSocket: {port: http}
+            periodSeconds: 5
+          resources:
+            requests: {cpu: 500m, memory: 128Mi}
+      volumes:
+        - name: config
+          configMap: {name: sattn-router}
+---
+apiVersion: v1
+kind: Service
+metadata:
+  name: sattn
+spec:
+  selector: {app: sattn-router}
+  ports:
+    - {name: http, port: 8000, targetPort: http}
+    - {name: grpc, port: 50051, targetPort: grpc}
