@@ -161,6 +161,7 @@ data:
       resolver kube-dns.kube-system.svc.cluster.local valid=5s;
       map $uri $sattn_session {
         ~^/v1/sessions/(?<sid>[A-Za-z0-9_-]+)  $sid;
+        ~^/view/(?<vid>[A-Za-z0-9_-]+)         $vid;
         default                                $request_id;
       }
       upstream sattn_http {

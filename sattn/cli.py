@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import sys
 from collections.abc import Sequence
@@ -173,6 +174,22 @@ def _bench_load(a: argparse.Namespace) -> int:
     return 0
 
 
+def _bench_soak(a: argparse.Namespace) -> int:
+    from .service.soak import run_soak
+
+    out = run_soak(minutes=a.minutes, concurrency=a.concurrency, agents=a.agents,
+                   every_s=a.every, json_path=a.json, threads=a.threads)
+    return 0 if out["flat"] else 1
+
+
+def _demo(a: argparse.Namespace) -> int:
+    from .demo import run_demo
+
+    with contextlib.suppress(KeyboardInterrupt):
+        run_demo(a.scene, a.speed, a.url, a.seconds)
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="sattn", description=__doc__)
     sub = p.add_subparsers(dest="cmd", required=True)
@@ -324,6 +341,25 @@ def build_parser() -> argparse.ArgumentParser:
     bl.add_argument("--json", help="also write the numbers as JSON here (results/load.json)")
     bl.add_argument("--model", help="checkpoint to serve (default the shipped all.pt)")
     bl.set_defaults(fn=_bench_load)
+
+    bs = bsub.add_parser("soak", help="sessions created, streamed and dropped for M minutes; "
+                         "the server's memory every minute")
+    bs.add_argument("--minutes", type=float, default=10.0)
+    bs.add_argument("--concurrency", type=int, default=32, help="sessions going at a time")
+    bs.add_argument("--agents", type=int, default=10, help="pedestrians per session")
+    bs.add_argument("--every", type=float, default=60.0, help="seconds between reports")
+    bs.add_argument("--threads", type=int, default=0)
+    bs.add_argument("--json", help="also write the numbers as JSON here")
+    bs.set_defaults(fn=_bench_soak)
+
+    dm = sub.add_parser("demo", help="replay a real scene into a session at 10 Hz and print "
+                        "the live viewer's URL")
+    dm.add_argument("--scene", choices=FOLDS, default="zara1")
+    dm.add_argument("--speed", type=float, default=1.0, help="times real time")
+    dm.add_argument("--url", help="a running server (its viewer on: SATTN_VIEWER=1); default: "
+                    "start one on free ports")
+    dm.add_argument("--seconds", type=float, default=0.0, help="stop after this long (0: never)")
+    dm.set_defaults(fn=_demo)
 
     from .service.settings import add_settings_flags
 

@@ -10,6 +10,7 @@ import hmac
 from collections.abc import Awaitable, Callable, Iterable, MutableMapping
 from pathlib import Path
 from typing import Any
+from urllib.parse import parse_qsl
 
 import grpc
 from sattn_client.errors import Unauthenticated
@@ -22,6 +23,14 @@ DENIED = ("a valid API key is required: Authorization: Bearer KEY, or X-API-Key:
           "same as metadata)")
 OPEN_PATHS = frozenset({"/livez", "/readyz", "/metrics"})
 OPEN_GRPC = "/grpc.health.v1.Health/"
+VIEWER = "/view"  # its pages and event streams may carry the key as ?key= (browsers' way)
+
+
+def _query_key(query: bytes) -> bytes | None:
+    for k, v in parse_qsl(query.decode("latin-1"), keep_blank_values=True):
+        if k == "key":
+            return v.encode("latin-1")
+    return None
 
 
 def load_keys(s: Settings) -> frozenset[bytes]:
@@ -73,7 +82,10 @@ class RestKeys:
                 scope["path"] in OPEN_PATHS and not self.keys.auth_health):
             return await self.app(scope, receive, send)
         headers = dict(scope["headers"])
-        if self.keys.from_headers(headers.get(b"authorization"), headers.get(b"x-api-key")):
+        given = headers.get(b"x-api-key")
+        if given is None and scope["path"].startswith(VIEWER):  # (an EventSource: ?key=)
+            given = _query_key(scope.get("query_string", b""))
+        if self.keys.from_headers(headers.get(b"authorization"), given):
             return await self.app(scope, receive, send)
         r = self.problem(401, DENIED, Unauthenticated.code, None,
                          {"WWW-Authenticate": 'Bearer realm="sattn"'})

@@ -312,6 +312,10 @@ def create_app(core: Predictor) -> FastAPI:
     app.state.predictor = core
     for r in (predict, sessions, health):
         app.include_router(r)
+    if core.settings.viewer:
+        from .viewer import viewer
+
+        app.include_router(viewer)
     app.add_exception_handler(SattnError, _sattn_error)
     app.add_exception_handler(RequestValidationError, _validation_error)
     app.add_exception_handler(HTTPException, _http_error)

@@ -71,6 +71,9 @@ class Settings(BaseSettings):
     tls_cert: Path | None = Field(None, description="PEM certificate (chain): serve HTTPS and "
                                   "gRPC over TLS (with tls_key)")
     tls_key: Path | None = Field(None, description="PEM private key of tls_cert")
+    viewer: bool = Field(False, description="serve the live session viewer at /view (it shows "
+                         "every session to whoever reaches the port; with API keys it asks for "
+                         "one)")
     replica: str = Field(default_factory=socket.gethostname, description="this server's name in "
                          "every answer (REST header X-Sattn-Replica, gRPC metadata "
                          "x-sattn-replica); default the host name")

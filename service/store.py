@@ -74,6 +74,10 @@ class SessionStore:
         self.metrics.sessions.set(len(self._sessions))
         return s
 
+    def sessions(self) -> list[Session]:
+        """The open sessions."""
+        return list(self._sessions.values())
+
     def find(self, session_id: str) -> Session | None:
         """The live session, or None; its last use is left as it was."""
         return self._sessions.get(session_id)
