@@ -1,10 +1,11 @@
 """One batcher for the whole process: pending jobs of all sessions and windows, run together.
 
-Two lanes. Session steps (small, and a robot waits on each) go first: they wait at most
-`wait_s` for company, or until `max_agents` agents are gathered, and run as one batch. Windows
-are batched the same way, but observed a chunk of steps at a time (at most `chunk_agent_steps`
-agents x steps per chunk, at least one step), and the step lane is served between chunks: a
-128-agent window holds a session step back by one chunk, not by the whole window.
+Two lanes. Session steps (small, and a robot waits on each) wait at most `wait_s` for company,
+or until `max_agents` agents are gathered, and run as one batch. Windows are batched the same
+way, but observed a chunk of steps at a time (at most `chunk_agent_steps` agents x steps per
+chunk, at least one step). When both lanes have work they take turns, a batch of steps and a
+chunk of windows: a 128-agent window holds a session step back by one chunk, not by the whole
+window, and a stream of steps cannot starve the windows.
 
 A job whose caller has gone (its future cancelled: a gRPC deadline or cancellation, a REST
 client that disconnected) is never started, and a window batch whose callers have all gone
@@ -126,11 +127,16 @@ class Batcher:
         return await asyncio.get_running_loop().run_in_executor(self._pool, fn)
 
     async def _loop(self) -> None:
+        window_turn = False  # under contention steps and window chunks take turns
         while True:
             self._prune()
-            if self._steps:
+            windows_waiting = self._active is not None or bool(self._windows)
+            if self._steps and not (windows_waiting and window_turn):
                 await self._run_steps(await self._gather(self._steps))
-            elif self._active is not None:
+                window_turn = True
+                continue
+            window_turn = False
+            if self._active is not None:
                 await self._run_chunk()
             elif self._windows:
                 batch = await self._gather(self._windows)

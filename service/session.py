@@ -73,6 +73,7 @@ class Session:
         self.limits = limits
         self.lock = asyncio.Lock()
         self.last_used = now  # monotonic seconds
+        self.created = now
         self.crowd = _Crowd()
 
     def draft(self, frame: Frame) -> Draft:

@@ -43,11 +43,12 @@ async def page_list() -> Response:
 
 @viewer.get("/api/sessions")
 async def sessions(request: Request) -> Response:
-    """The open sessions: id, tracks, steps, seconds since the session was last used."""
+    """The open sessions: id, tracks, steps, age and idle time (seconds)."""
     core = _core(request)
     now = core.store.clock()
     out = [{"session_id": s.id, "tracks": s.tracks, "steps": s.crowd.steps,
-            "idle_s": round(now - s.last_used, 1)} for s in core.store.sessions()]
+            "age_s": round(now - s.created, 1), "idle_s": round(now - s.last_used, 1)}
+           for s in core.store.sessions()]
     return JSONResponse({"sessions": out})
 
 

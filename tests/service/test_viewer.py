@@ -36,7 +36,11 @@ def test_the_viewer_is_off_unless_turned_on(server):
 def test_the_viewer_with_api_keys_wants_one_also_as_a_query(make_server):
     s = make_server(viewer=True, api_keys="view-key")
     assert s.http.get("/view/api/sessions").status_code == 401
-    assert s.http.get("/view/api/sessions?key=view-key").is_success
+    listed = s.http.get("/view/api/sessions?key=view-key")
+    assert listed.is_success and listed.json() == {"sessions": []}
+    s.http.put("/v1/sessions/v-1", headers={"X-API-Key": "view-key"})
+    (one,) = s.http.get("/view/api/sessions?key=view-key").json()["sessions"]
+    assert one["session_id"] == "v-1" and one["steps"] == 0 and one["age_s"] >= 0
     assert s.http.get("/v1/sessions/x?key=view-key").status_code == 401  # (the viewer only)
 
 
