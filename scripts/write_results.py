@@ -601,7 +601,14 @@ def modes_speed(bench: dict[str, Any]) -> list[str]:
 
 
 def bench_readme(bench: dict[str, Any]) -> str:
-    """The README's sentence on the window at N = TARGET_AGENTS."""
+    """The README's sentence: the crowd-scale targets of the served model, when the bench has
+    them; else the window at N = TARGET_AGENTS (the rollout head's)."""
+    got = crowd_targets(bench)
+    if got:
+        each = [f"{what} {x:.1f} ms (at most {t:g}: {met(ok)})" for what, x, t, ok in got]
+        return (f"With {bench['threads']} torch threads, the served model (the modes head, "
+                f"{bench['neighbours']}-nearest within {bench['radius_m']:g} m, batch 1): "
+                + and_list(each, "; ") + ".")
     got = {what: (x, t, ok) for what, x, t, ok in speed_targets(bench)}
     wins = [(w[-4:], *got[w]) for w in ("window fp32", "window bf16") if w in got]
     if not wins:

@@ -169,6 +169,9 @@ def test_crowd_targets_follow_the_neighbourhood_rows(tmp_path: Path) -> None:
     text = wr.results_md(tmp_path)
     assert "## Crowd scale" in text and "2 of 4 met." in text
     assert "window at N = 512 (fp32) 2000.0 ms (at most 1500: not met)" in text
+    readme = wr.readme_blocks(tmp_path)["bench"]
+    assert readme.startswith("With 3 torch threads, the served model (the modes head, "
+                             "8-nearest within 6 m, batch 1): streaming step at N = 20 (fp32)")
 
 
 def fold(sa_ade: float, cv_ade: float) -> dict[str, Any]:
