@@ -1068,6 +1068,29 @@ def modes_section(res: Path, checkpoints: Sequence[dict[str, Any]]) -> list[str]
     return out
 
 
+def served_section(served: dict[str, Any]) -> list[str]:
+    """all.pt, the served model, on the five test splits against constant velocity."""
+    rows = ["| test split | served ADE | served FDE | CV ADE | CV FDE | best-of-20 ADE / FDE "
+            "(field) | below CV in ADE |", "|---|---:|---:|---:|---:|---:|---|"]
+    below = 0
+    folds = [f for f in ROWS if f in served["folds"]]
+    for f in [*folds, "mean"]:
+        r = served["mean"] if f == "mean" else served["folds"][f]
+        m, cv = r[SA], r["cv"]
+        ok = m["ade"] < cv["ade"]
+        below += ok and f != "mean"
+        rows.append(f"| {NAMES.get(f, f)} | {m['ade']:.3f} | {m['fde']:.3f} | {cv['ade']:.3f} "
+                    f"| {cv['fde']:.3f} | {m['min_ade_field']:.3f} / {m['min_fde_field']:.3f} "
+                    f"| {'yes' if ok else 'no'} |")
+    return ["### The served model on frames it never saw", "",
+            "`sattn evaluate --fold all --model model/checkpoints/all.pt --protocol sgan --samples "
+            "20 --json results/served_sgan.json`: all.pt is trained on every scene's train split "
+            "and selected on every val split, so each test split is time it neither trained nor "
+            "was selected on, though of scenes whose other parts it trained on (a new scene is "
+            "what the leave-one-out checkpoints above are tested on).", "", *rows, "",
+            f"It is below constant velocity in ADE on {below} of {len(folds)} test splits.", ""]
+
+
 def results_md(res: Path = RES, checkpoints: Sequence[dict[str, Any]] = ()) -> str:
     """RESULTS.md's text from the JSON files in res and the checkpoints (checkpoint_rows)."""
     sgan, paper = load("sgan", res), load("paper", res)
@@ -1081,6 +1104,9 @@ def results_md(res: Path = RES, checkpoints: Sequence[dict[str, Any]] = ()) -> s
            "(`model/checkpoints/`); the paper's rollout head is kept for Table I and the "
            "ablations (`model/checkpoints/rollout/`, `--head rollout`).", ""]
     out += modes_section(res, checkpoints)
+    served = load("served_sgan", res)
+    if served:
+        out += served_section(served)
     if sgan:
         out += ["## The rollout head, protocol sgan (the community standard)", "",
                 "`sattn evaluate --fold all --head rollout --protocol sgan --samples 20 --bf16 "
