@@ -88,6 +88,7 @@ class Service:
         self.http_port = sock.getsockname()[1]
         config = uvicorn.Config(
             create_app(self.core), log_level=s.log_level, lifespan="off", access_log=False,
+            log_config=None,  # (its loggers go to ours: JSON lines, logs.configure)
             timeout_graceful_shutdown=int(s.grace_s),
             ssl_certfile=None if s.tls_cert is None else str(s.tls_cert),
             ssl_keyfile=None if s.tls_key is None else str(s.tls_key))
