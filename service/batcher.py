@@ -20,6 +20,7 @@ from __future__ import annotations
 import asyncio
 import time
 from collections import deque
+from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from typing import Any
@@ -122,7 +123,7 @@ class Batcher:
             if timer is not None:
                 timer.cancel()
 
-    async def on_model_thread(self, fn: Any) -> Any:
+    async def on_model_thread(self, fn: Callable[[], Any]) -> Any:
         """Call fn on the model's thread (the warm-up), outside any batch."""
         return await asyncio.get_running_loop().run_in_executor(self._pool, fn)
 

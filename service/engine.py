@@ -43,10 +43,6 @@ class WindowRun:
         self.t = 0  # steps observed
 
     @property
-    def agents(self) -> int:
-        return sum(j.agents for j in self.jobs)
-
-    @property
     def steps_left(self) -> int:
         return int(self.pos.shape[1]) - self.t
 
@@ -99,9 +95,7 @@ class Engine:
         self.run([StepJob(f.state, np.array([0, 1, -1]), np.zeros((3, 2), np.float32), 2)])
 
     def _windows(self, jobs: list[Any]) -> list[Forecast]:
-        run = self.start_windows(jobs)
-        self.advance(run, run.steps_left)
-        return self.finish(run)
+        return self.finish(self.start_windows(jobs))
 
     @torch.no_grad()
     def start_windows(self, jobs: list[WindowJob]) -> WindowRun:

@@ -17,6 +17,8 @@ import asyncio
 import json
 import math
 import os
+import shutil
+import subprocess
 import sys
 import threading
 import time
@@ -28,6 +30,8 @@ from typing import Any, TypeVar
 import grpc
 import numpy as np
 import torch
+from sattn_client import Client
+from sattn_client.convert_pb import window_from_pb
 from sattn_client.proto import predictor_pb2 as pb
 from sattn_client.proto import predictor_pb2_grpc as pb_grpc
 
@@ -35,6 +39,7 @@ from ..defaults import STEP_S
 from ..model.checkpoint import default_checkpoint
 from .engine import Engine
 from .metrics import Metrics
+from .predictions import window_job
 from .server import Service
 from .settings import Settings
 
@@ -425,11 +430,6 @@ def _capacity_report(found: list[dict[str, Any]]) -> str:
 def measure_calls(engine: Engine, repeats: int) -> list[dict[str, Any]]:
     """The median ms of one 2-agent window Predict through each transport (the SDK over REST
     and over gRPC, curl, a raw grpc stub) and of the engine alone, on a fresh server."""
-    import shutil
-    import subprocess
-
-    from sattn_client import Client
-
     request = big_window(2)
     window = {a.id: [[o.x, o.y] for o in a.positions] for a in request.agents}
     body = json.dumps({"agents": [{"id": k, "positions": v} for k, v in window.items()]})
@@ -449,9 +449,6 @@ def measure_calls(engine: Engine, repeats: int) -> list[dict[str, Any]]:
         return 1000 * float(np.median(times))
 
     try:
-        from sattn_client.convert_pb import window_from_pb
-
-        from .predictions import window_job
         wjob = window_job(window_from_pb(request), 128, 20, engine.modes_max)
         rows.append({"path": "engine alone (the model's work)", "ms": median_ms(
             lambda: engine.run([wjob]))})

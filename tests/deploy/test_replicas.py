@@ -172,20 +172,21 @@ def test_sessions_keep_their_replica_and_survive_a_kill_and_a_drain(cluster):
     where |= {d.session.session_id: replica_of(c, d.session.session_id, "grpc")
               for d in streams}
     assert all(s.healed == 0 for s in sessions) and all(d.session.healed == 0 for d in streams)
-    assert {replica_of(c, s.session_id, "http") for s in sessions[:3]} <= set(where.values())
+    assert all(replica_of(c, s.session_id, "http") == where[s.session_id] for s in sessions)
     assert len(set(where.values())) >= 2  # spread over the replicas
 
     # 2. the replica holding most sessions is killed: nobody sees an error, and those sessions
     # heal on another replica (their predictions at once: the SDK replays their history)
     names = [r.name for r in c["replicas"]]
     victim = max(names, key=lambda n: list(where.values()).count(n))
-    doomed = {sid for sid, n in where.items() if n == victim}
+    every = [*sessions, *(d.session for d in streams)]
+    doomed = [s for s in every if where[s.session_id] == victim]  # (ids change as they heal)
+    spared = [s for s in every if where[s.session_id] != victim]
     next(r for r in c["replicas"] if r.name == victim).proc.send_signal(signal.SIGKILL)
     for _ in range(3):
         step_all()
-    every = [*sessions, *(d.session for d in streams)]
-    assert all(s.healed >= 1 for s in every if s.session_id in doomed or s.healed)
-    assert sum(s.healed for s in every) >= len(doomed)
+    assert doomed and all(s.healed == 1 for s in doomed)
+    assert all(s.healed == 0 for s in spared)
     moved = {s.session_id: replica_of(c, s.session_id, "http") for s in sessions}
     assert victim not in moved.values()
 
