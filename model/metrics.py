@@ -14,6 +14,7 @@ __all__ = [
     "ade_fde",
     "best_of_k",
     "best_of_k_field",
+    "calibrating_scale",
     "constant_velocity",
     "ellipse_shares",
     "gaussian_log_density",
@@ -127,6 +128,20 @@ def ellipse_shares(
         n = int(v.sum())
         out[s] = {r: float((m2[v, s] <= r * r).sum() / n) if n else math.nan for r in (1, 2)}
     return out
+
+
+def calibrating_scale(
+    truth: np.ndarray,
+    mean: np.ndarray,
+    sigma: np.ndarray,
+    rho: np.ndarray,
+    valid: np.ndarray,
+    share: float = ELLIPSE_CALIBRATED[1],
+) -> float:
+    """The factor on every sigma (A, S, 2) whose 1-sigma ellipses hold `share` of the valid
+    true positions (A, S, 2), all steps pooled: that quantile of the Mahalanobis distances."""
+    m = np.sqrt(_mahalanobis2(truth, mean, sigma, rho)[valid])
+    return float(np.quantile(m, share)) if len(m) else math.nan
 
 
 def constant_velocity(obs: np.ndarray, obs_valid: np.ndarray, steps: int = 12) -> np.ndarray:

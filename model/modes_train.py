@@ -3,6 +3,7 @@ loss. Shapes: B windows, T steps, N agents, K modes, S = 12 predicted steps; met
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 
 import numpy as np
@@ -11,9 +12,19 @@ from torch import Tensor
 
 from ..defaults import OBS_LEN, PRED_LEN
 from .data import Batch, Window, collate
-from .network import HEADING_DECAY, CrowdModel, Frame, Modes, gaussian_nll, update_heading
+from .network import (
+    HEADING_DECAY,
+    CrowdModel,
+    Frame,
+    Modes,
+    gaussian_nll,
+    relaxed_path,
+    update_heading,
+)
 
-__all__ = ["agent_frame_futures", "batch_modes_loss", "fit_model_anchors", "modes_loss"]
+__all__ = [
+    "agent_frame_futures", "batch_modes_loss", "fit_model_anchors", "fit_relax", "modes_loss",
+]
 
 
 def _present_frames(pos: Tensor, present: Tensor, decay: float
@@ -36,27 +47,46 @@ def _present_frames(pos: Tensor, present: Tensor, decay: float
 
 def agent_frame_futures(windows: Sequence[Window], decay: float = HEADING_DECAY, chunk: int = 256
                         ) -> tuple[np.ndarray, np.ndarray]:
-    """Residual futures over constant velocity in the agent frame (A, S, 2), and speeds (A,)
-    metres per step, of every scored agent present at the present and at all 12 future steps."""
-    res, speeds = [], []
+    """The futures (A, S, 2) metres in the agent frame (origin at the present position) and the
+    last displacements (A, 2) metres per step in the same frame, of every scored agent present
+    at the present and at all 12 future steps."""
+    fut_a, owns = [], []
     for i in range(0, len(windows), chunk):
         b = collate(windows[i:i + chunk])
         pos, present = b.positions.double(), b.present
         last, vel, frame = _present_frames(pos[:, :OBS_LEN], present[:, :OBS_LEN], decay)
         fut = pos[:, OBS_LEN:OBS_LEN + PRED_LEN].permute(0, 2, 1, 3)  # (B, N, S, 2)
-        steps = torch.arange(1, PRED_LEN + 1, dtype=pos.dtype)[:, None]
-        cv = last[:, :, None] + steps * vel[:, :, None]  # (B, N, S, 2)
-        r = frame.into(fut - last[:, :, None]) - frame.into(cv - last[:, :, None])
         ok = (b.scored & present[:, OBS_LEN - 1]
               & present[:, OBS_LEN:OBS_LEN + PRED_LEN].all(1) & frame.has)  # (B, N)
-        res.append(r[ok].numpy())
-        speeds.append(vel.norm(dim=-1)[ok].numpy())
-    return np.concatenate(res), np.concatenate(speeds)
+        fut_a.append(frame.into(fut - last[:, :, None])[ok].numpy())
+        owns.append(frame.into(vel)[ok].numpy())
+    return np.concatenate(fut_a), np.concatenate(owns)
+
+
+# The grid fit_relax searches: v* in metres per step (0.25 to 0.7 m/step = 0.6 to 1.75 m/s) and
+# the time constant in steps (2 to 8 s, and 40 s, nearly none).
+RELAX_SPEEDS = tuple(np.round(np.arange(0.25, 0.701, 0.05), 2))
+RELAX_STEPS = (5.0, 10.0, 15.0, 20.0, 30.0, 50.0, 100.0)
+
+
+def fit_relax(fut_a: np.ndarray, own: np.ndarray) -> tuple[float, float]:
+    """The (v*, tau) of relaxed_path with the least mean displacement error over training
+    futures fut_a (A, S, 2) from their last displacements own (A, 2), both in the agent frame."""
+    f, o = torch.as_tensor(fut_a), torch.as_tensor(own)
+    best = (float("inf"), math.inf, 1.0)
+    for v in RELAX_SPEEDS:
+        for tau in RELAX_STEPS:
+            path = relaxed_path(o, f.shape[1], torch.tensor([v, tau], dtype=f.dtype))
+            err = float((path - f).norm(dim=-1).mean())
+            if err < best[0]:
+                best = (err, float(v), tau)
+    return best[1], best[2]
 
 
 def fit_model_anchors(model: CrowdModel, windows: Sequence[Window], seed: int = 0) -> None:
-    """Fit the modes head's anchors on the training windows (k-means of the residual futures
-    per speed bin, with y-flipped copies) and store them in the model."""
+    """Fit the modes head's base (with base "relax", fit_relax) and its anchors (k-means of the
+    residual futures over the base per speed bin, with y-flipped copies) on the training
+    windows, and store them in the model."""
     from .anchors import BINS, fit_anchors
 
     head = model.modes_head
@@ -64,8 +94,13 @@ def fit_model_anchors(model: CrowdModel, windows: Sequence[Window], seed: int = 
         raise ValueError("the model has no modes head")
     if model.cfg.anchor_bins != len(BINS) - 1:
         raise ValueError(f"anchor_bins must be {len(BINS) - 1} (anchors.BINS: {BINS})")
-    res, speeds = agent_frame_futures(windows, model.cfg.heading_decay)
-    anchors = fit_anchors(res, speeds, k=model.cfg.modes, bins=BINS, seed=seed)
+    fut_a, own = agent_frame_futures(windows, model.cfg.heading_decay)
+    if model.cfg.base == "relax":
+        head.relax.copy_(torch.tensor(fit_relax(fut_a, own)))
+    with torch.no_grad():
+        path = head.base(torch.as_tensor(own, dtype=torch.float64)).numpy()  # (A, S, 2)
+    anchors = fit_anchors(fut_a - path, np.linalg.norm(own, axis=-1), k=model.cfg.modes,
+                          bins=BINS, seed=seed)
     head.set_anchors(torch.as_tensor(anchors.edges, dtype=head.anchor_edges.dtype),
                      torch.as_tensor(anchors.centres, dtype=head.anchor_centres.dtype))
 

@@ -83,6 +83,12 @@ class ModelConfig:
     neighbours: int = 0  # Social Attention's spatial edges: to each pedestrian's k nearest
     # neighbours only (0: to everyone, the paper's dense graph); chosen on val
     radius_m: float = 0.0  # ... and only to those within this distance (0: no limit)
+    ellipse_scale: float = 1.0  # the modes head's served Gaussian has its sigmas times this,
+    # chosen on val so that its 1-sigma ellipses hold 39.3 % of the true positions
+    base: Literal["cv", "relax"] = "cv"  # the modes head's base future, which the anchors and
+    # the deterministic output refine: constant velocity, or a walker faster than a speed v*
+    # slowing toward it (relaxed_path; v* and its time constant fitted to the fold's training
+    # futures and stored in the head's `relax` buffer)
 
     @classmethod
     def paper(cls) -> ModelConfig:
@@ -369,10 +375,11 @@ class Modes:
             return (self.prob[:, :, None, :, None] * self.mean).sum(1)
         return self.by_probability().mean[:, 0]
 
-    def gaussian_about(self, centre: Tensor) -> tuple[Tensor, Tensor]:
+    def gaussian_about(self, centre: Tensor, scale: float = 1.0) -> tuple[Tensor, Tensor]:
         """One Gaussian per step about centre (B, S, N, 2): the mixture's second moment about it,
         sum_k p_k (Sigma_k + (mu_k - centre)(mu_k - centre)^T), as sigma (B, S, N, 2), rho
-        (B, S, N). Its ellipses hold the spread between the modes as well as within them."""
+        (B, S, N), its sigmas times scale (ModelConfig.ellipse_scale). Its ellipses hold the
+        spread between the modes as well as within them."""
         p = self.prob[:, :, None, :]  # (B, K, 1, N)
         d = self.mean - centre[:, None]  # (B, K, S, N, 2)
         sx, sy = self.sigma[..., 0], self.sigma[..., 1]
@@ -381,18 +388,20 @@ class Modes:
         vxy = (p * (self.rho * sx * sy + d[..., 0] * d[..., 1])).sum(1)
         sigma = torch.stack([vxx, vyy], -1).sqrt()
         rho = (vxy / (sigma[..., 0] * sigma[..., 1])).clamp(-0.99, 0.99)
-        return sigma, rho
+        return sigma * scale, rho
 
 
 class ModesHead(nn.Module):
     """From the present node state: K anchored futures refined, scored, with a Gaussian per
     step, and a deterministic future; computed in the agent frame, returned in the world.
 
-    Anchors (speed bins of K residual futures over constant velocity, in the agent frame, from
-    the fold's training windows) are buffers: the checkpoint carries them."""
+    Anchors (speed bins of K residual futures over the base future, constant velocity or
+    relaxed_path, in the agent frame, from the fold's training windows) are buffers, and so is
+    the relaxation: the checkpoint carries them."""
 
     anchor_edges: Tensor  # (bins + 1,) metres per step
     anchor_centres: Tensor  # (bins, K, S, 2) metres, agent frame
+    relax: Tensor  # (2,) v* metres per step, tau steps (base "relax" only)
 
     def __init__(self, cfg: ModelConfig, horizon: int = 12) -> None:
         super().__init__()
@@ -418,6 +427,9 @@ class ModesHead(nn.Module):
             nn.init.zeros_(lin.bias)
         with torch.no_grad():  # sigmas start at 0.3 m
             self.refine.bias.view(-1, s, 5)[..., 2:4] = math.log(0.3)
+        if cfg.base == "relax":  # (v* metres per step, time constant in steps)
+            self.register_buffer("relax", torch.tensor([math.inf, 1.0]))
+        self.relaxed = cfg.base == "relax"
         self.register_buffer("anchor_edges", torch.zeros(cfg.anchor_bins + 1))
         self.register_buffer("anchor_centres", torch.zeros(cfg.anchor_bins, k, s, 2))
         self.sigma_min = cfg.sigma_min
@@ -426,6 +438,10 @@ class ModesHead(nn.Module):
         """edges (bins+1,) metres per step, centres (bins, K, S, 2) metres in the agent frame."""
         self.anchor_edges.copy_(edges)
         self.anchor_centres.copy_(centres)
+
+    def base(self, own: Tensor) -> Tensor:
+        """The base future (B, N, S, 2) in the agent frame from the last displacement own."""
+        return relaxed_path(own, self.s, self.relax if self.relaxed else None)
 
     def forward(self, state: CrowdState, frame: Frame, scale: float) -> Modes:
         b, n, _ = state.pos.shape
@@ -445,15 +461,14 @@ class ModesHead(nn.Module):
         else:
             logits = _full(self.score(z))  # (B, N, K)
             r = _full(self.refine(z)).view(b, n, k, s, 5)
-        steps = torch.arange(1, s + 1, device=own.device, dtype=own.dtype)  # (S,)
-        cv = steps[:, None] * own[:, :, None, :]  # (B, N, S, 2) constant velocity, agent frame
-        mean_a = cv[:, :, None] + anchors + r[..., :2] / scale  # (B, N, K, S, 2)
+        path = self.base(own)  # (B, N, S, 2) constant velocity (or relaxed), agent frame
+        mean_a = path[:, :, None] + anchors + r[..., :2] / scale  # (B, N, K, S, 2)
         sigma_a = torch.exp(r[..., 2:4].clamp(-12, 6)) / scale + self.sigma_min
         rho_a = 0.99 * torch.tanh(r[..., 4])  # (B, N, K, S)
-        best_a = cv + _full(self.deterministic(z)).view(b, n, s, 2) / scale  # (B, N, S, 2)
+        best_a = path + _full(self.deterministic(z)).view(b, n, s, 2) / scale  # (B, N, S, 2)
         pos = state.pos[:, :, None, None]  # (B, N, 1, 1, 2)
         mean = pos + frame.out_of(mean_a)
-        anchor = pos + frame.out_of(cv[:, :, None] + anchors)
+        anchor = pos + frame.out_of(path[:, :, None] + anchors)
         sigma, rho = frame.gaussian_out_of(sigma_a, rho_a)
         best = state.pos[:, :, None] + frame.out_of(best_a)  # (B, N, S, 2)
         m = state.present.to(mean.dtype)
@@ -548,6 +563,22 @@ class CrowdModel(nn.Module):
 
         return Rollout(stack(pts), stack(means), stack(sigmas), stack(rhos), stack(attn))
 
+
+
+def relaxed_path(own: Tensor, steps: int, relax: Tensor | None = None) -> Tensor:
+    """Future displacements (..., S, 2) from the last one own (..., 2) metres per step, along
+    own: constant velocity, k * own at step k; or with relax = (v*, tau), a walker faster than
+    v* slowing toward it, speed v* + (v - v*) exp(-k / tau) at step k (slower walkers keep
+    theirs). Both turn with own, so the head stays rotation-equivariant."""
+    k = torch.arange(1, steps + 1, device=own.device, dtype=own.dtype)  # (S,)
+    if relax is None:
+        return k[:, None] * own[..., None, :]
+    v_star, tau = relax[0].to(own.dtype), relax[1].to(own.dtype)
+    speed = own.norm(dim=-1, keepdim=True)  # (..., 1)
+    step_speed = torch.where(speed > v_star, v_star + (speed - v_star) * torch.exp(-k / tau),
+                             speed)  # (..., S)
+    ratio = step_speed.cumsum(-1) / speed.clamp(min=1e-9)  # (..., S) distance over speed
+    return ratio[..., None] * own[..., None, :]
 
 
 def motion(state: CrowdState, pos: Tensor, present: Tensor) -> tuple[Tensor, Tensor, Tensor]:

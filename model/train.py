@@ -17,7 +17,7 @@ from tqdm import tqdm
 
 from ..defaults import TrainArgs
 from .baselines import build_model
-from .checkpoint import save_checkpoint
+from .checkpoint import load_checkpoint, save_checkpoint
 from .data import OBS_LEN, Batch, Window, collate, split_windows
 from .evaluate import autocast, evaluate_windows
 from .modes_train import batch_modes_loss, fit_model_anchors
@@ -98,6 +98,17 @@ def bucket_batches(
     return [out[p] for p in torch.randperm(len(out), generator=gen).tolist()]
 
 
+def init_from(model: CrowdModel, path: str) -> None:
+    """Load a checkpoint's weights into model, which must have the same architecture; only a
+    relaxed base (fitted afresh) may be missing from it."""
+    blob = load_checkpoint(path)
+    missing, unexpected = model.load_state_dict(blob["state_dict"], strict=False)
+    missing = [k for k in missing if k != "modes_head.relax"]
+    if missing or unexpected:
+        raise ValueError(f"{path} does not fit this model: missing {missing}, "
+                         f"unexpected {unexpected}")
+
+
 def _lr(args: TrainArgs, epoch: int) -> float:
     if args.lr_schedule == "constant":
         return args.lr
@@ -128,6 +139,8 @@ def train(args: TrainArgs, resume: bool = False) -> dict[str, Any]:
     if args.max_windows:
         windows = windows[: args.max_windows]
     val = split_windows(args.fold, "val", "sgan", args.val_stride, args.data)
+    if args.init:
+        init_from(model, args.init)
     if cfg.head == "modes":  # anchors from this fold's training futures only
         fit_model_anchors(model, windows, args.seed)
     ema = {k: t.detach().clone() for k, t in model.state_dict().items()}  # with --ema

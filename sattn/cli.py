@@ -36,7 +36,7 @@ def _train(a: argparse.Namespace) -> int:
         bf16=a.bf16, augment=not a.no_augment, rollout=not a.teacher_forcing,
         all_steps=a.all_steps, ema=a.ema, ade_weight=a.ade_weight, paper=a.paper,
         val_stride=a.val_stride, max_windows=a.max_windows, data=a.data, threads=a.threads,
-        weight_decay=a.weight_decay, speed_scale=a.speed_scale,
+        weight_decay=a.weight_decay, speed_scale=a.speed_scale, init=a.init,
         model=model,
     )
     best = train(args, resume=a.resume)
@@ -233,6 +233,8 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--max-windows", type=int, default=TRAIN.max_windows,
                    help="first N training windows only")
     t.add_argument("--threads", type=int, default=TRAIN.threads, help="torch threads (0: default)")
+    t.add_argument("--init", help="start from this checkpoint's weights (same architecture; "
+                   "the modes head's anchors and base are fitted afresh to the fold)")
     t.add_argument("--data", help=DATA_HELP)
     t.add_argument("--resume", action="store_true", help="continue from OUT.resume.pt")
     t.set_defaults(fn=_train)

@@ -63,6 +63,8 @@ class TrainArgs:
     paper: bool = False  # the paper's variant: absolute node positions, m/sqrt(d) scores
     val_stride: int = 1
     max_windows: int = 0  # use only the first N training windows (0: all); for tests
+    init: str | None = None  # start from this checkpoint's weights (the modes head's anchors
+    # and base are fitted afresh to the fold)
     data: str | None = None
     threads: int = 0
     model: dict[str, Any] = field(default_factory=dict)  # extra ModelConfig fields

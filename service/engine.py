@@ -185,7 +185,7 @@ class Engine:
         m = self.model.modes(state).spread(self.model.cfg.spread_m)  # (B, K, [S,] N, ...)
         prob, mean, sigma, rho = m.prob, m.mean, m.sigma, m.rho
         ml = m.most_likely(self.model.cfg.most_likely)  # (B, S, N, 2)
-        ml_sigma, ml_rho = m.gaussian_about(ml)  # the whole mixture's spread about it
+        ml_sigma, ml_rho = m.gaussian_about(ml, self.model.cfg.ellipse_scale)  # mixture's spread
         np_ = lambda t: t.float().cpu().numpy()  # noqa: E731
         ml_n, prob_n, mean_n, sigma_n, rho_n = map(np_, (ml, prob, mean, sigma, rho))
         ml_sigma_n, ml_rho_n = np_(ml_sigma), np_(ml_rho)

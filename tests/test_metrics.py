@@ -14,6 +14,7 @@ from sattn.model.metrics import (
     ade_fde,
     best_of_k,
     best_of_k_field,
+    calibrating_scale,
     constant_velocity,
     ellipse_shares,
     mixture_nll,
@@ -188,3 +189,23 @@ def test_ellipse_shares_hand_made() -> None:
     rho[:, 2] = 0.5  # correlated: squared distances 1/3, 4/3, 4 (on the edge) and 16/3
     truth[:, 2] = [[0.5, 0.5], [1.0, 1.0], [1.0, -1.0], [2.0, 0.0]]
     assert ellipse_shares(truth, mean, sigma, rho, valid, steps=(2,)) == {2: {1: 0.25, 2: 0.75}}
+
+
+def test_calibrating_scale_undoes_a_served_gaussian_too_wide() -> None:
+    rng = np.random.default_rng(4)
+    a, s = 100_000, 3
+    mean, rho = np.zeros((a, s, 2)), np.full((a, s), 0.4)
+    sigma = np.broadcast_to(np.array([0.5, 1.0]), (a, s, 2))
+    z = rng.standard_normal((a, s, 2))
+    truth = np.stack([sigma[..., 0] * z[..., 0],
+                      sigma[..., 1] * (0.4 * z[..., 0] + np.sqrt(1 - 0.16) * z[..., 1])], -1)
+    valid = np.ones((a, s), bool)
+    wide = 2.5 * sigma  # served 2.5 times too wide: the truth's own Gaussian needs 1 / 2.5
+    c = calibrating_scale(truth, mean, wide, rho, valid)
+    assert c == pytest.approx(0.4, rel=0.01)
+    shares = ellipse_shares(truth, mean, c * wide, rho, valid, steps=(0, 2))
+    assert shares[2][1] == pytest.approx(ELLIPSE_CALIBRATED[1], abs=0.01)
+    assert shares[2][2] == pytest.approx(ELLIPSE_CALIBRATED[2], abs=0.01)  # a Gaussian: both
+    valid[:, 1:] = False  # only valid steps count: one step far off changes nothing
+    truth[:, 1] += 100.0
+    assert calibrating_scale(truth, mean, wide, rho, valid) == pytest.approx(c, rel=0.02)

@@ -24,10 +24,14 @@ WINDOW = {"agents": [
     {"id": "c", "positions": [[1.0, 2.0]] * 7 + [[1.01, 2.0]]}]}
 
 
+ELLIPSE_SCALE = 0.6  # the checkpoint's calibration of its served Gaussian
+
+
 @pytest.fixture(scope="module")
 def modes_server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Running]:
     torch.manual_seed(0)
-    model = build_model(ModelConfig(head="modes", agent_frame=True, modes=4, anchor_bins=2))
+    model = build_model(ModelConfig(head="modes", agent_frame=True, modes=4, anchor_bins=2,
+                                    ellipse_scale=ELLIPSE_SCALE))
     with torch.no_grad():
         for p in model.modes_head.parameters():
             p.add_(torch.randn_like(p) * 0.05)
@@ -99,7 +103,8 @@ def test_a_session_frame_asks_for_modes_like_samples(modes_server):
             assert all(len(a.modes) == (2 if k == 8 else 0) for a in u.prediction.agents)
     top = u.prediction.agents[0]
     assert top.modes[0].p >= top.modes[1].p
-    # the most-likely future's Gaussian is the whole mixture's second moment about it
+    # the most-likely future's Gaussian is the whole mixture's second moment about it, its
+    # sigmas times the checkpoint's ellipse_scale
     with Client(f"grpc://{modes_server.target}") as c:
         a = c.predict({w["id"]: w["positions"] for w in WINDOW["agents"]}, modes=4).agents[0]
     mean = np.array(a.mean)  # (S, 2)
@@ -109,6 +114,7 @@ def test_a_session_frame_asks_for_modes_like_samples(modes_server):
     d = mu - mean
     var = (p[..., None] * (sd**2 + d**2)).sum(0)  # (S, 2)
     cov = (p * (r * sd[..., 0] * sd[..., 1] + d[..., 0] * d[..., 1])).sum(0)  # (S,)
-    np.testing.assert_allclose(a.sigma, np.sqrt(var), rtol=1e-4, atol=1e-6)
+    np.testing.assert_allclose(a.sigma, ELLIPSE_SCALE * np.sqrt(var), rtol=1e-4, atol=1e-6)
     np.testing.assert_allclose(a.rho, cov / np.sqrt(var).prod(-1), atol=1e-4)
-    assert (np.array(a.sigma) >= sd.min(0) - 1e-6).all()  # never tighter than every mode
+    assert (np.array(a.sigma) / ELLIPSE_SCALE >= sd.min(0) - 1e-6).all()  # unscaled, never
+    # tighter than every mode
