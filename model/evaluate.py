@@ -22,7 +22,6 @@ from .metrics import (
     ade_fde,
     best_of_k,
     best_of_k_field,
-    calibrating_scale,
     constant_velocity,
     ellipse_shares,
     mixture_nll,
@@ -85,8 +84,10 @@ def evaluate_windows(
     max_edges: int = 40_000,
     progress: bool = False,
     sampling: Literal["marginal", "feedback"] = "marginal",
+    collect: dict[str, np.ndarray] | None = None,
 ) -> dict[str, dict[str, float]]:
-    """Mean metrics in metres over the scored agents of the windows."""
+    """Mean metrics in metres over the scored agents of the windows; with collect, also puts
+    the truth (A, S, 2), validity (A, S) and the served Gaussian (mean, sigma, rho) in it."""
     if not windows:
         raise ValueError("no windows to evaluate")
     device = next(model.parameters()).device
@@ -156,9 +157,8 @@ def evaluate_windows(
     shares = ellipse_shares(g["truth"], g["mean"], g["sigma"], g["rho"], g["valid"],
                             CALIBRATION_STEPS)
     res.update(_calibration_keys(shares))
-    if model.modes_head is not None:  # the ellipse_scale that would calibrate these windows
-        res["ellipse_scale_fit"] = model.cfg.ellipse_scale * calibrating_scale(
-            g["truth"], g["mean"], g["sigma"], g["rho"], g["valid"])
+    if collect is not None:  # the served Gaussians and the truth, per scored agent and step
+        collect.update(g)
     cv = {k: float(np.concatenate(v).mean()) for k, v in cv_cols.items()}
     return {"model": {**res, "n_peds": n}, "cv": {**cv, "n_peds": n}}
 
@@ -194,7 +194,7 @@ def _forecast(model: CrowdModel, state: Any, out: Any, samples: int, gen: torch.
     smp = modes.mean[:, :samples] if samples else None  # the first modes (spread order)
     alts = {w: modes.most_likely(w) for w in ("best", "top", "mean")}
     path = modes.most_likely(model.cfg.most_likely)
-    sigma, rho = modes.gaussian_about(path, model.cfg.ellipse_scale)  # what the service answers
+    sigma, rho = modes.gaussian_about(path, model.cfg.ellipse_scale)  # as the service answers
     return _Forecast(path, path, sigma, rho, smp,
                      (modes.prob, modes.mean, modes.sigma, modes.rho), alts)
 

@@ -14,7 +14,7 @@ __all__ = [
     "ade_fde",
     "best_of_k",
     "best_of_k_field",
-    "calibrating_scale",
+    "calibrating_scales",
     "constant_velocity",
     "ellipse_shares",
     "gaussian_log_density",
@@ -130,18 +130,24 @@ def ellipse_shares(
     return out
 
 
-def calibrating_scale(
-    truth: np.ndarray,
-    mean: np.ndarray,
-    sigma: np.ndarray,
-    rho: np.ndarray,
-    valid: np.ndarray,
-    share: float = ELLIPSE_CALIBRATED[1],
-) -> float:
-    """The factor on every sigma (A, S, 2) whose 1-sigma ellipses hold `share` of the valid
-    true positions (A, S, 2), all steps pooled: that quantile of the Mahalanobis distances."""
-    m = np.sqrt(_mahalanobis2(truth, mean, sigma, rho)[valid])
-    return float(np.quantile(m, share)) if len(m) else math.nan
+def calibrating_scales(
+    truth: np.ndarray, mean: np.ndarray, sigma: np.ndarray, rho: np.ndarray, valid: np.ndarray
+) -> np.ndarray:
+    """Per step, the factor on its sigmas (A, S, 2) that brings the shares of the valid true
+    positions (A, S, 2) inside the 1- and 2-sigma ellipses nearest ELLIPSE_CALIBRATED: the least
+    of the two misses made as small as it can be (one Gaussian cannot match a peaked,
+    heavy-tailed error at both radii). (S,); 1 for a step with no valid truth."""
+    m = np.sqrt(_mahalanobis2(truth, mean, sigma, rho))  # (A, S)
+    grid = np.geomspace(0.02, 20.0, 1200)  # candidate factors
+    out = np.ones(m.shape[1])
+    for s in range(m.shape[1]):
+        d = np.sort(m[valid[:, s], s])
+        if not len(d):
+            continue
+        share = {r: np.searchsorted(d, r * grid, side="right") / len(d) for r in (1, 2)}
+        miss = np.maximum(*(np.abs(share[r] - ELLIPSE_CALIBRATED[r]) for r in (1, 2)))
+        out[s] = grid[int(np.argmin(miss))]
+    return out
 
 
 def constant_velocity(obs: np.ndarray, obs_valid: np.ndarray, steps: int = 12) -> np.ndarray:

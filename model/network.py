@@ -11,6 +11,7 @@ its k nearest within radius_m, so a step costs O(N k) instead of O(N^2).
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import asdict, dataclass, fields, replace
 from typing import Any, Literal
 
@@ -83,8 +84,9 @@ class ModelConfig:
     neighbours: int = 0  # Social Attention's spatial edges: to each pedestrian's k nearest
     # neighbours only (0: to everyone, the paper's dense graph); chosen on val
     radius_m: float = 0.0  # ... and only to those within this distance (0: no limit)
-    ellipse_scale: float = 1.0  # the modes head's served Gaussian has its sigmas times this,
-    # chosen on val so that its 1-sigma ellipses hold 39.3 % of the true positions
+    ellipse_scale: tuple[float, ...] = ()  # per future step, the factor on the sigmas of the
+    # modes head's served Gaussian (empty: 1; one value: every step), chosen on val
+    # (metrics.calibrating_scales)
     base: Literal["cv", "relax"] = "cv"  # the modes head's base future, which the anchors and
     # the deterministic output refine: constant velocity, or a walker faster than a speed v*
     # slowing toward it (relaxed_path; v* and its time constant fitted to the fold's training
@@ -107,6 +109,12 @@ class ModelConfig:
     def from_dict(cls, d: dict[str, Any]) -> ModelConfig:
         names = {f.name for f in fields(cls)}
         return cls(**{k: v for k, v in d.items() if k in names})
+
+    def __post_init__(self) -> None:
+        e = self.ellipse_scale  # plain floats whatever was given (a list once stored, one
+        # number for every step, numpy values), so that the checkpoint loads weights-only
+        scale = (float(e),) if isinstance(e, int | float) else tuple(float(x) for x in e)
+        object.__setattr__(self, "ellipse_scale", scale)
 
 
 @dataclass
@@ -375,11 +383,12 @@ class Modes:
             return (self.prob[:, :, None, :, None] * self.mean).sum(1)
         return self.by_probability().mean[:, 0]
 
-    def gaussian_about(self, centre: Tensor, scale: float = 1.0) -> tuple[Tensor, Tensor]:
+    def gaussian_about(self, centre: Tensor, scale: Sequence[float] = ()
+                       ) -> tuple[Tensor, Tensor]:
         """One Gaussian per step about centre (B, S, N, 2): the mixture's second moment about it,
         sum_k p_k (Sigma_k + (mu_k - centre)(mu_k - centre)^T), as sigma (B, S, N, 2), rho
-        (B, S, N), its sigmas times scale (ModelConfig.ellipse_scale). Its ellipses hold the
-        spread between the modes as well as within them."""
+        (B, S, N), each step's sigmas times its scale (ModelConfig.ellipse_scale; empty: 1).
+        Its ellipses hold the spread between the modes as well as within them."""
         p = self.prob[:, :, None, :]  # (B, K, 1, N)
         d = self.mean - centre[:, None]  # (B, K, S, N, 2)
         sx, sy = self.sigma[..., 0], self.sigma[..., 1]
@@ -388,7 +397,10 @@ class Modes:
         vxy = (p * (self.rho * sx * sy + d[..., 0] * d[..., 1])).sum(1)
         sigma = torch.stack([vxx, vyy], -1).sqrt()
         rho = (vxy / (sigma[..., 0] * sigma[..., 1])).clamp(-0.99, 0.99)
-        return sigma * scale, rho
+        if len(scale):
+            sigma = sigma * torch.tensor(scale, dtype=sigma.dtype, device=sigma.device)[
+                None, :, None, None]
+        return sigma, rho
 
 
 class ModesHead(nn.Module):

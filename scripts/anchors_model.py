@@ -8,7 +8,11 @@ independent LSTM, fits its anchors to the fold's train split as training does
 its anchor, all modes equally likely, every sigma 0.3 m, and the most-likely future is constant
 velocity; nothing the LSTM computes reaches the output. Writes runs/anchors/FOLD.pt.
 
-    python scripts/anchors_model.py
+With --base relax the base is the relaxed path fitted to the fold's train split (modes_train.
+fit_relax) instead of constant velocity, and the anchors are fitted over it: the whole prior of
+a relaxed checkpoint, with no network.
+
+    python scripts/anchors_model.py [--base relax --out runs/anchors-relaxed]
     sattn evaluate --fold eth --model runs/anchors/eth.pt --samples 20
 """
 
@@ -27,11 +31,12 @@ from sattn.model.modes_train import fit_model_anchors
 from sattn.model.network import ModelConfig
 
 
-def anchors_only(fold: str, like: Path, stride: int) -> torch.nn.Module:
+def anchors_only(fold: str, like: Path, stride: int, base: str = "cv") -> torch.nn.Module:
     cfg = ModelConfig.from_dict(load_checkpoint(like)["config"])
     if cfg.head != "modes":
         raise ValueError(f"{like} has no modes head")
-    model = build_model(dataclasses.replace(cfg, arch="lstm", most_likely="best"))
+    model = build_model(dataclasses.replace(cfg, arch="lstm", most_likely="best", base=base,
+                                            ellipse_scale=()))
     head = model.modes_head
     assert head is not None
     with torch.no_grad():
@@ -49,14 +54,16 @@ def main() -> None:
     p.add_argument("--stride", type=int, default=2, help="steps between training windows")
     p.add_argument("--out", default="runs/anchors", help="folder for FOLD.pt")
     p.add_argument("--like", help="take the head's config from this checkpoint instead")
+    p.add_argument("--base", choices=("cv", "relax"), default="cv",
+                   help="constant velocity (anchors alone), or the relaxed path fitted to train")
     args = p.parse_args()
     for fold in FOLDS if args.fold == "all" else (args.fold,):
         like = Path(args.like) if args.like else default_checkpoint(fold)
         name = args.like or f"model/checkpoints/{fold}.pt"
-        model = anchors_only(fold, like, args.stride)
+        model = anchors_only(fold, like, args.stride, args.base)
         out = Path(args.out) / f"{fold}.pt"
-        save_checkpoint(out, model, fold=fold, config_of=name)
-        print(f"{fold}: {out} (config of {name})")
+        save_checkpoint(out, model, fold=fold, config_of=name, base=args.base)
+        print(f"{fold}: {out} (config of {name}, base {args.base})")
 
 
 if __name__ == "__main__":

@@ -1,6 +1,7 @@
 """Calibrate the served Gaussian of modes checkpoints on their fold's val split, in place: set
-ModelConfig.ellipse_scale to the factor on its sigmas whose 1-sigma ellipses hold 39.3 % of
-the val true positions (all 12 steps pooled); the weights are untouched.
+ModelConfig.ellipse_scale to the factor per future step on its sigmas that brings the shares of
+val true positions inside its 1- and 2-sigma ellipses nearest 39.3 % and 86.5 % (the larger
+miss made least: metrics.calibrating_scales); the weights are untouched.
 
     python scripts/fit_ellipse_scale.py model/checkpoints/{eth,...,zara2,all}.pt
 
@@ -12,11 +13,13 @@ from __future__ import annotations
 import argparse
 import os
 
+import numpy as np
 import torch
 
 from sattn.model.checkpoint import load_checkpoint, load_model
 from sattn.model.data import split_windows
 from sattn.model.evaluate import evaluate_windows
+from sattn.model.metrics import calibrating_scales
 
 
 def main() -> None:
@@ -26,21 +29,25 @@ def main() -> None:
     torch.set_num_threads(1)
     for path in a.paths:
         blob = load_checkpoint(path)
+        blob["config"]["ellipse_scale"] = ()
         model = load_model(path)
         if model.modes_head is None:
             raise SystemExit(f"{path}: only the modes head serves the mixture's Gaussian")
-        model.cfg = type(model.cfg).from_dict({**model.cfg.to_dict(), "ellipse_scale": 1.0})
+        model.cfg = type(model.cfg).from_dict(blob["config"])
         val = split_windows(blob["fold"], "val", "sgan")
-        before = evaluate_windows(model, val, samples=0)["model"]
-        scale = before["ellipse_scale_fit"]
-        blob["config"]["ellipse_scale"] = scale
-        blob.setdefault("val", {})["ellipse_in1_4.8s_unscaled"] = before["in1_4.8s"]
+        got: dict[str, np.ndarray] = {}
+        before = evaluate_windows(model, val, samples=0, collect=got)["model"]
+        scale = calibrating_scales(got["truth"], got["mean"], got["sigma"], got["rho"],
+                                   got["valid"])
+        blob["config"]["ellipse_scale"] = tuple(round(float(x), 4) for x in scale)
         torch.save(blob, f"{path}.tmp")
         os.replace(f"{path}.tmp", path)
         after = evaluate_windows(load_model(path), val, samples=0)["model"]
-        print(f"{path}: ellipse_scale {scale:.3f}; val 1-sigma share at 4.8 s "
-              f"{before['in1_4.8s']:.1%} -> {after['in1_4.8s']:.1%}, 2-sigma "
-              f"{before['in2_4.8s']:.1%} -> {after['in2_4.8s']:.1%}", flush=True)
+        print(f"{path}: ellipse_scale {np.round(scale, 2).tolist()}; val shares inside "
+              "1 / 2 sigma at 1.2, 2.4, 4.8 s: " + ", ".join(
+                  f"{100 * before[f'in1_{t}']:.0f}/{100 * before[f'in2_{t}']:.0f} % -> "
+                  f"{100 * after[f'in1_{t}']:.0f}/{100 * after[f'in2_{t}']:.0f} %"
+                  for t in ("1.2s", "2.4s", "4.8s")), flush=True)
 
 
 if __name__ == "__main__":

@@ -1,20 +1,28 @@
 #!/usr/bin/env bash
-# Ship the modes-head checkpoints of the chosen recipe and evaluate them:
-#   RECIPE=frame scripts/ship_modes.sh FOLD...
-# Copies runs/search/ARCH-RECIPE/FOLD.pt (scripts/search_modes.sh) of Social Attention, Social
-# LSTM and LSTM into model/checkpoints/[ARCH/]FOLD.pt and writes results/modes_{sgan,paper}-FOLD.json
-# (the three, most-likely, best-of-20 in both conventions, NLL, calibration), which
-# scripts/write_results.py merges.
+# Ship modes-head checkpoints and evaluate them on test:
+#   SRC=runs/relaxed scripts/ship_modes.sh FOLD...
+# Copies SRC/ARCH/FOLD.pt of Social Attention, Social LSTM and LSTM (scripts/finetune_relaxed.sh;
+# SRC=runs/search with RECIPE=NAME takes runs/search/ARCH-NAME/FOLD.pt of scripts/search_modes.sh)
+# into model/checkpoints/[ARCH/]FOLD.pt, calibrates each one's served Gaussian on val
+# (scripts/fit_ellipse_scale.py) and writes results/modes_{sgan,paper}-FOLD.json (the three:
+# most-likely, best-of-20 in both conventions, NLL, calibration), which scripts/write_results.py
+# merges. FOLD all copies and calibrates Social Attention's all.pt only (it has no test split).
 set -euo pipefail
 cd "$(dirname "$0")/.."
-RECIPE=${RECIPE:-frame}
+SRC=${SRC:-runs/relaxed}
 for fold in "$@"; do
-  for arch in social-attention social-lstm lstm; do
+  archs="social-attention social-lstm lstm"
+  [ "$fold" = all ] && archs=social-attention
+  for arch in $archs; do
+    src=$SRC/$arch/$fold.pt
+    [ -n "${RECIPE:-}" ] && src=$SRC/$arch-$RECIPE/$fold.pt
     dest=model/checkpoints/$fold.pt
     [ "$arch" = social-attention ] || dest=model/checkpoints/$arch/$fold.pt
     mkdir -p "$(dirname "$dest")"
-    cp "runs/search/$arch-$RECIPE/$fold.pt" "$dest"
+    cp "$src" "$dest"
+    python scripts/fit_ellipse_scale.py "$dest"
   done
+  [ "$fold" = all ] && continue
   for protocol in sgan paper; do
     sattn evaluate --fold "$fold" --arch social-attention social-lstm lstm --protocol "$protocol" \
       --samples 20 --json "results/modes_${protocol}-${fold}.json"

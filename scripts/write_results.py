@@ -195,7 +195,7 @@ def training_times(rows: Sequence[dict[str, Any]], fold: str = "eth") -> str:
         if ((b.get("config") or {}).get("head", "rollout") == head and b.get("fold") == fold
                 and not a.get("paper") and b.get("log")):
             took[b["config"].get("arch", SA)] = (len(b["log"]), b["log"][-1]["wall_s"],
-                                                 a.get("threads"))
+                                                 a.get("threads"), bool(a.get("init")))
     if SA not in took or len(took) < 2:
         return ""
     order = [c for c in (LSTM, SLSTM, SA) if c in took]
@@ -204,7 +204,9 @@ def training_times(rows: Sequence[dict[str, Any]], fold: str = "eth") -> str:
     each = and_list([f"{minutes(took[c][1])} ({ARCH_NAMES[c]}"
                      + ("" if len(epochs) == 1 else f", {took[c][0]} epochs") + ")"
                      for c in order])
-    lead = (f"{epochs.pop()} epochs of fold {fold} took " if len(epochs) == 1
+    tuned = " of fine-tuning (from the weights of an earlier checkpoint, --init)" if all(
+        took[c][3] for c in order) else ""
+    lead = (f"{epochs.pop()} epochs{tuned} of fold {fold} took " if len(epochs) == 1
             else f"Fold {fold} took ")
     t = next(iter(threads))
     thr = f", {t} torch thread{'' if t == 1 else 's'} each" if len(threads) == 1 and t else ""
@@ -231,6 +233,8 @@ def training_table(rows: Sequence[dict[str, Any]]) -> str:
                     f"frame {cfg.get('agent_frame')})" if modes else
                     f"ade-weight {a.get('ade_weight')}, "
                     f"{'own-rollout' if a.get('rollout') else 'teacher-forced'} predicted steps")
+                 + (f", {cfg.get('base')} base" if modes and cfg.get("base") else "")
+                 + (f", from {a['init']}" if a.get("init") else "")
                  + f", {'bf16' if a.get('bf16') else 'fp32'}, "
                  f"{'rotation+flip' if a.get('augment') else 'no augmentation'}")
         wall = log[-1]["wall_s"] / 60 if log else 0
@@ -820,7 +824,9 @@ MODES_BAR = {"ade": 0.50, "fde": 1.08, "min_ade_field": 0.23, "min_fde_field": 0
 MODES_AIM = {"ade": 0.47, "fde": 0.90, "min_ade_field": 0.21, "min_fde_field": 0.32}
 MODES_BELOW_CV_FOLDS = 3
 ANCHORS_KEY, ROLLOUT_KEY = "anchors", "social-attention (rollout)"
+PRIOR_KEY = "relaxed prior"  # the relaxed base and its anchors, no network
 MODE_ROWS = (("cv", "constant velocity"), (ANCHORS_KEY, "anchors alone (no network)"),
+             (PRIOR_KEY, "relaxed base + its anchors (no network)"),
              (LSTM, "LSTM"), (SLSTM, "Social LSTM"), (SA, "Social Attention"),
              (ROLLOUT_KEY, "Social Attention, rollout head"))
 CAL_STEPS = ("1.2s", "2.4s", "4.8s")
@@ -829,9 +835,11 @@ CAL_STEPS = ("1.2s", "2.4s", "4.8s")
 def modes_results(proto: str, res: Path = RES) -> dict[str, Any] | None:
     """One protocol's results of every model of the modes section, per fold and in the mean:
     results/modes_PROTO (the three architectures with the modes head), anchors_PROTO (the
-    anchors-only checkpoints, scored as the key "anchors") and rollout_PROTO (Social Attention
-    with the rollout head), over the folds all three have."""
-    modes, anchors, rollout = (load(f"{n}_{proto}", res) for n in ("modes", "anchors", "rollout"))
+    anchors-only checkpoints, scored as the key "anchors"), anchors_relaxed_PROTO (the relaxed
+    base and its anchors, no network) and rollout_PROTO (Social Attention with the rollout
+    head), over the folds all of them have."""
+    modes, anchors, rollout, prior = (load(f"{n}_{proto}", res) for n in (
+        "modes", "anchors", "rollout", "anchors_relaxed"))
     if modes is None:
         return None
     folds = {}
@@ -839,7 +847,7 @@ def modes_results(proto: str, res: Path = RES) -> dict[str, Any] | None:
         if f not in modes["folds"]:
             continue
         row = dict(modes["folds"][f])
-        for other, key in ((anchors, ANCHORS_KEY), (rollout, ROLLOUT_KEY)):
+        for other, key in ((anchors, ANCHORS_KEY), (rollout, ROLLOUT_KEY), (prior, PRIOR_KEY)):
             if other and f in other["folds"]:
                 x = other["folds"][f]
                 row[key] = next(v for k, v in x.items() if k != "cv")
@@ -1031,12 +1039,22 @@ def modes_section(res: Path, checkpoints: Sequence[dict[str, Any]]) -> list[str]
            "nearest the true future, an exponential moving average of the weights (0.995), 8 "
            "epochs at stride 2, batch 32, lr 2e-3 (`ARCH=A EPOCHS=8 THREADS=1 "
            "scripts/search_modes.sh final:\"--agent-frame --ema 0.995 --model-config "
-           "{\\\"assign\\\":\\\"anchor\\\"}\"`, then `scripts/ship_modes.sh FOLD...`, which "
-           "copies them into model/checkpoints/ and runs `sattn evaluate --fold FOLD --arch "
-           "social-attention social-lstm lstm --protocol {sgan,paper} --samples 20`). Anchors "
-           "alone is the same head with no network: constant velocity plus each fold's 20 "
-           "anchors, all equally likely (`python scripts/anchors_model.py`, then "
-           "`scripts/evaluate_anchors.sh`); Social Attention with the paper's rollout head is "
+           "{\\\"assign\\\":\\\"anchor\\\"}\"`); then 3 more epochs from those weights "
+           "with the relaxed base, keeping the best val epoch (`ARCH=A scripts/finetune_relaxed.sh "
+           "FOLDS...`). The relaxed base is the future the anchors and the deterministic output "
+           "refine: a walker faster than a speed v* slows toward it, speed v* + (v - v*) "
+           "exp(-k / tau) at future step k, along its last displacement (slower walkers keep "
+           "constant velocity); v* and tau are fitted to the fold's train futures (least mean "
+           "displacement; v* from 0.25 m per step up) and stored in the checkpoint. The "
+           "shipped checkpoints are copied from runs/relaxed/, their served Gaussian calibrated "
+           "on val (`python scripts/fit_ellipse_scale.py`, below), and scored by `sattn "
+           "evaluate --fold FOLD --arch social-attention social-lstm lstm --protocol {sgan,paper} "
+           "--samples 20` (`scripts/ship_modes.sh FOLD...` does all three). Anchors alone is the same "
+           "head with no "
+           "network: constant velocity plus each fold's 20 anchors, all equally likely (`python "
+           "scripts/anchors_model.py`, then `scripts/evaluate_anchors.sh`); the relaxed base with "
+           "its anchors and no network is the whole prior of the shipped head (`BASE=relax "
+           "scripts/evaluate_anchors.sh`); Social Attention with the paper's rollout head is "
            "the checkpoint of the sections below, rerun with the same command (`--head rollout`, "
            "`scripts/evaluate_rollout.sh`). All in fp32.", "",
            "Most-likely: the future each checkpoint chose on val (below). Best-of-20: the 20 "
@@ -1055,7 +1073,10 @@ def modes_section(res: Path, checkpoints: Sequence[dict[str, Any]]) -> list[str]
             "(fold mean, protocol " + ("sgan" if "sgan" in tables else "paper") + "). The "
             "modes head's ellipse is the Gaussian a caller gets with the most-likely future: "
             "the whole mixture's second moment about that future (its modes' own Gaussians "
-            "and their spread); the rollout head's is its per-step Gaussian.", "",
+            "and their spread), each step's sigmas times the checkpoint's ellipse_scale, "
+            "fitted on the fold's val split so that the larger of the 1- and 2-sigma misses "
+            "is least (`python scripts/fit_ellipse_scale.py`; anchors alone are not "
+            "calibrated); the rollout head's is its per-step Gaussian.", "",
             calibration_table(t), "", calibration_note(t), ""]
     out += head_choice(res)
     ml = most_likely_table(checkpoints)

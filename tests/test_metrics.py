@@ -14,7 +14,7 @@ from sattn.model.metrics import (
     ade_fde,
     best_of_k,
     best_of_k_field,
-    calibrating_scale,
+    calibrating_scales,
     constant_velocity,
     ellipse_shares,
     mixture_nll,
@@ -191,7 +191,7 @@ def test_ellipse_shares_hand_made() -> None:
     assert ellipse_shares(truth, mean, sigma, rho, valid, steps=(2,)) == {2: {1: 0.25, 2: 0.75}}
 
 
-def test_calibrating_scale_undoes_a_served_gaussian_too_wide() -> None:
+def test_calibrating_scales_undo_a_served_gaussian_too_wide_step_by_step() -> None:
     rng = np.random.default_rng(4)
     a, s = 100_000, 3
     mean, rho = np.zeros((a, s, 2)), np.full((a, s), 0.4)
@@ -200,12 +200,25 @@ def test_calibrating_scale_undoes_a_served_gaussian_too_wide() -> None:
     truth = np.stack([sigma[..., 0] * z[..., 0],
                       sigma[..., 1] * (0.4 * z[..., 0] + np.sqrt(1 - 0.16) * z[..., 1])], -1)
     valid = np.ones((a, s), bool)
-    wide = 2.5 * sigma  # served 2.5 times too wide: the truth's own Gaussian needs 1 / 2.5
-    c = calibrating_scale(truth, mean, wide, rho, valid)
-    assert c == pytest.approx(0.4, rel=0.01)
-    shares = ellipse_shares(truth, mean, c * wide, rho, valid, steps=(0, 2))
-    assert shares[2][1] == pytest.approx(ELLIPSE_CALIBRATED[1], abs=0.01)
-    assert shares[2][2] == pytest.approx(ELLIPSE_CALIBRATED[2], abs=0.01)  # a Gaussian: both
-    valid[:, 1:] = False  # only valid steps count: one step far off changes nothing
-    truth[:, 1] += 100.0
-    assert calibrating_scale(truth, mean, wide, rho, valid) == pytest.approx(c, rel=0.02)
+    wide = sigma * np.array([2.5, 1.0, 0.5])[None, :, None]  # too wide, right, too narrow
+    c = calibrating_scales(truth, mean, wide, rho, valid)
+    np.testing.assert_allclose(c, [0.4, 1.0, 2.0], rtol=0.02)
+    shares = ellipse_shares(truth, mean, c[None, :, None] * wide, rho, valid, steps=(0, 1, 2))
+    for step in shares.values():  # a Gaussian error: both radii right at once
+        assert step[1] == pytest.approx(ELLIPSE_CALIBRATED[1], abs=0.01)
+        assert step[2] == pytest.approx(ELLIPSE_CALIBRATED[2], abs=0.01)
+    valid[:, 1] = False  # a step with no valid truth keeps its sigmas
+    assert calibrating_scales(truth, mean, wide, rho, valid)[1] == 1.0
+
+
+def test_calibrating_scales_of_a_heavy_tailed_error_miss_both_radii_alike() -> None:
+    rng = np.random.default_rng(5)
+    a = 100_000
+    z = rng.standard_normal((a, 1, 2)) * np.where(rng.random((a, 1, 1)) < 0.8, 0.3, 3.0)
+    mean, sigma, rho = np.zeros((a, 1, 2)), np.ones((a, 1, 2)), np.zeros((a, 1))
+    valid = np.ones((a, 1), bool)
+    c = calibrating_scales(z, mean, sigma, rho, valid)
+    shares = ellipse_shares(z, mean, c[None, :, None] * sigma, rho, valid, steps=(0,))[0]
+    miss1, miss2 = shares[1] - ELLIPSE_CALIBRATED[1], shares[2] - ELLIPSE_CALIBRATED[2]
+    assert miss1 > 0.02 and miss2 < -0.02  # peaked: too many near, too few at 2 sigma
+    assert abs(miss1) == pytest.approx(abs(miss2), abs=0.01)  # the larger miss made least

@@ -24,14 +24,14 @@ WINDOW = {"agents": [
     {"id": "c", "positions": [[1.0, 2.0]] * 7 + [[1.01, 2.0]]}]}
 
 
-ELLIPSE_SCALE = 0.6  # the checkpoint's calibration of its served Gaussian
+ELLIPSE_SCALE = np.linspace(0.3, 0.9, 12)  # the checkpoint's calibration, per step
 
 
 @pytest.fixture(scope="module")
 def modes_server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Running]:
     torch.manual_seed(0)
     model = build_model(ModelConfig(head="modes", agent_frame=True, modes=4, anchor_bins=2,
-                                    ellipse_scale=ELLIPSE_SCALE))
+                                    ellipse_scale=tuple(ELLIPSE_SCALE)))
     with torch.no_grad():
         for p in model.modes_head.parameters():
             p.add_(torch.randn_like(p) * 0.05)
@@ -114,7 +114,8 @@ def test_a_session_frame_asks_for_modes_like_samples(modes_server):
     d = mu - mean
     var = (p[..., None] * (sd**2 + d**2)).sum(0)  # (S, 2)
     cov = (p * (r * sd[..., 0] * sd[..., 1] + d[..., 0] * d[..., 1])).sum(0)  # (S,)
-    np.testing.assert_allclose(a.sigma, ELLIPSE_SCALE * np.sqrt(var), rtol=1e-4, atol=1e-6)
+    np.testing.assert_allclose(a.sigma, ELLIPSE_SCALE[:, None] * np.sqrt(var), rtol=1e-4,
+                               atol=1e-6)
     np.testing.assert_allclose(a.rho, cov / np.sqrt(var).prod(-1), atol=1e-4)
-    assert (np.array(a.sigma) / ELLIPSE_SCALE >= sd.min(0) - 1e-6).all()  # unscaled, never
+    assert (np.array(a.sigma) / ELLIPSE_SCALE[:, None] >= sd.min(0) - 1e-6).all()  # unscaled, never
     # tighter than every mode
