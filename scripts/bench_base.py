@@ -51,8 +51,8 @@ def main() -> None:
                                             for k, v in times.items()}}
             r["ratio"] = r["relax_ms"] / r["cv_ms"]
             rows.append(r)
-            print(f"N {n:4d} batch {b:3d}: cv {r['cv_ms']:7.2f} ms, relaxed {r['relax_ms']:7.2f} ms "
-                  f"({r['ratio']:.3f}x)", flush=True)
+            print(f"N {n:4d} batch {b:3d}: cv {r['cv_ms']:7.2f} ms, relaxed "
+                  f"{r['relax_ms']:7.2f} ms ({r['ratio']:.3f}x)", flush=True)
     if a.json:
         with open(a.json, "w") as f:
             json.dump({"threads": a.threads, "repeats": a.repeats, "rows": rows}, f, indent=1)

@@ -35,10 +35,11 @@ RECIPES = {
     "relaxed": "final, then 3 more epochs from its weights (--init) with the relaxed base: "
                "base relax, v* and tau fitted to the fold's train futures (modes_train."
                "fit_relax), anchors refitted over it; the best val epoch kept "
-               "(scripts/finetune_relaxed.sh): the shipped recipe",
+               "(scripts/finetune_relaxed.sh)",
     "finetune-cv": "the control for relaxed: the same 3 more epochs from final with the "
                    "constant-velocity base (BASE=cv scripts/finetune_relaxed.sh)",
-    "relaxed-scratch25": "frame-assign-ema with the relaxed base from scratch, 25 epochs",
+    "relaxed-scratch25": "frame-assign-ema with the relaxed base, from scratch, 25 epochs "
+                         "(scripts/train_modes.sh): the shipped recipe",
     "anchors-relaxed": "no network: the relaxed base fitted to the fold's train split plus its "
                        "20 anchors, all equally likely (scripts/anchors_model.py --base relax)",
 }

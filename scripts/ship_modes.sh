@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # Ship modes-head checkpoints and evaluate them on test:
-#   SRC=runs/relaxed scripts/ship_modes.sh FOLD...
-# Copies SRC/ARCH/FOLD.pt of Social Attention, Social LSTM and LSTM (scripts/finetune_relaxed.sh;
+#   SRC=runs/scratch scripts/ship_modes.sh FOLD...
+# Copies SRC/ARCH/FOLD.pt of Social Attention, Social LSTM and LSTM (scripts/train_modes.sh, or
+# runs/relaxed of scripts/finetune_relaxed.sh;
 # SRC=runs/search with RECIPE=NAME takes runs/search/ARCH-NAME/FOLD.pt of scripts/search_modes.sh)
 # into model/checkpoints/[ARCH/]FOLD.pt, calibrates each one's served Gaussian on val
 # (scripts/fit_ellipse_scale.py) and writes results/modes_{sgan,paper}-FOLD.json (the three:
@@ -9,7 +10,7 @@
 # merges. FOLD all copies and calibrates Social Attention's all.pt only (it has no test split).
 set -euo pipefail
 cd "$(dirname "$0")/.."
-SRC=${SRC:-runs/relaxed}
+SRC=${SRC:-runs/scratch}
 for fold in "$@"; do
   archs="social-attention social-lstm lstm"
   [ "$fold" = all ] && archs=social-attention
