@@ -102,7 +102,10 @@ def init_from(model: CrowdModel, path: str) -> None:
     """Load a checkpoint's weights into model, which must have the same architecture; only a
     relaxed base (fitted afresh) may be missing from it."""
     blob = load_checkpoint(path)
-    missing, unexpected = model.load_state_dict(blob["state_dict"], strict=False)
+    try:
+        missing, unexpected = model.load_state_dict(blob["state_dict"], strict=False)
+    except RuntimeError as e:  # a weight of another shape
+        raise ValueError(f"{path} does not fit this model: {e}") from None
     missing = [k for k in missing if k != "modes_head.relax"]
     if missing or unexpected:
         raise ValueError(f"{path} does not fit this model: missing {missing}, "

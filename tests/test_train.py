@@ -216,3 +216,26 @@ def test_speed_scaling_keeps_the_present_and_scales_every_displacement():
     torch.testing.assert_close(rel_out, f[:, None, None, None] * rel, atol=1e-5, rtol=0)
     assert (out.positions[~b.present] == 0).all()
     assert torch.equal(out.present, b.present)
+
+
+def test_init_starts_from_a_checkpoint_and_refits_the_relaxed_base(tmp_path: Path) -> None:
+    modes = {**TINY, "head": "modes", "agent_frame": True, "modes": 3}
+    first = args(tmp_path / "a", epochs=1, model=modes, arch="lstm")
+    train(first)
+    # epochs=0: nothing trained, so the weights are the checkpoint's, the anchors and base refit
+    tuned = args(tmp_path / "b", epochs=0, model={**modes, "base": "relax"}, arch="lstm",
+                 init=first.out)
+    model = train_module.build_model(train_module.ModelConfig.from_dict(
+        {**train_module.ModelConfig().to_dict(), "arch": "lstm", **tuned.model}))
+    train_module.init_from(model, first.out)
+    before = load_model(first.out).state_dict()
+    for k, v in model.state_dict().items():
+        if k != "modes_head.relax":
+            torch.testing.assert_close(v, before[k])
+    windows = split_windows("eth", "train", "sgan", 10)[:24]
+    train_module.fit_model_anchors(model, windows)
+    v_star, tau = model.modes_head.relax.tolist()
+    assert 0.25 <= v_star <= 0.7 and tau >= 5  # fitted: on the grid of modes_train.fit_relax
+    with pytest.raises(ValueError, match="does not fit"):  # another architecture's weights
+        train_module.init_from(train_module.build_model(train_module.ModelConfig(
+            **{**TINY, "head": "modes", "arch": "social-lstm"})), first.out)
