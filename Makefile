@@ -19,6 +19,7 @@ evaluate:  # what RESULTS.md is written from (the per-fold scripts write the sam
 	sattn evaluate --fold all --arch social-attention social-lstm lstm --protocol paper --samples 20 --json results/modes_paper.json
 	sattn evaluate --fold all --model model/checkpoints/all.pt --protocol sgan --samples 20 --json results/served_sgan.json
 	scripts/evaluate_anchors.sh eth hotel univ zara1 zara2
+	BASE=relax scripts/evaluate_anchors.sh eth hotel univ zara1 zara2
 	scripts/evaluate_rollout.sh eth hotel univ zara1 zara2
 	sattn evaluate --fold all --head rollout --protocol sgan --samples 20 --bf16 --json results/sgan.json
 	sattn evaluate --fold all --head rollout --protocol sgan --samples 0 --json results/sgan_fp32.json

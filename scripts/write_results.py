@@ -534,8 +534,8 @@ def crowd_section(bench: dict[str, Any] | None, val: dict[str, Any] | None,
     if val:
         out += ["Social Attention's spatial edges, and its attention, only to each pedestrian's "
                 "k nearest neighbours within R metres (`ModelConfig.neighbours`, `radius_m`, in "
-                "the checkpoint). Each fold's shipped checkpoint (trained on all pairs) on its "
-                "val split, k and R set at inference (`python scripts/neighbourhood_val.py`; "
+                "the checkpoint). Each fold's checkpoint of the previous recipe (final, trained "
+                "on all pairs) on its val split, k and R set at inference (`python scripts/neighbourhood_val.py`; "
                 "ADE/FDE of the most-likely future and best-of-20 field, fold mean, and the "
                 "largest change of one fold's ADE against all pairs, whose bar is 0.005 m):", "",
                 neighbourhood_table(val), "",
@@ -544,9 +544,8 @@ def crowd_section(bench: dict[str, Any] | None, val: dict[str, Any] | None,
                 "The served value, k = 8 within 6 m (`python scripts/set_neighbourhood.py --k 8 "
                 "--radius 6`, in eth..zara2.pt and all.pt), is chosen for cost with a margin: "
                 "half the edges of k = 16, twice the neighbours of k = 4 for crowds denser than "
-                "val's (a median of 6 pedestrians per window, at most 42). The test numbers of "
-                "the multimodal section are those checkpoints with it "
-                "(`scripts/evaluate_sa_modes.sh FOLD...`).", ""]
+                "val's (a median of 6 pedestrians per window, at most 42). The checkpoints now "
+                "shipped were trained with it (the multimodal section).", ""]
     if bench and bench.get("crowd"):
         k, r = bench["neighbours"], bench["radius_m"]
         out += [f"`sattn bench model --json results/bench.json > results/bench.md`, the served "
@@ -941,6 +940,17 @@ def modes_verdicts(r: dict[str, Any]) -> list[str]:
                  "of ADE, FDE (field) and FDE (ours) (differences "
                  + ", ".join(f"{n} {d:+.3f} m" for n, d in diff.items()) + ")")
     out.append(line + ".")
+    pr = r["mean"].get(PRIOR_KEY)
+    if pr:  # what the network adds to its own prior
+        out.append(f"- Against its own prior with no network (the relaxed base and its anchors): "
+                   f"most-likely {pr['ade']:.3f}/{pr['fde']:.3f} ({s['ade'] - pr['ade']:+.3f}/"
+                   f"{s['fde'] - pr['fde']:+.3f} m), best-of-20 (field) "
+                   f"{pr['min_ade_field']:.3f}/{pr['min_fde_field']:.3f} "
+                   f"({s['min_ade_field'] - pr['min_ade_field']:+.3f}/"
+                   f"{s['min_fde_field'] - pr['min_fde_field']:+.3f} m), NLL {pr['nll']:.2f} "
+                   f"({s['nll'] - pr['nll']:+.2f}); below it in ADE on "
+                   f"{sum(x[SA]['ade'] < x[PRIOR_KEY]['ade'] for x in r['folds'].values())} of "
+                   f"{len(r['folds'])} folds.")
     aim = [n for k, n in (("ade", "most-likely ADE"), ("fde", "most-likely FDE"),
                           ("min_ade_field", "best-of-20 ADE"), ("min_fde_field", "best-of-20 FDE"))
            if s[k] <= MODES_AIM[k]]
@@ -1026,6 +1036,35 @@ def head_choice(res: Path) -> list[str]:
             "step).", ""]
 
 
+SPEED_BIN_NAMES = {"runs/final/eth.pt": "previous recipe (final, constant-velocity base)",
+                   "runs/relaxed/social-attention/eth.pt": "relaxed, 3 epochs from final",
+                   "runs/scratch/social-attention/eth.pt": "shipped recipe (relaxed, 25 epochs)",
+                   "runs/anchors-relaxed/eth.pt": "relaxed base + anchors, no network"}
+
+
+def speed_bins_section(res: Path) -> list[str]:
+    """Fold eth's val ADE by the walker's last speed (scripts/speed_bins_val.py)."""
+    r = load("speed_bins_val-eth", res)
+    if not r:
+        return []
+    edges = [*r["edges"], None]
+    heads = [f"{lo:g}-{hi:g}" if hi is not None else f"> {lo:g}"
+             for lo, hi in zip(edges[:-1], edges[1:], strict=True)]
+    keep = [i for i, n in enumerate(r["agents"]) if n]
+    rows = ["| Social Attention, fold eth | " + " | ".join(heads[i] for i in keep) + " |",
+            "|---|" + "---:|" * len(keep),
+            "| agents | " + " | ".join(str(r["agents"][i]) for i in keep) + " |"]
+    for name, ade in r["ade"].items():
+        rows.append(f"| {SPEED_BIN_NAMES.get(name, name)} | "
+                    + " | ".join(f"{ade[i]:.3f}" for i in keep) + " |")
+    return ["### Fast walkers", "",
+            "ETH's test split has 44 % of its walkers above 0.6 m per step (its file is "
+            "resampled), the training splits about 2 %; this is where the relaxed base is meant "
+            "to help. Fold eth's val ADE by the last observed speed, metres per step "
+            "(`python scripts/speed_bins_val.py --fold eth CHECKPOINT...`; val has no walker "
+            "above 0.8):", "", *rows, ""]
+
+
 def modes_section(res: Path, checkpoints: Sequence[dict[str, Any]]) -> list[str]:
     """RESULTS.md's section on the multimodal head, from results/{modes,anchors,rollout}_*."""
     tables = {p: t for p in ("sgan", "paper") if (t := modes_results(p, res))}
@@ -1080,6 +1119,7 @@ def modes_section(res: Path, checkpoints: Sequence[dict[str, Any]]) -> list[str]
             "calibrated); the rollout head's is its per-step Gaussian.", "",
             calibration_table(t), "", calibration_note(t), ""]
     out += head_choice(res)
+    out += speed_bins_section(res)
     ml = most_likely_table(checkpoints)
     if ml.count("\n") > 1:
         out += ["### Which most-likely future", "",
