@@ -535,7 +535,8 @@ def crowd_section(bench: dict[str, Any] | None, val: dict[str, Any] | None,
         out += ["Social Attention's spatial edges, and its attention, only to each pedestrian's "
                 "k nearest neighbours within R metres (`ModelConfig.neighbours`, `radius_m`, in "
                 "the checkpoint). Each fold's checkpoint of the previous recipe (final, trained "
-                "on all pairs) on its val split, k and R set at inference (`python scripts/neighbourhood_val.py`; "
+                "on all pairs) on its val split, k and R set at inference (`python "
+                "scripts/neighbourhood_val.py`; "
                 "ADE/FDE of the most-likely future and best-of-20 field, fold mean, and the "
                 "largest change of one fold's ADE against all pairs, whose bar is 0.005 m):", "",
                 neighbourhood_table(val), "",
@@ -1042,6 +1043,36 @@ SPEED_BIN_NAMES = {"runs/final/eth.pt": "previous recipe (final, constant-veloci
                    "runs/anchors-relaxed/eth.pt": "relaxed base + anchors, no network"}
 
 
+def base_cost_section(res: Path) -> list[str]:
+    """What the relaxed base and the calibration cost: scripts/bench_base.py, and the load bench
+    serving the previous and the shipped all.pt back to back."""
+    bench = load("base_bench", res)
+    before, after = load("load_base_before", res), load("load_base_after", res)
+    out: list[str] = []
+    if bench:
+        out += ["### What the relaxed base costs", "",
+                "Social Attention's window (8 steps, then the modes head and the served Gaussian) "
+                "with the constant-velocity base against the relaxed base and a calibrated "
+                "Gaussian, the same weights, interleaved in one process "
+                f"(`python scripts/bench_base.py`, {bench['threads']} torch threads, median of "
+                f"{bench['repeats']}):", "",
+                "| pedestrians | batch | constant velocity, ms | relaxed, ms | ratio |",
+                "|---:|---:|---:|---:|---:|",
+                *(f"| {r['agents']} | {r['batch']} | {r['cv_ms']:.1f} | {r['relax_ms']:.1f} "
+                  f"| {r['ratio']:.3f} |" for r in bench["rows"]), ""]
+    if before and after:
+        rows = ["| sessions x pedestrians | p99 ms, previous all.pt | p99 ms, shipped all.pt |",
+                "|---|---:|---:|"]
+        for b, a in zip(before["results"], after["results"], strict=True):
+            rows.append(f"| {b['sessions']} x {b['agents']} | {b['p99_ms']:.1f} "
+                        f"| {a['p99_ms']:.1f} |")
+        out += ["`sattn bench load --sessions 32 64 --agents 10 10 --window-agents 0 0 "
+                "--capacity --calls 0 --seconds 10 --batching on --model M`, M the previous "
+                "all.pt (runs/final/all.pt, from commit f332f42) then the shipped one, back to "
+                "back (results/load_base_{before,after}.json):", "", *rows, ""]
+    return out
+
+
 def speed_bins_section(res: Path) -> list[str]:
     """Fold eth's val ADE by the walker's last speed (scripts/speed_bins_val.py)."""
     r = load("speed_bins_val-eth", res)
@@ -1120,6 +1151,7 @@ def modes_section(res: Path, checkpoints: Sequence[dict[str, Any]]) -> list[str]
             calibration_table(t), "", calibration_note(t), ""]
     out += head_choice(res)
     out += speed_bins_section(res)
+    out += base_cost_section(res)
     ml = most_likely_table(checkpoints)
     if ml.count("\n") > 1:
         out += ["### Which most-likely future", "",
