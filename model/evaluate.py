@@ -19,11 +19,13 @@ from tqdm import tqdm
 from .checkpoint import default_checkpoint, load_model
 from .data import FOLDS, OBS_LEN, PRED_LEN, STEP_S, Protocol, Window, collate, split_windows
 from .metrics import (
+    ELLIPSE_CALIBRATED,
     ade_fde,
     best_of_k,
     best_of_k_field,
     constant_velocity,
     ellipse_shares,
+    mixture_levels,
     mixture_nll,
 )
 from .network import ARCHS, CrowdModel
@@ -96,6 +98,9 @@ def evaluate_windows(
     cv_cols: dict[str, list[np.ndarray]] = {"ade": [], "fde": []}
     gauss: dict[str, list[np.ndarray]] = {k: [] for k in ("truth", "mean", "sigma", "rho",
                                                           "valid")}
+    levels: list[np.ndarray] = []  # the modes head: each truth's level in its mixture
+    level_valid: list[np.ndarray] = []
+    rng = np.random.default_rng(seed)
     per_window = max(samples, 1) if sampling == "feedback" else 1
     batches = list(size_batches([observable(w) for w in windows],
                                 max(max_edges // per_window, 1)))
@@ -132,9 +137,11 @@ def evaluate_windows(
             gauss[k].append(v)
         if f.mixture is not None:  # the modes: (B, K, M), (B, K, S, M, ...)
             p, mm, ms, mr = (t.float().cpu().numpy() for t in f.mixture)
-            cols.setdefault("nll", []).append(mixture_nll(
-                truth, p.transpose(0, 2, 1)[scored], mm.transpose(0, 3, 1, 2, 4)[scored],
-                ms.transpose(0, 3, 1, 2, 4)[scored], mr.transpose(0, 3, 1, 2)[scored], valid))
+            mix = (p.transpose(0, 2, 1)[scored], mm.transpose(0, 3, 1, 2, 4)[scored],
+                   ms.transpose(0, 3, 1, 2, 4)[scored], mr.transpose(0, 3, 1, 2)[scored])
+            cols.setdefault("nll", []).append(mixture_nll(truth, *mix, valid))
+            levels.append(mixture_levels(truth, *mix, CALIBRATION_STEPS, MIXTURE_DRAWS, rng))
+            level_valid.append(valid[:, list(CALIBRATION_STEPS)])
         else:  # the rollout's per-step Gaussians, a mixture of one
             cols.setdefault("nll", []).append(mixture_nll(
                 truth, np.ones((len(ade), 1)), mean[:, None], sigma[:, None], rho[:, None],
@@ -157,6 +164,11 @@ def evaluate_windows(
     shares = ellipse_shares(g["truth"], g["mean"], g["sigma"], g["rho"], g["valid"],
                             CALIBRATION_STEPS)
     res.update(_calibration_keys(shares))
+    if levels:  # the share of truths inside the mixture's smallest 39.3 % and 86.5 % regions
+        lv, ok = np.concatenate(levels), np.concatenate(level_valid)
+        for j, step in enumerate(CALIBRATION_STEPS):
+            for r, q in ELLIPSE_CALIBRATED.items():
+                res[f"mix{r}_{(step + 1) * STEP_S:.1f}s"] = float((lv[ok[:, j], j] <= q).mean())
     if collect is not None:  # the served Gaussians and the truth, per scored agent and step
         collect.update(g)
     cv = {k: float(np.concatenate(v).mean()) for k, v in cv_cols.items()}
@@ -164,6 +176,7 @@ def evaluate_windows(
 
 
 CALIBRATION_STEPS = (2, 5, 11)  # 1.2, 2.4 and 4.8 s ahead
+MIXTURE_DRAWS = 200  # draws per agent and step that place the truth in its mixture
 
 
 @dataclass

@@ -18,6 +18,7 @@ __all__ = [
     "constant_velocity",
     "ellipse_shares",
     "gaussian_log_density",
+    "mixture_levels",
     "mixture_nll",
 ]
 
@@ -104,6 +105,55 @@ def mixture_nll(
     top = log_mode.max(-1, keepdims=True)  # (A, 1)
     lse = top[:, 0] + np.log(np.exp(log_mode - top).sum(-1))  # (A,)
     return -lse / n
+
+
+def _mixture_log_density(x: np.ndarray, p: np.ndarray, mean: np.ndarray, sigma: np.ndarray,
+                         rho: np.ndarray) -> np.ndarray:
+    """log sum_k p_k N(x; mode k) (A, D) for points x (A, D, 2) under each agent's one-step
+    mixture p (A, K), mean, sigma (A, K, 2), rho (A, K)."""
+    logp = gaussian_log_density(x[:, :, None], mean[:, None], sigma[:, None], rho[:, None])
+    with np.errstate(divide="ignore"):
+        logp = logp + np.log(p)[:, None]  # (A, D, K)
+    top = logp.max(-1, keepdims=True)
+    return top[..., 0] + np.log(np.exp(logp - top).sum(-1))
+
+
+def _take_modes(t: np.ndarray, mode: np.ndarray) -> np.ndarray:
+    """t (A, K, ...) at the modes (A, D) -> (A, D, ...)."""
+    return np.take_along_axis(t, mode.reshape(*mode.shape, *([1] * (t.ndim - 2))), axis=1)
+
+
+def mixture_levels(
+    truth: np.ndarray,
+    p: np.ndarray,
+    mean: np.ndarray,
+    sigma: np.ndarray,
+    rho: np.ndarray,
+    steps: tuple[int, ...] = (2, 5, 11),
+    draws: int = 200,
+    rng: np.random.Generator | None = None,
+) -> np.ndarray:
+    """Where each true position (A, S, 2) lies in its step's mixture of K modes, p (A, K), mean,
+    sigma (A, K, S, 2), rho (A, K, S): the mixture's mass where its density is higher than at
+    the truth, estimated from `draws` draws (A, len(steps)). The truth lies in the smallest
+    region holding a share q of the mixture (its highest-density region) when that level is at
+    most q; for a calibrated mixture the levels are uniform, so a share q of truths is inside."""
+    rng = rng if rng is not None else np.random.default_rng(0)
+    a, k = p.shape
+    out = np.zeros((a, len(steps)))
+    for j, s in enumerate(steps):
+        m, sd, r = mean[:, :, s], sigma[:, :, s], rho[:, :, s]  # (A, K, 2), (A, K)
+        u = rng.random((a, draws))
+        mode = (u[..., None] > np.cumsum(p, -1)[:, None, :-1]).sum(-1)  # (A, D) by p
+        mu, sg, rr = (_take_modes(t, mode) for t in (m, sd, r))  # (A, D, 2), (A, D, 2), (A, D)
+        z = rng.standard_normal((a, draws, 2))
+        x = np.stack([mu[..., 0] + sg[..., 0] * z[..., 0],
+                      mu[..., 1] + sg[..., 1] * (rr * z[..., 0] + np.sqrt(1 - rr**2) * z[..., 1])],
+                     -1)
+        at_draws = _mixture_log_density(x, p, m, sd, r)  # (A, D)
+        at_truth = _mixture_log_density(truth[:, s, None], p, m, sd, r)  # (A, 1)
+        out[:, j] = (at_draws > at_truth).mean(1)
+    return out
 
 
 def ellipse_shares(

@@ -909,6 +909,13 @@ def calibration_table(r: dict[str, Any]) -> str:
         if key == "cv" or x is None or not all(c in x for c in cols):
             continue
         lines.append(f"| {name} | " + " | ".join(f"{100 * x[c]:.1f} %" for c in cols) + " |")
+    for key, name in MODE_ROWS:  # the modes themselves: the mixture's smallest regions
+        x = r["mean"].get(key)
+        mix = [c.replace("in", "mix", 1) for c in cols]
+        if key in (ANCHORS_KEY, PRIOR_KEY) or x is None or not all(c in x for c in mix):
+            continue
+        lines.append(f"| {name}, its modes | "
+                     + " | ".join(f"{100 * x[c]:.1f} %" for c in mix) + " |")
     return "\n".join(lines)
 
 
@@ -986,30 +993,37 @@ def most_likely_table(rows: Sequence[dict[str, Any]]) -> str:
 
 def calibration_note(r: dict[str, Any]) -> str:
     """Why the served Gaussian's 1-sigma share at 4.8 s is off calibration, when it is by more
-    than 10 points, read from how the 1- and 2-sigma shares miss."""
+    than 10 points, read from how the 1- and 2-sigma shares miss; and how the modes themselves
+    do."""
     s = r["mean"][SA]
     c1, c2 = 1 - math.exp(-0.5), 1 - math.exp(-2.0)
     one, two = s["in1_4.8s"], s["in2_4.8s"]
     shares = (f"The served 1-sigma share 4.8 s ahead is {100 * one:.1f} % (calibrated: "
               f"{100 * c1:.1f} %), the 2-sigma share {100 * two:.1f} % ({100 * c2:.1f} %)")
+    modes = ""
+    if "mix1_4.8s" in s:
+        modes = (f" The modes with their probabilities hold {100 * s['mix1_4.8s']:.1f} % and "
+                 f"{100 * s['mix2_4.8s']:.1f} % of the true positions 4.8 s ahead inside their "
+                 f"smallest {100 * c1:.1f} % and {100 * c2:.1f} % regions.")
     if abs(one - c1) <= 0.10:
-        return shares + ": within 10 points at 1 sigma."
+        return shares + ": within 10 points at 1 sigma." + modes
     if one > c1 and two < c2:
         return (shares + ": more true positions than a Gaussian would put near the path, and "
                 "more far from it. The error is peaked and heavy-tailed, not simply too wide "
                 "or too narrow: most people keep to the most-likely path, a few turn or stop, "
                 "and the one Gaussian a caller gets (the mixture's second moment about the "
                 "path) is stretched by those few. No single Gaussian is right at both radii for "
-                "such a distribution; the modes, with their probabilities, carry the tails.")
+                "such a distribution; the modes, with their probabilities, carry the tails."
+                + modes)
     if one > c1 and two > c2:
         return (shares + ": too wide at both radii. The served Gaussian is the mixture's "
                 "second moment about the most-likely path, which adds the spread between the "
                 "20 modes, weighted by their probabilities, to each mode's own; most true "
                 "positions lie nearer the path than that spread, so the ellipse over-covers: "
                 "one Gaussian summarises a multimodal future loosely, and the modes with their "
-                "probabilities carry the shape (not checked here for calibration mode by "
-                "mode).")
-    return shares + ": too narrow at both radii, the spread under-estimated."
+                "probabilities carry the shape." + modes)
+    return shares + ": too narrow at both radii, the spread under-estimated." + modes
+
 
 def head_choice(res: Path) -> list[str]:
     """Which head is served, from the val splits: results/head_val_{modes,rollout}."""
@@ -1147,7 +1161,11 @@ def modes_section(res: Path, checkpoints: Sequence[dict[str, Any]]) -> list[str]
             "and their spread), each step's sigmas times the checkpoint's ellipse_scale, "
             "fitted on the fold's val split so that the larger of the 1- and 2-sigma misses "
             "is least (`python scripts/fit_ellipse_scale.py`; anchors alone are not "
-            "calibrated); the rollout head's is its per-step Gaussian.", "",
+            "calibrated); the rollout head's is its per-step Gaussian. The rows \"its modes\" "
+            "ask the same of the modes with their probabilities: the share of true positions "
+            "inside the mixture's smallest region holding 39.3 % (86.5 %) of its mass, placed "
+            "by 200 draws per pedestrian and step (`mix1_*`, `mix2_*` of `sattn evaluate`; "
+            "metrics.mixture_levels); the modes are not rescaled.", "",
             calibration_table(t), "", calibration_note(t), ""]
     out += head_choice(res)
     out += speed_bins_section(res)

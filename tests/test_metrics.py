@@ -17,6 +17,7 @@ from sattn.model.metrics import (
     calibrating_scales,
     constant_velocity,
     ellipse_shares,
+    mixture_levels,
     mixture_nll,
 )
 from sattn.model.network import gaussian_nll
@@ -222,3 +223,26 @@ def test_calibrating_scales_of_a_heavy_tailed_error_miss_both_radii_alike() -> N
     miss1, miss2 = shares[1] - ELLIPSE_CALIBRATED[1], shares[2] - ELLIPSE_CALIBRATED[2]
     assert miss1 > 0.02 and miss2 < -0.02  # peaked: too many near, too few at 2 sigma
     assert abs(miss1) == pytest.approx(abs(miss2), abs=0.01)  # the larger miss made least
+
+
+def test_mixture_levels_of_truths_drawn_from_the_mixture_are_uniform() -> None:
+    rng = np.random.default_rng(6)
+    a, s = 20_000, 3
+    p = np.tile([0.7, 0.3], (a, 1))
+    mean = np.zeros((a, 2, s, 2))
+    mean[:, 1, :, 0] = 3.0  # two modes 3 m apart
+    sigma = np.broadcast_to(np.array([0.5, 1.0]), (a, 2, s, 2)).copy()
+    rho = np.full((a, 2, s), 0.3)
+    mode = (rng.random(a) > 0.7).astype(int)
+    mu, sd = mean[np.arange(a), mode], sigma[np.arange(a), mode]
+    z = rng.standard_normal((a, s, 2))
+    truth = np.stack([mu[..., 0] + sd[..., 0] * z[..., 0],
+                      mu[..., 1] + sd[..., 1] * (0.3 * z[..., 0] + np.sqrt(0.91) * z[..., 1])], -1)
+    levels = mixture_levels(truth, p, mean, sigma, rho, steps=(0, 2), draws=200)
+    assert levels.shape == (a, 2)
+    for q in (0.1, 0.393, 0.5, 0.865):  # calibrated: a share q inside the smallest q region
+        assert (levels <= q).mean() == pytest.approx(q, abs=0.015)
+    wide = mixture_levels(truth, p, mean, 2 * sigma, rho, steps=(0,), draws=200)
+    assert (wide <= 0.393).mean() > 0.6  # too wide a mixture holds too many
+    one = mixture_levels(truth, np.tile([1.0, 0.0], (a, 1)), mean, sigma, rho, steps=(0,))
+    assert (one <= 0.865).mean() < 0.75  # missing a mode leaves its futures outside
