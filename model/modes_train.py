@@ -64,7 +64,7 @@ def agent_frame_futures(windows: Sequence[Window], decay: float = HEADING_DECAY,
 
 
 # The grid fit_relax searches: v* in metres per step (0.25 to 0.7 m/step = 0.6 to 1.75 m/s) and
-# the time constant in steps (2 to 8 s, and 40 s, nearly none). v* is a walking speed: below
+# the time constant in steps (2 to 20 s, and 40 s, nearly none). v* is a walking speed: below
 # 0.25 the relaxation turns into damping nearly everyone, shufflers included, and on the five
 # folds' train splits it would gain at most 2.4 mm of ADE (fold mean 0.4637 m at v* = 0.05,
 # tau = 100 against 0.4661 m at 0.25, 50).
