@@ -76,6 +76,10 @@ def _scored_agents(x: torch.Tensor, scored: np.ndarray) -> np.ndarray:
     return x.float().cpu().numpy().swapaxes(1, 2)[scored]
 
 
+CALIBRATION_STEPS = (2, 5, 11)  # 1.2, 2.4 and 4.8 s ahead
+MIXTURE_DRAWS = 200  # draws per agent and step that place the truth in its mixture
+
+
 @torch.no_grad()
 def evaluate_windows(
     model: CrowdModel,
@@ -87,9 +91,12 @@ def evaluate_windows(
     progress: bool = False,
     sampling: Literal["marginal", "feedback"] = "marginal",
     collect: dict[str, np.ndarray] | None = None,
+    mixture_draws: int = MIXTURE_DRAWS,
 ) -> dict[str, dict[str, float]]:
     """Mean metrics in metres over the scored agents of the windows; with collect, also puts
-    the truth (A, S, 2), validity (A, S) and the served Gaussian (mean, sigma, rho) in it."""
+    the truth (A, S, 2), validity (A, S) and the served Gaussian (mean, sigma, rho) in it.
+    The modes head's mixture calibration (mix* keys) takes mixture_draws draws per agent and
+    step; 0 skips it (training's per-epoch val, which reads ADE only)."""
     if not windows:
         raise ValueError("no windows to evaluate")
     device = next(model.parameters()).device
@@ -140,8 +147,9 @@ def evaluate_windows(
             mix = (p.transpose(0, 2, 1)[scored], mm.transpose(0, 3, 1, 2, 4)[scored],
                    ms.transpose(0, 3, 1, 2, 4)[scored], mr.transpose(0, 3, 1, 2)[scored])
             cols.setdefault("nll", []).append(mixture_nll(truth, *mix, valid))
-            levels.append(mixture_levels(truth, *mix, CALIBRATION_STEPS, MIXTURE_DRAWS, rng))
-            level_valid.append(valid[:, list(CALIBRATION_STEPS)])
+            if mixture_draws:
+                levels.append(mixture_levels(truth, *mix, CALIBRATION_STEPS, mixture_draws, rng))
+                level_valid.append(valid[:, list(CALIBRATION_STEPS)])
         else:  # the rollout's per-step Gaussians, a mixture of one
             cols.setdefault("nll", []).append(mixture_nll(
                 truth, np.ones((len(ade), 1)), mean[:, None], sigma[:, None], rho[:, None],
@@ -174,9 +182,6 @@ def evaluate_windows(
     cv = {k: float(np.concatenate(v).mean()) for k, v in cv_cols.items()}
     return {"model": {**res, "n_peds": n}, "cv": {**cv, "n_peds": n}}
 
-
-CALIBRATION_STEPS = (2, 5, 11)  # 1.2, 2.4 and 4.8 s ahead
-MIXTURE_DRAWS = 200  # draws per agent and step that place the truth in its mixture
 
 
 @dataclass

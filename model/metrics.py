@@ -102,9 +102,13 @@ def mixture_nll(
     logp = gaussian_log_density(truth[:, None], mean, sigma, rho)  # (A, K, S)
     with np.errstate(divide="ignore"):
         log_mode = np.log(p) + np.where(valid[:, None], logp, 0.0).sum(-1)  # (A, K)
-    top = log_mode.max(-1, keepdims=True)  # (A, 1)
-    lse = top[:, 0] + np.log(np.exp(log_mode - top).sum(-1))  # (A,)
-    return -lse / n
+    return -_logsumexp(log_mode) / n
+
+
+def _logsumexp(x: np.ndarray) -> np.ndarray:
+    """log sum exp over the last axis, stable: (..., K) -> (...)."""
+    top = x.max(-1, keepdims=True)
+    return top[..., 0] + np.log(np.exp(x - top).sum(-1))
 
 
 def _mixture_log_density(x: np.ndarray, p: np.ndarray, mean: np.ndarray, sigma: np.ndarray,
@@ -114,8 +118,7 @@ def _mixture_log_density(x: np.ndarray, p: np.ndarray, mean: np.ndarray, sigma: 
     logp = gaussian_log_density(x[:, :, None], mean[:, None], sigma[:, None], rho[:, None])
     with np.errstate(divide="ignore"):
         logp = logp + np.log(p)[:, None]  # (A, D, K)
-    top = logp.max(-1, keepdims=True)
-    return top[..., 0] + np.log(np.exp(logp - top).sum(-1))
+    return _logsumexp(logp)
 
 
 def _take_modes(t: np.ndarray, mode: np.ndarray) -> np.ndarray:

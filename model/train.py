@@ -190,7 +190,7 @@ def train(args: TrainArgs, resume: bool = False) -> dict[str, Any]:
             losses.append(float(loss.detach()))
             bar.set_postfix(loss=f"{sum(losses[-50:]) / len(losses[-50:]):.3f}", refresh=False)
         probe.load_state_dict(ema if args.ema else model.state_dict())
-        v = evaluate_windows(probe, val, samples=0, bf16=args.bf16)
+        v = evaluate_windows(probe, val, samples=0, bf16=args.bf16, mixture_draws=0)
         row = {"epoch": epoch, "loss": sum(losses) / max(len(losses), 1), "lr": _lr(args, epoch),
                "val_ade": v["model"]["ade"], "val_fde": v["model"]["fde"],
                "val_cv_ade": v["cv"]["ade"], "wall_s": round(time.perf_counter() - t0, 1)}

@@ -11,6 +11,7 @@ The fold is the checkpoint's own (its `fold` field); `all` uses every scene's va
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import os
 
 import numpy as np
@@ -18,8 +19,8 @@ import torch
 
 from sattn.model.checkpoint import load_checkpoint, load_model
 from sattn.model.data import split_windows
-from sattn.model.evaluate import evaluate_windows
-from sattn.model.metrics import calibrating_scales
+from sattn.model.evaluate import CALIBRATION_STEPS, evaluate_windows
+from sattn.model.metrics import calibrating_scales, ellipse_shares
 
 
 def main() -> None:
@@ -28,26 +29,26 @@ def main() -> None:
     a = p.parse_args()
     torch.set_num_threads(1)
     for path in a.paths:
-        blob = load_checkpoint(path)
-        blob["config"]["ellipse_scale"] = ()
-        model = load_model(path)
+        blob, model = load_checkpoint(path), load_model(path)
         if model.modes_head is None:
             raise SystemExit(f"{path}: only the modes head serves the mixture's Gaussian")
-        model.cfg = type(model.cfg).from_dict(blob["config"])
+        model.cfg = dataclasses.replace(model.cfg, ellipse_scale=())  # fit from the unscaled
         val = split_windows(blob["fold"], "val", "sgan")
         got: dict[str, np.ndarray] = {}
-        before = evaluate_windows(model, val, samples=0, collect=got)["model"]
-        scale = calibrating_scales(got["truth"], got["mean"], got["sigma"], got["rho"],
-                                   got["valid"])
-        blob["config"]["ellipse_scale"] = tuple(round(float(x), 4) for x in scale)
+        evaluate_windows(model, val, samples=0, collect=got, mixture_draws=0)
+        truth, mean, sigma, rho, ok = (got[k] for k in ("truth", "mean", "sigma", "rho", "valid"))
+        scale = np.round(calibrating_scales(truth, mean, sigma, rho, ok), 4)
+        blob["config"]["ellipse_scale"] = tuple(float(x) for x in scale)
         torch.save(blob, f"{path}.tmp")
         os.replace(f"{path}.tmp", path)
-        after = evaluate_windows(load_model(path), val, samples=0)["model"]
+        before = ellipse_shares(truth, mean, sigma, rho, ok, CALIBRATION_STEPS)
+        after = ellipse_shares(truth, mean, sigma * scale[None, :, None], rho, ok,
+                               CALIBRATION_STEPS)
         print(f"{path}: ellipse_scale {np.round(scale, 2).tolist()}; val shares inside "
               "1 / 2 sigma at 1.2, 2.4, 4.8 s: " + ", ".join(
-                  f"{100 * before[f'in1_{t}']:.0f}/{100 * before[f'in2_{t}']:.0f} % -> "
-                  f"{100 * after[f'in1_{t}']:.0f}/{100 * after[f'in2_{t}']:.0f} %"
-                  for t in ("1.2s", "2.4s", "4.8s")), flush=True)
+                  f"{100 * before[t][1]:.0f}/{100 * before[t][2]:.0f} % -> "
+                  f"{100 * after[t][1]:.0f}/{100 * after[t][2]:.0f} %"
+                  for t in CALIBRATION_STEPS), flush=True)
 
 
 if __name__ == "__main__":

@@ -2,22 +2,32 @@
 # Train modes-head checkpoints with the shipped recipe (chosen on val: results/modes_search.md,
 # "relaxed-scratch25"): agent frame, relaxed base, winner by anchor, EMA 0.995, 25 epochs at
 # stride 2, batch 32, lr 2e-3; Social Attention with the served neighbourhood (8 nearest within
-# 6 m). Into runs/scratch/ARCH/FOLD.pt, resumable (--resume), logs beside; each argument is a
-# queue of ARCH:FOLD, and the queues run side by side, one torch thread each.
+# 6 m). Into OUT/ARCH/FOLD.pt (OUT runs/scratch), resumable (--resume), logs beside; each
+# argument is a queue of ARCH:FOLD, and the queues run side by side, one torch thread each.
+# BASE=cv trains with the constant-velocity base; INIT=FOLDER starts each from
+# FOLDER/[ARCH/]FOLD.pt (sattn train --init; scripts/finetune_relaxed.sh).
 #   scripts/train_modes.sh "social-attention:eth lstm:eth" "social-attention:hotel"
 set -euo pipefail
 EPOCHS=${EPOCHS:-25}
+BASE=${BASE:-relax}
+OUT=${OUT:-runs/scratch}
+INIT=${INIT:-}
 queue() {
   for job in $1; do
     arch=${job%%:*}
     fold=${job#*:}
-    config='{"assign":"anchor","base":"relax"}'
+    config="{\"assign\":\"anchor\",\"base\":\"$BASE\"}"
     [ "$arch" = social-attention ] && \
-      config='{"assign":"anchor","base":"relax","neighbours":8,"radius_m":6.0}'
-    mkdir -p "runs/scratch/$arch"
+      config="{\"assign\":\"anchor\",\"base\":\"$BASE\",\"neighbours\":8,\"radius_m\":6.0}"
+    init=()
+    if [ -n "$INIT" ]; then
+      sub="$arch/"; [ "$arch" = social-attention ] && sub=""
+      init=(--init "$INIT/$sub$fold.pt")
+    fi
+    mkdir -p "$OUT/$arch"
     sattn train --arch "$arch" --fold "$fold" --head modes --agent-frame --epochs "$EPOCHS" \
       --stride 2 --batch 32 --lr 2e-3 --ema 0.995 --threads 1 --model-config "$config" \
-      --out "runs/scratch/$arch/$fold.pt" --resume >> "runs/scratch/$arch/$fold.log" 2>&1
+      "${init[@]}" --out "$OUT/$arch/$fold.pt" --resume >> "$OUT/$arch/$fold.log" 2>&1
   done
 }
 for q in "$@"; do queue "$q" & done
