@@ -10,7 +10,6 @@ most probable modes, prints the viewer's URL, and runs until stopped (the scene 
 from __future__ import annotations
 
 import asyncio
-import threading
 import time
 from collections.abc import Iterator
 from typing import Any
@@ -44,15 +43,14 @@ def frames_at_10hz(scene: str, seed: int = 0) -> Iterator[Frame]:
 def _local_server() -> tuple[str, str, Any]:
     """A server with the viewer on, on free loopback ports, in a daemon thread; its URLs and
     the Service (keep it: the servers go when it does)."""
+    from .service.load import Background
     from .service.server import Service
     from .service.settings import Settings
 
     settings = Settings.model_validate(dict(http_port=0, grpc_port=0, host="127.0.0.1",
                                             viewer=True, log_level="warning", session_ttl_s=60))
     service = Service(settings)
-    loop = asyncio.new_event_loop()
-    threading.Thread(target=loop.run_forever, daemon=True).start()
-    asyncio.run_coroutine_threadsafe(service.start(), loop).result(120)
+    asyncio.run_coroutine_threadsafe(service.start(), Background().loop).result(120)
     return (f"http://127.0.0.1:{service.http_port}", f"grpc://127.0.0.1:{service.grpc_port}",
             service)
 

@@ -29,6 +29,7 @@ from sattn_client.convert_pb import (
 )
 from sattn_client.errors import InvalidArgument, SattnError
 from sattn_client.proto import predictor_pb2 as pb
+from sattn_client.types import HEALS_KEY
 
 from . import logs
 from .core import Predictor
@@ -82,7 +83,6 @@ def _parser(cls: Any) -> Callable[[bytes], Any]:
 
 
 REPLICA_KEY = "x-sattn-replica"  # initial metadata of every Predictor call: the replica's name
-HEALS_KEY = "x-sattn-heals"  # CreateSession metadata: the id of the session it rebuilds
 
 
 def _metadata(context: grpc.aio.ServicerContext, key: str) -> str | None:

@@ -305,7 +305,9 @@ class NameReplica:
         await self.app(scope, receive, named)
 
 
-def create_app(core: Predictor) -> FastAPI:
+def create_app(core: Predictor, keys: Keys | None = None) -> FastAPI:
+    """The REST app over core; keys are the API keys it accepts (by default read from core's
+    settings; the server passes the set its gRPC side holds, so that both read them once)."""
     app = FastAPI(title="sattn", version="0.1.0", description=(
         "Social Attention trajectory prediction for robots in crowds. Metres in the client's "
         "ground-plane frame, seconds; 12 predicted steps 0.4 s apart."))
@@ -321,8 +323,9 @@ def create_app(core: Predictor) -> FastAPI:
     app.add_exception_handler(HTTPException, _http_error)
     app.add_exception_handler(Exception, _internal_error)
     app.add_middleware(BodyLimit, max_bytes=core.settings.max_body_bytes)
-    app.add_middleware(RestKeys, keys=Keys(load_keys(core.settings), core.settings.auth_health),
-                       problem=problem)
+    if keys is None:
+        keys = Keys(load_keys(core.settings), core.settings.auth_health)
+    app.add_middleware(RestKeys, keys=keys, problem=problem)
     app.add_middleware(NameReplica, name=core.settings.replica)
     app.add_middleware(AccessLog)
     return app

@@ -66,7 +66,7 @@ class Service:
 
         opts = [("grpc.max_receive_message_length", s.max_body_bytes),
                 ("grpc.so_reuseport", 0)]
-        keys = Keys(load_keys(s), s.auth_health)
+        keys = Keys(load_keys(s), s.auth_health)  # read once, for gRPC and REST
         self.grpc = grpc.aio.server(options=opts, interceptors=[GrpcKeys(keys)])
         self.health = add_services(self.grpc, self.core)
         address = f"{s.host}:{s.grpc_port}"
@@ -87,7 +87,7 @@ class Service:
         sock.bind((s.host, s.http_port))
         self.http_port = sock.getsockname()[1]
         config = uvicorn.Config(
-            create_app(self.core), log_level=s.log_level, lifespan="off", access_log=False,
+            create_app(self.core, keys), log_level=s.log_level, lifespan="off", access_log=False,
             log_config=None,  # (its loggers go to ours: JSON lines, logs.configure)
             timeout_graceful_shutdown=int(s.grace_s),
             ssl_certfile=None if s.tls_cert is None else str(s.tls_cert),

@@ -26,6 +26,7 @@ import grpc
 import numpy as np
 from sattn_client.proto import predictor_pb2 as pb
 from sattn_client.proto import predictor_pb2_grpc as pb_grpc
+from sattn_client.types import SESSION_HEADER
 
 from ..model.checkpoint import default_checkpoint
 from .engine import Engine
@@ -67,7 +68,7 @@ def rss_mb() -> float:
 
 async def _session(stub: Any, agents: int, rng: np.random.Generator, counts: Counts) -> None:
     sid = secrets.token_hex(8)
-    meta = (("x-sattn-session", sid),)
+    meta = ((SESSION_HEADER, sid),)
     try:
         await stub.CreateSession(pb.CreateSessionRequest(session_id=sid), timeout=10,
                                  metadata=meta)

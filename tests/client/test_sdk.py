@@ -12,7 +12,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import sattn_client
-from sattn_client import AsyncClient, Client, Detection, Frame, InvalidArgument, NotFound
+from sattn_client import AsyncClient, Client, Detection, Frame, InvalidArgument, NotFound, _wire
 
 WINDOW = {"p1": [[0.0, 0.0], [0.4, 0.0], [0.8, 0.0], [1.2, 0.05]],
           "p2": [[3.0, 1.0], None, [2.6, 1.0]]}
@@ -283,10 +283,15 @@ def test_an_async_stream_survives_a_real_server_restart(engine):
 
 
 @pytest.mark.parametrize("scheme", ["http", "grpc"])
-def test_the_sdk_proposes_a_random_session_id(server, scheme):
+def test_the_sdk_proposes_a_random_session_id(server, scheme, monkeypatch):
     url = server.url if scheme == "http" else f"grpc://{server.target}"
-    with Client(url) as c:
-        a, b = c.create_session(), c.create_session()
-        assert a != b and len(a) == 32 and int(a, 16) >= 0  # 128 random bits, hex
-        assert server.core.peek_session(a) is not None
+    a, b = _wire.new_session_id(), _wire.new_session_id()
+    assert a != b and len(a) == 32 and int(a, 16) >= 0  # 128 random bits, hex
+    proposed = iter([f"proposed-{scheme}-1", f"proposed-{scheme}-2"])
+    monkeypatch.setattr(_wire, "new_session_id", lambda: next(proposed))
+    with Client(url) as c:  # the server takes the SDK's id (it would make its own otherwise)
+        assert c.create_session() == f"proposed-{scheme}-1"
+        assert server.core.peek_session(f"proposed-{scheme}-1") is not None
+        with c.session() as sess:
+            assert sess.session_id == f"proposed-{scheme}-2"
         assert c.create_session("mine-1") == "mine-1"

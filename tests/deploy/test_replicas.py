@@ -106,7 +106,7 @@ def detections(k: int, i: int) -> list[Detection]:
 class StreamDriver:
     """One gRPC session's stream in a thread: frames put in, updates (or an error) out."""
 
-    def __init__(self, client: Client, i: int) -> None:
+    def __init__(self, client: Client) -> None:
         self.session = client.session()
         self.frames: queue.Queue[Frame | None] = queue.Queue()
         self.updates: list[Any] = []
@@ -127,9 +127,12 @@ class StreamDriver:
 
 
 def replica_of(c: dict[str, Any], sid: str, over: str) -> str:
-    """The replica that answers a GetSession of sid through the proxy."""
+    """The replica that holds sid, from a GetSession through the proxy (one that does not
+    hold it raises: 404 / NOT_FOUND)."""
     if over == "http":
-        return httpx.get(f"{c['http']}/v1/sessions/{sid}", timeout=5).headers["x-sattn-replica"]
+        r = httpx.get(f"{c['http']}/v1/sessions/{sid}", timeout=5)
+        r.raise_for_status()
+        return r.headers["x-sattn-replica"]
     with grpc.insecure_channel(c["grpc"]) as ch:
         _, call = pb_grpc.PredictorStub(ch).GetSession.with_call(
             pb.GetSessionRequest(session_id=sid), metadata=(("x-sattn-session", sid),),
@@ -144,7 +147,7 @@ def test_sessions_keep_their_replica_and_survive_a_kill_and_a_drain(cluster):
     rpc = Client(f"grpc://{c['grpc']}", reconnect_s=30)
     half = SESSIONS // 2
     sessions = [rest.session() for _ in range(half)]
-    streams = [StreamDriver(rpc, i) for i in range(half)]
+    streams = [StreamDriver(rpc) for _ in range(half)]
     t = 0.0
 
     def step_all(expect_healed: bool = False) -> None:
@@ -172,7 +175,6 @@ def test_sessions_keep_their_replica_and_survive_a_kill_and_a_drain(cluster):
     where |= {d.session.session_id: replica_of(c, d.session.session_id, "grpc")
               for d in streams}
     assert all(s.healed == 0 for s in sessions) and all(d.session.healed == 0 for d in streams)
-    assert all(replica_of(c, s.session_id, "http") == where[s.session_id] for s in sessions)
     assert len(set(where.values())) >= 2  # spread over the replicas
 
     # 2. the replica holding most sessions is killed: nobody sees an error, and those sessions

@@ -140,6 +140,8 @@ def test_the_sdk_sends_its_timeout_and_gets_deadline_exceeded(gated):
     while labelled(s, "sattn_jobs_dropped_total", 'reason="deadline"') < 1 and \
             time.monotonic() < end:
         time.sleep(0.02)  # the server drops it at the same deadline
+    # its own deadline, from the header: without it the job would go as a disconnect
+    assert labelled(s, "sattn_jobs_dropped_total", 'reason="deadline"') == 1
     gate.open()
     busy.join(30)
     assert gate.calls == [1]

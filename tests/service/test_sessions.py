@@ -185,11 +185,7 @@ import json, time
 from tests.service.conftest import Running, settings
 from sattn.model.checkpoint import default_checkpoint
 from sattn.service.engine import Engine
-
-
-def rss():
-    with open("/proc/self/status") as f:
-        return next(int(x.split()[1]) for x in f if x.startswith("VmRSS")) / 1024
+from sattn.service.soak import rss_mb as rss
 
 
 async def expire(store):

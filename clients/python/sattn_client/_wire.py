@@ -23,15 +23,23 @@ from . import convert_json as js
 from . import convert_pb as cv
 from .errors import DeadlineExceeded, SattnError, Unavailable, error_for_code
 from .proto import predictor_pb2 as pb
-from .types import DT, OBS_LEN, TIMEOUT_HEADER, AgentWindow, Detection, Frame, Window
+from .types import (
+    DT,
+    HEALS_KEY,
+    OBS_LEN,
+    SESSION_HEADER,
+    TIMEOUT_HEADER,
+    AgentWindow,
+    Detection,
+    Frame,
+    Window,
+)
 
 __all__ = ["CHANNEL_OPTIONS", "Budget", "DetectionLike", "History", "Target", "WindowLike",
            "backoff_s", "to_frame", "to_window"]
 
 WindowLike = Window | Mapping[str, Sequence[Sequence[float] | None]]
 DetectionLike = Detection | Mapping[str, Any] | tuple[str, float, float]
-SESSION_HEADER = "x-sattn-session"  # gRPC metadata, for session-affinity routing
-HEALS_KEY = "x-sattn-heals"  # gRPC metadata of a CreateSession that heals a lost session
 
 
 def new_session_id() -> str:

@@ -14,7 +14,8 @@ if TYPE_CHECKING:
     import numpy as np
 
 __all__ = [
-    "DT", "HORIZON", "MAX_COORD_M", "MAX_ID_CHARS", "MAX_TIME_S", "OBS_LEN", "TIMEOUT_HEADER",
+    "DT", "HEALS_KEY", "HORIZON", "MAX_COORD_M", "MAX_ID_CHARS", "MAX_TIME_S", "OBS_LEN",
+    "SESSION_HEADER", "TIMEOUT_HEADER",
     "AgentPrediction", "AgentWindow", "Detection", "Frame", "Mode", "Point",
     "Prediction", "SessionInfo", "SessionUpdate", "Track", "Window",
 ]
@@ -27,6 +28,9 @@ HORIZON = 12  # predicted steps (4.8 s)
 MAX_COORD_M = 1e4  # |x|, |y| metres: float32 still resolves a millimetre there
 MAX_TIME_S = 4e9  # |t| seconds (Unix time until 2096): 0.4 s steps stay exact to under 1 us
 TIMEOUT_HEADER = "X-Request-Timeout"  # REST: seconds the caller waits (gRPC: its deadline)
+HEALS_KEY = "x-sattn-heals"  # gRPC metadata of a CreateSession that heals a lost session: the
+# id of the session it rebuilds
+SESSION_HEADER = "x-sattn-session"  # gRPC metadata naming the session, for affinity routing
 MAX_ID_CHARS = 128  # an id is 1 to 128 characters of valid Unicode (no lone surrogates)
 
 Point = tuple[float, float]  # (x, y) metres
