@@ -5,20 +5,23 @@
 # 6 m). Into OUT/ARCH/FOLD.pt (OUT runs/scratch), resumable (--resume), logs beside; each
 # argument is a queue of ARCH:FOLD, and the queues run side by side, one torch thread each.
 # BASE=cv trains with the constant-velocity base; INIT=FOLDER starts each from
-# FOLDER/[ARCH/]FOLD.pt (sattn train --init; scripts/finetune_relaxed.sh).
+# FOLDER/[ARCH/]FOLD.pt (sattn train --init; scripts/finetune_relaxed.sh). EXTRA: more sattn
+# train arguments; CONFIG: more ModelConfig fields, as JSON members (scripts/nested_val.sh).
 #   scripts/train_modes.sh "social-attention:eth lstm:eth" "social-attention:hotel"
 set -euo pipefail
 EPOCHS=${EPOCHS:-25}
 BASE=${BASE:-relax}
 OUT=${OUT:-runs/scratch}
 INIT=${INIT:-}
+EXTRA=${EXTRA:-}
+CONFIG=${CONFIG:-}
 queue() {
   for job in $1; do
     arch=${job%%:*}
     fold=${job#*:}
-    config="{\"assign\":\"anchor\",\"base\":\"$BASE\"}"
-    [ "$arch" = social-attention ] && \
-      config="{\"assign\":\"anchor\",\"base\":\"$BASE\",\"neighbours\":8,\"radius_m\":6.0}"
+    config="\"assign\":\"anchor\",\"base\":\"$BASE\""
+    [ "$arch" = social-attention ] && config="$config,\"neighbours\":8,\"radius_m\":6.0"
+    config="{$config${CONFIG:+,$CONFIG}}"
     init=()
     if [ -n "$INIT" ]; then
       sub="$arch/"; [ "$arch" = social-attention ] && sub=""
@@ -27,7 +30,7 @@ queue() {
     mkdir -p "$OUT/$arch"
     sattn train --arch "$arch" --fold "$fold" --head modes --agent-frame --epochs "$EPOCHS" \
       --stride 2 --batch 32 --lr 2e-3 --ema 0.995 --threads 1 --model-config "$config" \
-      "${init[@]}" --out "$OUT/$arch/$fold.pt" --resume >> "$OUT/$arch/$fold.log" 2>&1
+      "${init[@]}" $EXTRA --out "$OUT/$arch/$fold.pt" --resume >> "$OUT/$arch/$fold.log" 2>&1
   done
 }
 for q in "$@"; do queue "$q" & done

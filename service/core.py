@@ -113,6 +113,12 @@ class Predictor:
         s = self.store.find(session_id)
         return None if s is None else s.info()
 
+    def session_clock(self, session_id: str) -> tuple[int, float | None] | None:
+        """(steps, t0 of the latest step) of the session as it is, without using it or building
+        its info; None for an unknown one."""
+        s = self.store.find(session_id)
+        return None if s is None else (s.crowd.steps, s.t0 if s.crowd.steps else None)
+
     def delete_session(self, session_id: str) -> None:
         with self._counted():
             self.store.get(session_id)  # NotFound for an unknown one

@@ -10,6 +10,7 @@ from __future__ import annotations
 import asyncio
 import math
 import time
+from collections import OrderedDict
 from collections.abc import AsyncIterator, Awaitable, Callable
 from typing import Any, TypeVar
 
@@ -24,12 +25,11 @@ from sattn_client.convert_pb import (
     frame_from_pb,
     prediction_to_pb,
     session_to_pb,
-    update_to_pb,
     window_from_pb,
 )
 from sattn_client.errors import InvalidArgument, SattnError
 from sattn_client.proto import predictor_pb2 as pb
-from sattn_client.types import HEALS_KEY
+from sattn_client.types import HEALS_KEY, Prediction, SessionUpdate
 
 from . import logs
 from .core import Predictor
@@ -106,9 +106,36 @@ def _session_id(request: Any) -> str:
     return str(request.session_id)
 
 
+class PredictionMessages:
+    """Each session's latest prediction as a message, converted once: the frames between two
+    grid steps (PushFrame, StreamFrames, a refused frame's update) all answer with the same
+    prediction. Keeps the `size` sessions used last."""
+
+    def __init__(self, size: int) -> None:
+        self.size = size
+        self._by_session: OrderedDict[str, tuple[Prediction, pb.Prediction]] = OrderedDict()
+
+    def get(self, session_id: str, prediction: Prediction) -> pb.Prediction:
+        """The message of `prediction`, the session's latest; do not change it (CopyFrom)."""
+        hit = self._by_session.get(session_id)
+        if hit is None or hit[0] is not prediction:
+            hit = (prediction, prediction_to_pb(prediction))
+            self._by_session[session_id] = hit
+        self._by_session.move_to_end(session_id)
+        while len(self._by_session) > self.size:
+            self._by_session.popitem(last=False)
+        return hit[1]
+
+
 class PredictorServicer:
     def __init__(self, core: Predictor) -> None:
         self.core = core
+        self.messages = PredictionMessages(core.settings.max_sessions)
+
+    def _update(self, u: SessionUpdate) -> pb.SessionUpdate:
+        m = pb.SessionUpdate(session_id=u.session_id, t=u.t, steps=u.steps)
+        m.prediction.CopyFrom(self.messages.get(u.session_id, u.prediction))
+        return m
 
     async def _answer(self, method: str, context: grpc.aio.ServicerContext, request: Any,
                       call: Callable[[], Awaitable[T]]) -> T:
@@ -162,16 +189,14 @@ class PredictorServicer:
                         ) -> pb.SessionUpdate:
         async def call() -> pb.SessionUpdate:
             sid = _session_id(request)
-            return update_to_pb(await self.core.push(
+            return self._update(await self.core.push(
                 sid, frame_from_pb(request), "grpc", self.core.deadline(context.time_remaining())))
         return await self._answer("PushFrame", context, request, call)
 
     async def StreamFrames(self, request_iterator: AsyncIterator[Any],
                            context: grpc.aio.ServicerContext) -> AsyncIterator[pb.SessionUpdate]:
-        """One update per frame; a rejected frame's update carries the error instead. The
-        frames between two grid steps get the same prediction: it is converted once."""
+        """One update per frame; a rejected frame's update carries the error instead."""
         current = ""
-        last: tuple[Any, pb.Prediction] | None = None  # (a Prediction, its message)
         await context.send_initial_metadata(((REPLICA_KEY, self.core.settings.replica),))
         begun, frames, status = time.perf_counter(), 0, "OK"
         try:
@@ -187,12 +212,7 @@ class PredictorServicer:
                     update = await self.core.push(sid, frame_from_pb(frame), "grpc",
                                                   self.core.deadline(context.time_remaining()))
                     current = sid
-                    if last is None or last[0] is not update.prediction:
-                        last = (update.prediction, prediction_to_pb(update.prediction))
-                    m = pb.SessionUpdate(session_id=update.session_id, t=update.t,
-                                         steps=update.steps)
-                    m.prediction.CopyFrom(last[1])
-                    yield m
+                    yield self._update(update)
                 except SattnError as err:
                     yield self._refused(sid, t, pb.Error(code=err.code, message=err.message,
                                                          field=err.field or ""))
@@ -215,7 +235,7 @@ class PredictorServicer:
         if info is not None:
             m.steps = info.steps
             if info.prediction is not None:
-                m.prediction.CopyFrom(prediction_to_pb(info.prediction))
+                m.prediction.CopyFrom(self.messages.get(sid, info.prediction))
         return m
 
 

@@ -131,7 +131,7 @@ async def put_session(session_id: str, core: Core, heals: str | None = None) -> 
     """Open a session with the caller's id (1 to 64 of A-Z a-z 0-9 _ -): 201, or 200 when it is
     open already. Behind a proxy that routes on the session id, this is how a session lands on
     the replica that every later call of it reaches (deploy/README.md)."""
-    existed = core.peek_session(session_id) is not None
+    existed = core.session_clock(session_id) is not None
     info = core.create_session(session_id, heals)
     return JSONResponse({"session_id": info.session_id}, 200 if existed else 201)
 

@@ -69,11 +69,13 @@ async def _events(core: Predictor, session_id: str, request: Request) -> AsyncIt
     seen_steps, seen_t, quiet = -1, None, 0.0
     yield "retry: 1000\n\n"
     while not await request.is_disconnected():
-        info = core.peek_session(session_id)
-        if info is None:
+        clock = core.session_clock(session_id)  # (the whole SessionInfo only when it moved)
+        if clock is None:
             yield f"event: gone\ndata: {json.dumps({'session_id': session_id})}\n\n"
             return
-        if info.steps != seen_steps or info.t0 != seen_t:
+        if clock != (seen_steps, seen_t):
+            info = core.peek_session(session_id)
+            assert info is not None  # (found a moment ago, in this same turn of the loop)
             if info.steps != seen_steps:
                 here = {t.id for t in info.tracks}
                 for t in info.tracks:

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import asyncio
 import importlib
+import json
 import subprocess
 import sys
 import time
@@ -295,3 +296,24 @@ def test_the_sdk_proposes_a_random_session_id(server, scheme, monkeypatch):
         with c.session() as sess:
             assert sess.session_id == f"proposed-{scheme}-2"
         assert c.create_session("mine-1") == "mine-1"
+
+
+@pytest.mark.parametrize("status, error", [
+    (502, sattn_client.Unavailable), (503, sattn_client.Unavailable),
+    (504, sattn_client.DeadlineExceeded), (500, sattn_client.SattnError),
+    (404, sattn_client.SattnError)])
+def test_a_proxys_own_page_is_typed_by_its_status(status, error):
+    """A page that is not ours (nginx's HTML): the gateway statuses become the errors the SDK
+    retries or reports as ours are; any other status stays a plain SattnError, so that a proxy's
+    404 page is not taken for a lost session."""
+    with pytest.raises(sattn_client.SattnError) as got:
+        _wire.http_decode("predict", status, b"<html><body>Bad Gateway</body></html>")
+    assert type(got.value) is error and f"HTTP {status}" in str(got.value)
+
+
+def test_our_problem_json_is_typed_by_its_code_not_its_status():
+    body = json.dumps({"code": "NOT_FOUND", "detail": "session 'x' does not exist",
+                       "field": "session_id"}).encode()
+    with pytest.raises(NotFound) as got:
+        _wire.http_decode("get", 404, body)
+    assert got.value.field == "session_id"

@@ -90,6 +90,15 @@ def grpc_credentials(ca: str | None) -> grpc.ChannelCredentials:
     return grpc.ssl_channel_credentials(None if ca is None else Path(ca).read_bytes())
 
 
+def grpc_channel(target: Target, ca: str | None, aio: bool = False) -> Any:
+    """The channel to a grpc:// (plain) or grpcs:// (TLS, trusting `ca`) target, sync or
+    asyncio."""
+    mod = grpc.aio if aio else grpc
+    if target.tls:
+        return mod.secure_channel(target.netloc, grpc_credentials(ca), CHANNEL_OPTIONS)
+    return mod.insecure_channel(target.netloc, CHANNEL_OPTIONS)
+
+
 def http_verify(ca: str | None) -> ssl.SSLContext | bool:
     """httpx's verify: a context trusting the CA certificate file `ca`, or the system's roots."""
     return True if ca is None else ssl.create_default_context(cafile=ca)
@@ -152,6 +161,12 @@ def http_body(body: Any) -> dict[str, Any]:
             "headers": {"content-type": "application/json"}}
 
 
+# A proxy's own page: its gateway statuses mean what ours do (502, no replica: retried as 503).
+PROXY_ERRORS: dict[int, type[SattnError]] = {
+    502: Unavailable, Unavailable.http_status: Unavailable,
+    DeadlineExceeded.http_status: DeadlineExceeded}
+
+
 def http_decode(op: str, status: int, content: bytes) -> Any:
     """The call's answer, or the typed error of a problem+json body."""
     if status >= 400:
@@ -159,12 +174,8 @@ def http_decode(op: str, status: int, content: bytes) -> Any:
             body = json.loads(content)
             raise error_for_code(body.get("code", ""), body.get("detail", ""), body.get("field"))
         except (ValueError, AttributeError):  # not ours: a proxy's page
-            text = f"HTTP {status}: {content[:200]!r}"
-            if status in (502, 503):  # (the proxy found no replica: retried, as our 503 is)
-                raise Unavailable(text) from None
-            if status == 504:
-                raise DeadlineExceeded(text) from None
-            raise SattnError(text) from None
+            raise PROXY_ERRORS.get(status, SattnError)(f"HTTP {status}: {content[:200]!r}"
+                                                      ) from None
     if op == "delete":
         return None
     body = json.loads(content)

@@ -32,9 +32,7 @@ class AsyncClient:
         self._http: httpx.AsyncClient | None = None
         self._channel: grpc.aio.Channel | None = None
         if self.target.is_grpc:
-            self._channel = (grpc.aio.secure_channel(self.target.netloc, w.grpc_credentials(ca),
-                                                  w.CHANNEL_OPTIONS) if self.target.tls
-                             else grpc.aio.insecure_channel(self.target.netloc, w.CHANNEL_OPTIONS))
+            self._channel = w.grpc_channel(self.target, ca, aio=True)
             self._stub = pb_grpc.PredictorStub(self._channel)
         else:
             self._http = httpx.AsyncClient(base_url=self.target.url, timeout=timeout,

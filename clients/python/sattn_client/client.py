@@ -41,9 +41,7 @@ class Client:
         self._http: httpx.Client | None = None
         self._channel: grpc.Channel | None = None
         if self.target.is_grpc:
-            self._channel = (grpc.secure_channel(self.target.netloc, w.grpc_credentials(ca),
-                                                  w.CHANNEL_OPTIONS) if self.target.tls
-                             else grpc.insecure_channel(self.target.netloc, w.CHANNEL_OPTIONS))
+            self._channel = w.grpc_channel(self.target, ca)
             self._state = grpc.ChannelConnectivity.IDLE
             self._channel.subscribe(self._on_state)
             self._stub = pb_grpc.PredictorStub(self._channel)
