@@ -2,31 +2,41 @@
 # Choose among recipes on scenes the models never trained on (scripts/nested_data.py): each
 # recipe trains the given ARCH (default lstm) on every fold's train split less one more scene,
 # selected and scored on that scene. Into runs/nested/RECIPE/ARCH/FOLD.pt, resumable, logs
-# beside; then the table (scripts/nested_table.py). Recipes (the shipped one plus):
-#   shipped  scripts/train_modes.sh as is
-#   reg      weight decay 1e-4, dropout 0.1 on the head, speed scaling 0.2
+# beside; then the tables (scripts/nested_table.py; results/nested_val.md). Recipes:
+#   shipped      scripts/train_modes.sh as is
+#   reg          weight decay 1e-4, dropout 0.1 on the head, speed scaling 0.2
 #   reg-noscale  weight decay 1e-4, dropout 0.1 on the head
-#   scale    speed scaling 0.2 alone
+#   scale        speed scaling 0.2 alone
+#   long         40 epochs: the shipped runs continued (run shipped first)
+#   cvbase       the constant-velocity base (BASE=cv)
 #   scripts/nested_val.sh [ARCH] [RECIPE...]
 set -euo pipefail
 ARCH=${1:-lstm}
 shift || true
-RECIPES=${*:-shipped reg reg-noscale scale}
+RECIPES=${*:-shipped reg reg-noscale scale long cvbase}
 python scripts/nested_data.py --out runs/nested/data > /dev/null
 run() {  # recipe, then the folds of one queue
-  local recipe=$1 extra="" config=""
+  local recipe=$1 extra="" config="" epochs=25 base=relax
   shift
   case $recipe in
     shipped) ;;
     reg) extra="--weight-decay 1e-4 --speed-scale 0.2"; config='"mode_dropout":0.1' ;;
     reg-noscale) extra="--weight-decay 1e-4"; config='"mode_dropout":0.1' ;;
     scale) extra="--speed-scale 0.2" ;;
+    long) epochs=40 ;;
+    cvbase) base=cv ;;
     *) echo "unknown recipe $recipe" >&2; exit 2 ;;
   esac
-  jobs=""
-  for fold in "$@"; do jobs="$jobs $ARCH:$fold"; done
-  OUT=runs/nested/$recipe EXTRA="--data runs/nested/data $extra" CONFIG=$config \
-    scripts/train_modes.sh "$jobs"
+  local jobs=""
+  for fold in "$@"; do
+    jobs="$jobs $ARCH:$fold"
+    if [ "$recipe" = long ] && [ ! -e "runs/nested/long/$ARCH/$fold.pt.resume.pt" ]; then
+      mkdir -p "runs/nested/long/$ARCH"
+      cp "runs/nested/shipped/$ARCH/$fold".{pt,log,pt.resume.pt} "runs/nested/long/$ARCH/"
+    fi
+  done
+  OUT=runs/nested/$recipe EPOCHS=$epochs BASE=$base EXTRA="--data runs/nested/data $extra" \
+    CONFIG=$config scripts/train_modes.sh "$jobs"
 }
 for recipe in $RECIPES; do
   run "$recipe" eth univ zara2 &
