@@ -317,3 +317,23 @@ def test_our_problem_json_is_typed_by_its_code_not_its_status():
     with pytest.raises(NotFound) as got:
         _wire.http_decode("get", 404, body)
     assert got.value.field == "session_id"
+
+
+def test_closing_a_grpc_client_waits_for_grpcs_connectivity_poller(server):
+    """Client.close lets grpc's poller thread stop before it closes the channel: a channel
+    closed under the poller made that thread raise "Cannot monitor channel state: Channel
+    closed!" (about 1 close in 150, right after connecting)."""
+    for _ in range(3):
+        c = Client(f"grpc://{server.target}")
+        c.create_session()
+        channel, polling_at_close = c._channel, []
+        assert channel is not None and channel._connectivity_state.polling
+        real_close = channel.close
+
+        def close(channel=channel, seen=polling_at_close, real_close=real_close) -> None:
+            seen.append(channel._connectivity_state.polling)
+            real_close()
+
+        channel.close = close  # type: ignore[method-assign]
+        c.close()
+        assert polling_at_close == [False]

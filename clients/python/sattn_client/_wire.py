@@ -99,6 +99,18 @@ def grpc_channel(target: Target, ca: str | None, aio: bool = False) -> Any:
     return mod.insecure_channel(target.netloc, CHANNEL_OPTIONS)
 
 
+def close_watched(channel: grpc.Channel, callback: Any) -> None:
+    """Unsubscribe `callback` from the channel's connectivity, then close it once grpc's poller
+    thread has seen that (within its 0.2 s watch): a channel closed under a poller about to
+    watch again makes that thread raise "Cannot monitor channel state: Channel closed!"."""
+    channel.unsubscribe(callback)
+    poller = getattr(channel, "_connectivity_state", None)  # (grpc's own; absent: no wait)
+    end = time.monotonic() + 1.0
+    while getattr(poller, "polling", False) and time.monotonic() < end:
+        time.sleep(0.005)
+    channel.close()
+
+
 def http_verify(ca: str | None) -> ssl.SSLContext | bool:
     """httpx's verify: a context trusting the CA certificate file `ca`, or the system's roots."""
     return True if ca is None else ssl.create_default_context(cafile=ca)

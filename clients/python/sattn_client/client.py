@@ -60,8 +60,7 @@ class Client:
         if self._http is not None:
             self._http.close()
         if self._channel is not None:
-            self._channel.unsubscribe(self._on_state)
-            self._channel.close()
+            w.close_watched(self._channel, self._on_state)
 
     def _on_state(self, state: grpc.ChannelConnectivity) -> None:
         self._state = state
