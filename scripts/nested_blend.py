@@ -2,7 +2,7 @@
 the scenes the nested folds held out (scripts/nested_val.sh): ADE / FDE of
 a x deterministic + (1 - a) x mixture mean, for a from 1 (the served rule) to 0.
 
-    python scripts/nested_blend.py --arch lstm --recipe shipped
+    python scripts/nested_blend.py --arch lstm --recipe e25
 """
 
 from __future__ import annotations
@@ -22,7 +22,7 @@ ALPHAS = (1.0, 0.75, 0.5, 0.25, 0.0)
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--arch", default="lstm")
-    ap.add_argument("--recipe", default="shipped")
+    ap.add_argument("--recipe", default="e25")
     ap.add_argument("--root", default="runs/nested")
     args = ap.parse_args()
     torch.set_num_threads(1)

@@ -3,36 +3,36 @@
 # recipe trains the given ARCH (default lstm) on every fold's train split less one more scene,
 # selected and scored on that scene. Into runs/nested/RECIPE/ARCH/FOLD.pt, resumable, logs
 # beside; then the tables (scripts/nested_table.py; results/nested_val.md). Recipes:
-#   shipped      scripts/train_modes.sh as is
+#   e25          scripts/train_modes.sh at 25 epochs (shipped before)
 #   reg          weight decay 1e-4, dropout 0.1 on the head, speed scaling 0.2
 #   reg-noscale  weight decay 1e-4, dropout 0.1 on the head
 #   scale        speed scaling 0.2 alone
-#   long         40 epochs: the shipped runs continued (run shipped first)
+#   e40          40 epochs (shipped): the e25 runs continued (run e25 first)
 #   cvbase       the constant-velocity base (BASE=cv)
 #   scripts/nested_val.sh [ARCH] [RECIPE...]
 set -euo pipefail
 ARCH=${1:-lstm}
 shift || true
-RECIPES=${*:-shipped reg reg-noscale scale long cvbase}
+RECIPES=${*:-e25 reg reg-noscale scale e40 cvbase}
 python scripts/nested_data.py --out runs/nested/data > /dev/null
 run() {  # recipe, then the folds of one queue
   local recipe=$1 extra="" config="" epochs=25 base=relax
   shift
   case $recipe in
-    shipped) ;;
+    e25) ;;
     reg) extra="--weight-decay 1e-4 --speed-scale 0.2"; config='"mode_dropout":0.1' ;;
     reg-noscale) extra="--weight-decay 1e-4"; config='"mode_dropout":0.1' ;;
     scale) extra="--speed-scale 0.2" ;;
-    long) epochs=40 ;;
+    e40) epochs=40 ;;
     cvbase) base=cv ;;
     *) echo "unknown recipe $recipe" >&2; exit 2 ;;
   esac
   local jobs=""
   for fold in "$@"; do
     jobs="$jobs $ARCH:$fold"
-    if [ "$recipe" = long ] && [ ! -e "runs/nested/long/$ARCH/$fold.pt.resume.pt" ]; then
-      mkdir -p "runs/nested/long/$ARCH"
-      cp "runs/nested/shipped/$ARCH/$fold".{pt,log,pt.resume.pt} "runs/nested/long/$ARCH/"
+    if [ "$recipe" = e40 ] && [ ! -e "runs/nested/e40/$ARCH/$fold.pt.resume.pt" ]; then
+      mkdir -p "runs/nested/e40/$ARCH"
+      cp "runs/nested/e25/$ARCH/$fold".{pt,log,pt.resume.pt} "runs/nested/e40/$ARCH/"
     fi
   done
   OUT=runs/nested/$recipe EPOCHS=$epochs BASE=$base EXTRA="--data runs/nested/data $extra" \

@@ -1053,7 +1053,8 @@ def head_choice(res: Path) -> list[str]:
 
 SPEED_BIN_NAMES = {"runs/final/eth.pt": "previous recipe (final, constant-velocity base)",
                    "runs/relaxed/social-attention/eth.pt": "relaxed, 3 epochs from final",
-                   "runs/scratch/social-attention/eth.pt": "shipped recipe (relaxed, 25 epochs)",
+                   "runs/scratch/social-attention/eth.pt": "relaxed, 25 epochs (shipped before)",
+                   "runs/long40/social-attention/eth.pt": "shipped recipe (relaxed, 50 epochs)",
                    "runs/anchors-relaxed/eth.pt": "relaxed base + anchors, no network"}
 
 
@@ -1121,9 +1122,10 @@ def modes_section(res: Path, checkpoints: Sequence[dict[str, Any]]) -> list[str]
            "inputs in each pedestrian's own frame, 20 anchors per speed bin fitted to the fold's "
            "train split, winner-takes-all with the winner taken as the mode whose anchor is "
            "nearest the true future, the relaxed base (below), an exponential moving average of "
-           "the weights (0.995), 25 epochs at stride 2, batch 32, lr 2e-3, the best val epoch "
-           "kept (`scripts/train_modes.sh \"social-attention:eth ...\"`, which runs `sattn train "
-           "--arch A --fold F --head modes --agent-frame --epochs 25 --stride 2 --batch 32 --lr "
+           "the weights (0.995), E = 40 epochs (Social Attention 50) at stride 2, batch 32, lr "
+           "2e-3, the best val epoch kept (`scripts/train_modes.sh \"social-attention:eth ...\"`, "
+           "which runs `sattn train --arch A --fold F --head modes --agent-frame --epochs E "
+           "--stride 2 --batch 32 --lr "
            "2e-3 --ema 0.995 --model-config {\\\"assign\\\":\\\"anchor\\\",\\\"base\\\":"
            "\\\"relax\\\"}`, Social Attention with its served neighbourhood, 8 nearest "
            "within 6 m). The relaxed base is the future the anchors and the deterministic output "
@@ -1131,7 +1133,11 @@ def modes_section(res: Path, checkpoints: Sequence[dict[str, Any]]) -> list[str]
            "exp(-k / tau) at future step k, along its last displacement (slower walkers keep "
            "constant velocity); v* and tau are fitted to the fold's train futures (least mean "
            "displacement; v* from 0.25 m per step up) and stored in the checkpoint. The "
-           "shipped checkpoints are copied from runs/scratch/, their served Gaussian calibrated "
+           "shipped checkpoints are copied from runs/long40/ (`OUT=runs/long40 "
+           "scripts/train_modes.sh ...`; Social Attention's runs continued there from the 25 "
+           "epochs of runs/scratch/, to 40 and then to 50, because its best val epoch was the "
+           "last one on every checkpoint each time: "
+           "[results/nested_val.md](results/nested_val.md)), their served Gaussian calibrated "
            "on val (`python scripts/fit_ellipse_scale.py`, below), and scored by `sattn "
            "evaluate --fold FOLD --arch social-attention social-lstm lstm --protocol {sgan,paper} "
            "--samples 20` (`scripts/ship_modes.sh FOLD...` does all three). Anchors alone is "

@@ -134,8 +134,10 @@ def test_a_rest_client_that_disconnects_leaves_no_work_behind(gated):
 def test_the_sdk_sends_its_timeout_and_gets_deadline_exceeded(gated):
     s, gate = gated
     busy = _busy(s, gate)
-    with Client(s.url, timeout=0.3, reconnect_s=0) as c, pytest.raises(DeadlineExceeded):
+    with Client(s.url, timeout=0.3, reconnect_s=0) as c, pytest.raises(DeadlineExceeded) as e:
         c.predict({"a": [[0, 0], [0.4, 0]]})
+    # the server's 504, not the client giving up: the header is a little shorter than its wait
+    assert "passed before the model answered" in e.value.message
     end = time.monotonic() + 10
     while labelled(s, "sattn_jobs_dropped_total", 'reason="deadline"') < 1 and \
             time.monotonic() < end:

@@ -47,10 +47,16 @@ def new_session_id() -> str:
     return secrets.token_hex(16)
 
 
+# How much sooner than the client the server is told to give up (REST), at most a quarter of
+# the timeout: so that its 504 arrives while the client still listens, and the work is dropped
+# as past its deadline rather than found abandoned by a client gone a moment earlier.
+HEADER_MARGIN_S = 0.1
+
+
 def http_headers(timeout: float, api_key: str | None = None) -> dict[str, str]:
-    """Headers of every REST request: the client's timeout, so the server drops work that
-    nobody will read; and the API key, if any."""
-    out = {TIMEOUT_HEADER: f"{timeout:g}"}
+    """Headers of every REST request: the client's timeout less HEADER_MARGIN_S, so the server
+    drops work that nobody will read; and the API key, if any."""
+    out = {TIMEOUT_HEADER: f"{timeout - min(HEADER_MARGIN_S, timeout / 4):g}"}
     if api_key is not None:
         out["Authorization"] = f"Bearer {api_key}"
     return out
