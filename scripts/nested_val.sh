@@ -7,7 +7,8 @@
 #   reg          weight decay 1e-4, dropout 0.1 on the head, speed scaling 0.2
 #   reg-noscale  weight decay 1e-4, dropout 0.1 on the head
 #   scale        speed scaling 0.2 alone
-#   e40          40 epochs (shipped): the e25 runs continued (run e25 first)
+#   e40, e50     40 or 50 epochs (shipped: 40, Social Attention 50): the e25 runs continued
+#                (run e25 first)
 #   cvbase       the constant-velocity base (BASE=cv)
 #   scripts/nested_val.sh [ARCH] [RECIPE...]
 set -euo pipefail
@@ -24,15 +25,17 @@ run() {  # recipe, then the folds of one queue
     reg-noscale) extra="--weight-decay 1e-4"; config='"mode_dropout":0.1' ;;
     scale) extra="--speed-scale 0.2" ;;
     e40) epochs=40 ;;
+    e50) epochs=50 ;;
     cvbase) base=cv ;;
     *) echo "unknown recipe $recipe" >&2; exit 2 ;;
   esac
   local jobs=""
   for fold in "$@"; do
     jobs="$jobs $ARCH:$fold"
-    if [ "$recipe" = e40 ] && [ ! -e "runs/nested/e40/$ARCH/$fold.pt.resume.pt" ]; then
-      mkdir -p "runs/nested/e40/$ARCH"
-      cp "runs/nested/e25/$ARCH/$fold".{pt,log,pt.resume.pt} "runs/nested/e40/$ARCH/"
+    if [ "$recipe" != "${recipe#e[45]0}" ] && [ ! -e "runs/nested/$recipe/$ARCH/$fold.pt.resume.pt" ]
+    then
+      mkdir -p "runs/nested/$recipe/$ARCH"
+      cp "runs/nested/e25/$ARCH/$fold".{pt,log,pt.resume.pt} "runs/nested/$recipe/$ARCH/"
     fi
   done
   OUT=runs/nested/$recipe EPOCHS=$epochs BASE=$base EXTRA="--data runs/nested/data $extra" \
