@@ -25,10 +25,8 @@ def main() -> None:
         if row is None:
             print(f"| {path} | - | {best['epoch']} | {best['ade']:.4f} / {best['fde']:.4f} |")
             continue
-        which = min(("best", "top", "mean"), key=lambda w: row.get(f"val_ade_{w}", 1e9))
-        then = (row[f"val_ade_{which}"], row[f"val_fde_{which}"]) if f"val_ade_{which}" in row \
-            else (row["val_ade"], row["val_fde"])
-        print(f"| {path} | {then[0]:.4f} / {then[1]:.4f} | {best['epoch']} "
+        # (a log row's val_ade / val_fde are those of the most-likely future that epoch chose)
+        print(f"| {path} | {row['val_ade']:.4f} / {row['val_fde']:.4f} | {best['epoch']} "
               f"| {best['ade']:.4f} / {best['fde']:.4f} |")
 
 

@@ -117,7 +117,7 @@ class Predictor:
         """(steps, t0 of the latest step) of the session as it is, without using it or building
         its info; None for an unknown one."""
         s = self.store.find(session_id)
-        return None if s is None else (s.crowd.steps, s.t0 if s.crowd.steps else None)
+        return None if s is None else s.clock()
 
     def delete_session(self, session_id: str) -> None:
         with self._counted():

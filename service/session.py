@@ -93,7 +93,12 @@ class Session:
         tracks = tuple(
             Track(i, (float(p[0]), float(p[1])), c.seen[i].t, c.seen[i].t < self.t0 - EPS)
             for i, p in zip(c.slots, c.positions, strict=True))
-        return SessionInfo(self.id, self.t0 if c.steps else None, c.steps, tracks, c.prediction)
+        steps, t0 = self.clock()
+        return SessionInfo(self.id, t0, steps, tracks, c.prediction)
+
+    def clock(self) -> tuple[int, float | None]:
+        """(grid steps taken, the latest step's time; None before the first)."""
+        return self.crowd.steps, self.t0 if self.crowd.steps else None
 
     def update(self) -> SessionUpdate:
         c = self.crowd

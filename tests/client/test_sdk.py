@@ -312,10 +312,11 @@ def test_a_proxys_own_page_is_typed_by_its_status(status, error):
 
 
 def test_our_problem_json_is_typed_by_its_code_not_its_status():
+    """Even under a gateway status, which a proxy's own page would be typed by."""
     body = json.dumps({"code": "NOT_FOUND", "detail": "session 'x' does not exist",
                        "field": "session_id"}).encode()
     with pytest.raises(NotFound) as got:
-        _wire.http_decode("get", 404, body)
+        _wire.http_decode("get", 502, body)
     assert got.value.field == "session_id"
 
 
