@@ -32,7 +32,8 @@ def _train(a: argparse.Namespace) -> int:
     args = TrainArgs(
         fold=a.fold, out=a.out or _run_path(a.fold, a.arch), arch=a.arch, epochs=a.epochs,
         stride=a.stride,
-        batch=a.batch, lr=a.lr, lr_schedule=a.lr_schedule, clip=a.clip, seed=a.seed,
+        batch=a.batch, lr=a.lr, lr_schedule=a.lr_schedule, decay_epochs=a.decay_epochs,
+        clip=a.clip, seed=a.seed,
         bf16=a.bf16, augment=not a.no_augment, rollout=not a.teacher_forcing,
         all_steps=a.all_steps, ema=a.ema, ade_weight=a.ade_weight, paper=a.paper,
         val_stride=a.val_stride, max_windows=a.max_windows, data=a.data, threads=a.threads,
@@ -206,6 +207,8 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--batch", type=int, default=TRAIN.batch)
     t.add_argument("--lr", type=float, default=TRAIN.lr)
     t.add_argument("--lr-schedule", choices=("constant", "cosine"), default=TRAIN.lr_schedule)
+    t.add_argument("--decay-epochs", type=int, default=TRAIN.decay_epochs,
+                   help="constant schedule: its last N epochs decay on a cosine to lr / 20")
     t.add_argument("--clip", type=float, default=TRAIN.clip, help="gradient norm clip")
     t.add_argument("--seed", type=int, default=TRAIN.seed)
     t.add_argument("--bf16", action="store_true", help="bf16 autocast")

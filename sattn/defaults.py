@@ -50,6 +50,7 @@ class TrainArgs:
     batch: int = 8
     lr: float = 1e-3
     lr_schedule: str = "constant"  # or "cosine" (to lr / 20 at the last epoch)
+    decay_epochs: int = 0  # with "constant": the last N epochs decay on a cosine to lr / 20
     clip: float = 10.0
     seed: int = 0
     bf16: bool = False

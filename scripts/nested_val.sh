@@ -9,6 +9,7 @@
 #   scale        speed scaling 0.2 alone
 #   e40, e50     40 or 50 epochs (shipped: 40, Social Attention 50): the e25 runs continued
 #                (run e25 first)
+#   a50          50 epochs, the last 10 annealed (--decay-epochs 10): the e25 runs continued
 #   cvbase       the constant-velocity base (BASE=cv)
 #   scripts/nested_val.sh [ARCH] [RECIPE...]
 set -euo pipefail
@@ -26,13 +27,14 @@ run() {  # recipe, then the folds of one queue
     scale) extra="--speed-scale 0.2" ;;
     e40) epochs=40 ;;
     e50) epochs=50 ;;
+    a50) epochs=50; extra="--decay-epochs 10" ;;
     cvbase) base=cv ;;
     *) echo "unknown recipe $recipe" >&2; exit 2 ;;
   esac
   local jobs=""
   for fold in "$@"; do
     jobs="$jobs $ARCH:$fold"
-    if [ "$recipe" != "${recipe#e[45]0}" ] && [ ! -e "runs/nested/$recipe/$ARCH/$fold.pt.resume.pt" ]
+    if [ "$recipe" != "${recipe#[ea][45]0}" ] && [ ! -e "runs/nested/$recipe/$ARCH/$fold.pt.resume.pt" ]
     then
       mkdir -p "runs/nested/$recipe/$ARCH"
       cp "runs/nested/e25/$ARCH/$fold".{pt,log,pt.resume.pt} "runs/nested/$recipe/$ARCH/"

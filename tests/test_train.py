@@ -200,6 +200,20 @@ def test_the_cosine_schedule_reaches_lr_over_20_at_the_last_epoch(
     assert used == [lr] * 4
 
 
+def test_a_finished_run_resumed_with_decay_epochs_anneals_only_its_new_epochs(
+    tmp_path: Path
+) -> None:
+    """Constant lr for 3 epochs; resumed to 5 with decay_epochs 2, epochs 4 and 5 follow the
+    cosine from lr down to lr / 20 (its half-way value, then lr / 20), and 1 to 3 keep lr."""
+    lr = 2e-3
+    base = {"lr": lr, "max_windows": 8, "batch": 4, "val_stride": 200}
+    train(args(tmp_path, epochs=3, **base))
+    train(args(tmp_path, epochs=5, decay_epochs=2, **base), resume=True)
+    log = load_checkpoint(tmp_path / "m.pt")["log"]
+    assert [r["epoch"] for r in log] == [1, 2, 3, 4, 5]
+    assert [r["lr"] for r in log] == pytest.approx([lr, lr, lr, (lr + lr / 20) / 2, lr / 20])
+
+
 def test_speed_scaling_keeps_the_present_and_scales_every_displacement():
     from sattn.model.train import scale_speed
 
