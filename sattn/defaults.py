@@ -9,6 +9,7 @@ from typing import Any
 
 __all__ = [
     "BATCH_WAIT_MS", "DRAIN_DELAY_S", "GRACE_S", "GRPC_PORT", "HTTP_PORT", "MAX_AGENTS",
+    "MAX_AGENTS_CAP",
     "MAX_BATCH_AGENTS", "MAX_BODY_BYTES", "MAX_SESSIONS", "MAX_TIMEOUT_S", "OBS_LEN",
     "PRED_LEN", "QUEUE_MAX", "SAMPLES_MAX", "SEQ_LEN", "SESSION_TTL_S", "STEP_S",
     "TRACK_COAST_S", "TrainArgs", "WINDOW_CHUNK_AGENT_STEPS",
@@ -26,6 +27,7 @@ GRPC_PORT = 50051
 SESSION_TTL_S = 30.0  # idle seconds before a session is released
 MAX_SESSIONS = 1000
 MAX_AGENTS = 128  # pedestrians per window or session
+MAX_AGENTS_CAP = 4096  # the most MAX_AGENTS may be: REST refuses a longer list unread
 BATCH_WAIT_MS = 2.0  # how long a job waits for company
 MAX_BATCH_AGENTS = 2048
 WINDOW_CHUNK_AGENT_STEPS = 256  # a big window batch runs this many agents x steps at a time

@@ -5,7 +5,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import logging
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterable, Iterator
 
 from sattn_client.errors import SattnError, Unavailable
 from sattn_client.types import Frame, Prediction, SessionInfo, SessionUpdate, Window
@@ -14,8 +14,8 @@ from . import logs
 from .batcher import Batcher
 from .jobs import ModelRunner
 from .metrics import Metrics
-from .predictions import check_forecast, to_prediction, window_job
-from .session import Limits
+from .predictions import check_count, check_forecast, check_positions, to_prediction, window_job
+from .session import Limits, check_frame
 from .settings import Settings
 from .store import SessionStore
 
@@ -73,6 +73,21 @@ class Predictor:
             log.exception("internal error")
             self.metrics.errors.labels(kind="INTERNAL").inc()
             raise SattnError(f"internal error: {type(err).__name__}") from err
+
+    def check_sizes(self, what: str, n: int, positions: Iterable[int] = ()) -> None:
+        """Refuse a request by its sizes before the wire's message is converted: at most
+        MAX_AGENTS `what` ("agents" or "detections"), and each agent's positions (lengths, in
+        order) 1 to 8. The same errors as predict and push give."""
+        with self._counted():
+            check_count(what, n, self.limits.max_agents)
+            for i, t in enumerate(positions):
+                check_positions(f"agents[{i}]", t)
+
+    def check_frame(self, frame: Frame) -> None:
+        """Refuse a frame that no session would take (push checks it again, with the session's
+        own rules): for a stream, before its first frame opens a session."""
+        with self._counted():
+            check_frame(frame, self.limits)
 
     @staticmethod
     def deadline(timeout_s: float | None) -> float | None:

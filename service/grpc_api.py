@@ -27,7 +27,7 @@ from sattn_client.convert_pb import (
     session_to_pb,
     window_from_pb,
 )
-from sattn_client.errors import InvalidArgument, SattnError
+from sattn_client.errors import InvalidArgument, ResourceExhausted, SattnError
 from sattn_client.proto import predictor_pb2 as pb
 from sattn_client.types import HEALS_KEY, Prediction, SessionUpdate
 
@@ -67,18 +67,30 @@ def rich_status(err: SattnError) -> grpc.Status:
 
 
 class _Malformed:
-    """A request that could not be parsed, in place of the message."""
+    """A request that was not parsed (not a message, or over MAX_BODY_BYTES), in place of the
+    message: its error."""
 
-    def __init__(self, kind: str, why: str) -> None:
-        self.error = InvalidArgument(f"request: not a valid {kind} message ({why})", "request")
+    def __init__(self, error: SattnError) -> None:
+        self.error = error
 
 
-def _parser(cls: Any) -> Callable[[bytes], Any]:
+# gRPC's own limit on a received message, as a multiple of MAX_BODY_BYTES: a message between the
+# two is refused by _parser like any bad request (in a stream, in its update, the stream going on);
+# only one past this ends the call (RESOURCE_EXHAUSTED from the transport).
+TRANSPORT_LIMIT = 4
+
+
+def _parser(cls: Any, max_bytes: int) -> Callable[[bytes], Any]:
     def parse(data: bytes) -> Any:
+        if len(data) > max_bytes:
+            return _Malformed(ResourceExhausted(
+                f"request: {len(data)} bytes, over the limit of {max_bytes} bytes", "request"))
         try:
             return cls.FromString(data)
         except DecodeError as err:
-            return _Malformed(cls.DESCRIPTOR.full_name, str(err).split(": ")[-1])
+            why = str(err).split(": ")[-1]
+            return _Malformed(InvalidArgument(
+                f"request: not a valid {cls.DESCRIPTOR.full_name} message ({why})", "request"))
     return parse
 
 
@@ -161,6 +173,8 @@ class PredictorServicer:
     async def Predict(self, request: pb.PredictRequest, context: grpc.aio.ServicerContext,
                       ) -> pb.Prediction:
         async def call() -> pb.Prediction:
+            self.core.check_sizes("agents", len(request.agents),
+                                  (len(a.positions) for a in request.agents))
             return prediction_to_pb(await self.core.predict(
                 window_from_pb(request), "grpc", self.core.deadline(context.time_remaining())))
         return await self._answer("Predict", context, request, call)
@@ -189,6 +203,7 @@ class PredictorServicer:
                         ) -> pb.SessionUpdate:
         async def call() -> pb.SessionUpdate:
             sid = _session_id(request)
+            self.core.check_sizes("detections", len(request.detections))
             return self._update(await self.core.push(
                 sid, frame_from_pb(request), "grpc", self.core.deadline(context.time_remaining())))
         return await self._answer("PushFrame", context, request, call)
@@ -202,14 +217,18 @@ class PredictorServicer:
         try:
             async for frame in request_iterator:
                 frames += 1
-                sid = "" if isinstance(frame, _Malformed) else frame.session_id or current
-                t = 0.0 if isinstance(frame, _Malformed) else frame.t
+                malformed = isinstance(frame, _Malformed)
+                sid = current if malformed else frame.session_id or current
+                t = 0.0 if malformed else frame.t
                 try:
-                    if isinstance(frame, _Malformed):
+                    if malformed:
                         raise frame.error
-                    if not sid:  # the stream's first frame opens a session
+                    self.core.check_sizes("detections", len(frame.detections))
+                    f = frame_from_pb(frame)
+                    if not sid:  # the stream's first good frame opens a session
+                        self.core.check_frame(f)
                         sid = current = self.core.create_session().session_id
-                    update = await self.core.push(sid, frame_from_pb(frame), "grpc",
+                    update = await self.core.push(sid, f, "grpc",
                                                   self.core.deadline(context.time_remaining()))
                     current = sid
                     yield self._update(update)
@@ -240,14 +259,17 @@ class PredictorServicer:
 
 
 def _handler(servicer: PredictorServicer) -> grpc.GenericRpcHandler:
-    """The Predictor's methods, with parsers that turn a malformed request into an error."""
+    """The Predictor's methods, with parsers that turn a malformed or oversized request into an
+    error."""
+    max_bytes = servicer.core.settings.max_body_bytes
     kinds = {(False, False): grpc.unary_unary_rpc_method_handler,
              (True, True): grpc.stream_stream_rpc_method_handler}
     methods = {}
     for m in _SERVICE.methods:
         make = kinds[(m.client_streaming, m.server_streaming)]
         methods[m.name] = make(getattr(servicer, m.name),
-                               request_deserializer=_parser(getattr(pb, m.input_type.name)),
+                               request_deserializer=_parser(getattr(pb, m.input_type.name),
+                                                            max_bytes),
                                response_serializer=getattr(pb, m.output_type.name)
                                .SerializeToString)
     return grpc.method_handlers_generic_handler(SERVICE, methods)

@@ -31,11 +31,22 @@ def check_modes(modes: int, modes_max: int) -> None:
         raise InvalidArgument(f"modes: {why}, not {modes}", "modes")
 
 
+def check_count(what: str, n: int, max_agents: int) -> None:
+    """At most max_agents `what` ("agents" of a window, "detections" of a frame)."""
+    if n > max_agents:
+        raise InvalidArgument(f"{what}: {n} {what}, more than MAX_AGENTS = {max_agents}", what)
+
+
+def check_positions(where: str, t: int) -> None:
+    """1 to OBS_LEN positions for the agent at `where` ("agents[3]")."""
+    if not 1 <= t <= OBS_LEN:
+        raise InvalidArgument(f"{where}.positions: {t} positions, must be 1 to {OBS_LEN} "
+                              "(0.4 s apart, the last at the present)", f"{where}.positions")
+
+
 def window_job(w: Window, max_agents: int, samples_max: int, modes_max: int = 0) -> WindowJob:
     """The window as arrays (8, N, 2), right-aligned in time; raises naming the field at fault."""
-    if len(w.agents) > max_agents:
-        raise InvalidArgument(
-            f"agents: {len(w.agents)} agents, more than MAX_AGENTS = {max_agents}", "agents")
+    check_count("agents", len(w.agents), max_agents)
     if not 0 <= w.samples <= samples_max:
         raise InvalidArgument(
             f"samples: must be between 0 and {samples_max}, not {w.samples}", "samples")
@@ -48,9 +59,7 @@ def window_job(w: Window, max_agents: int, samples_max: int, modes_max: int = 0)
         where = f"agents[{a_i}]"
         check_id(a.id, ids, where)
         t = len(a.positions)
-        if not 1 <= t <= OBS_LEN:
-            raise InvalidArgument(f"{where}.positions: {t} positions, must be 1 to {OBS_LEN} "
-                                  "(0.4 s apart, the last at the present)", f"{where}.positions")
+        check_positions(where, t)
         if a.positions[-1] is None:
             raise InvalidArgument(f"{where}.positions: the last position (the present) must not "
                                   "be null", f"{where}.positions")

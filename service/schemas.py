@@ -11,8 +11,12 @@ from typing import Annotated
 from pydantic import BaseModel, ConfigDict, Field
 from sattn_client.types import MAX_COORD_M, MAX_ID_CHARS, MAX_TIME_S, OBS_LEN
 
+from ..defaults import MAX_AGENTS_CAP
+
 # Numbers are strict (no booleans, no strings); the bounds are stated here and enforced by the
-# core, which names the field at fault the same way for REST and gRPC.
+# core, which names the field at fault the same way for REST and gRPC. A list of agents or
+# detections longer than any server takes (MAX_AGENTS_CAP) is refused before its items are read,
+# and one longer than this server's MAX_AGENTS before they are converted (rest.py).
 Metres = Annotated[float, Field(strict=True, description="metres",
                                 json_schema_extra={"minimum": -MAX_COORD_M,
                                                    "maximum": MAX_COORD_M})]
@@ -46,7 +50,8 @@ Modes = Annotated[int, Field(strict=True, ge=0, description="the most probable m
 
 
 class WindowIn(_In):
-    agents: list[AgentIn] = Field(description="at most MAX_AGENTS (128 unless configured)")
+    agents: list[AgentIn] = Field(max_length=MAX_AGENTS_CAP,
+                                  description="at most MAX_AGENTS (128 unless configured)")
     samples: Samples = 0
     modes: Modes = 0
 
@@ -60,7 +65,8 @@ class DetectionIn(_In):
 class FrameIn(_In):
     t: float = Field(strict=True, description="seconds; must increase within a session",
                      json_schema_extra={"minimum": -MAX_TIME_S, "maximum": MAX_TIME_S})
-    detections: list[DetectionIn] = Field(description="at most MAX_AGENTS (128 unless "
+    detections: list[DetectionIn] = Field(max_length=MAX_AGENTS_CAP,
+                                          description="at most MAX_AGENTS (128 unless "
                                           "configured)")
     samples: Samples = 0
     modes: Modes = 0

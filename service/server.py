@@ -19,7 +19,7 @@ from . import logs
 from .auth import GrpcKeys, Keys, load_keys
 from .core import Predictor
 from .engine import Engine
-from .grpc_api import add_services, set_serving
+from .grpc_api import TRANSPORT_LIMIT, add_services, set_serving
 from .rest import create_app
 from .settings import Settings
 
@@ -64,7 +64,7 @@ class Service:
                               modes_max=self.engine.modes_max)
         await self.core.start()
 
-        opts = [("grpc.max_receive_message_length", s.max_body_bytes),
+        opts = [("grpc.max_receive_message_length", TRANSPORT_LIMIT * s.max_body_bytes),
                 ("grpc.so_reuseport", 0)]
         keys = Keys(load_keys(s), s.auth_health)  # read once, for gRPC and REST
         self.grpc = grpc.aio.server(options=opts, interceptors=[GrpcKeys(keys)])

@@ -29,7 +29,7 @@ from sattn_client.types import (
 
 from .. import defaults
 from .jobs import Forecast, StepJob
-from .predictions import check_coord, check_id, check_modes, to_prediction
+from .predictions import check_coord, check_count, check_id, check_modes, to_prediction
 
 __all__ = ["Draft", "Limits", "Session"]
 
@@ -124,9 +124,7 @@ def check_frame(frame: Frame, limits: Limits) -> None:
         raise InvalidArgument(
             f"samples: must be between 0 and {limits.samples_max}, not {frame.samples}", "samples")
     check_modes(frame.modes, limits.modes_max)
-    if len(frame.detections) > limits.max_agents:
-        raise InvalidArgument(f"detections: {len(frame.detections)} detections, more than "
-                              f"MAX_AGENTS = {limits.max_agents}", "detections")
+    check_count("detections", len(frame.detections), limits.max_agents)
     ids: set[str] = set()
     for i, d in enumerate(frame.detections):
         where = f"detections[{i}]"

@@ -37,7 +37,8 @@ class Settings(BaseSettings):
         d.SESSION_TTL_S, gt=0, description="idle seconds before a session is released")
     max_sessions: int = Field(d.MAX_SESSIONS, ge=1, description="open sessions at most")
     max_agents: int = Field(
-        d.MAX_AGENTS, ge=1, description="pedestrians per window or session at most")
+        d.MAX_AGENTS, ge=1, le=d.MAX_AGENTS_CAP,
+        description="pedestrians per window or session at most")
     batch_wait_ms: float = Field(
         d.BATCH_WAIT_MS, ge=0, description="how long a job waits for company")
     max_batch_agents: int = Field(

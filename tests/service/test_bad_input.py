@@ -310,3 +310,71 @@ def test_a_frame_after_a_long_gap_takes_few_steps_and_forgets_the_old_tracks(ser
     assert body["steps"] == round(3.9e9 / 0.4) + 1 and body["t0"] == pytest.approx(3.9e9)
     (a,) = body["agents"]  # "a" starts afresh at (9, 9): nothing of its old motion is kept
     assert abs(a["mean"][0][0] - 9) < 0.3 and abs(a["mean"][0][1] - 9) < 0.3
+
+
+def test_a_stream_answers_a_malformed_frame_with_its_own_session(server):
+    stream = server.channel.stream_stream("/sattn.v1.Predictor/StreamFrames")
+    good = pb.Frame(t=0.0, detections=[pb.Detection(id="a", x=0, y=0)]).SerializeToString()
+    ups = [pb.SessionUpdate.FromString(m) for m in stream(iter([good, b"\xff\xff"]), timeout=10)]
+    assert ups[1].error.code == "INVALID_ARGUMENT" and ups[1].error.field == "request"
+    assert ups[1].session_id == ups[0].session_id != ""
+    assert ups[1].steps == ups[0].steps == 1 and ups[1].prediction == ups[0].prediction
+
+
+def test_refused_first_frames_of_a_stream_open_no_session(make_server):
+    s = make_server()
+    bad = [pb.Frame(t=float("nan")), pb.Frame(t=0.0, samples=99),
+           pb.Frame(t=0.0, detections=[pb.Detection(id="a", x=float("inf"), y=0)])]
+    ups = list(s.grpc.StreamFrames(iter(bad), timeout=10))
+    assert [u.error.field for u in ups] == ["t", "samples", "detections[0].x"]
+    assert [u.session_id for u in ups] == ["", "", ""]
+    assert s.metric("sattn_sessions_active") == 0
+    ups = list(s.grpc.StreamFrames(iter([*bad[:1], pb.Frame(t=0.0)]), timeout=10))
+    assert ups[1].session_id and not ups[1].error.code  # the first good frame opens one
+    assert s.metric("sattn_sessions_active") == 1
+
+
+def test_a_message_over_max_body_bytes_is_refused_like_bad_input(make_server):
+    """Between MAX_BODY_BYTES and gRPC's own limit: a stream's update says so and the stream goes
+    on; a unary call gets RESOURCE_EXHAUSTED in the rich error model."""
+    s = make_server(max_body_bytes=4096)
+    crowd = [pb.Detection(id=f"pedestrian-{i}", x=1.5, y=2.5) for i in range(120)]
+    big = pb.Frame(t=0.4, detections=crowd)
+    assert 4096 < big.ByteSize() < 4 * 4096
+    frames = [pb.Frame(t=0.0, detections=crowd[:2]), big,
+              pb.Frame(t=0.4, detections=crowd[:2])]
+    ups = list(s.grpc.StreamFrames(iter(frames), timeout=10))
+    assert ups[1].error.code == "RESOURCE_EXHAUSTED" and ups[1].error.field == "request"
+    assert "over the limit of 4096 bytes" in ups[1].error.message
+    assert ups[1].session_id == ups[0].session_id and ups[1].steps == 1
+    assert not ups[2].error.code and ups[2].steps == 2
+    big.session_id = ups[0].session_id
+    with pytest.raises(grpc.RpcError) as e:
+        s.grpc.PushFrame(big, timeout=10)
+    assert e.value.code() == grpc.StatusCode.RESOURCE_EXHAUSTED
+    assert _status_details(e.value)["ErrorInfo"].metadata["field"] == "request"
+
+
+def test_too_many_agents_are_refused_before_anything_else_is_read(server):
+    from sattn.defaults import MAX_AGENTS_CAP
+
+    many = [pb.Detection(id=f"p{i}", x=0, y=0) for i in range(129)]
+    with pytest.raises(grpc.RpcError) as e:  # before the session is looked up
+        server.grpc.PushFrame(pb.Frame(session_id="no-such-session", t=0, detections=many),
+                              timeout=10)
+    assert e.value.code() == grpc.StatusCode.INVALID_ARGUMENT
+    assert "129 detections, more than MAX_AGENTS = 128" in e.value.details()
+    # REST: a list longer than any server takes is refused before its items are validated
+    r = server.http.post("/v1/predict", json={"agents": [{"id": 1}] * (MAX_AGENTS_CAP + 1)})
+    assert f"at most {MAX_AGENTS_CAP}" in problem(r, 422, "agents")["detail"]
+
+
+def test_max_agents_cannot_be_set_past_the_cap():
+    from pydantic import ValidationError
+
+    from sattn.defaults import MAX_AGENTS_CAP
+    from sattn.service.settings import Settings
+
+    assert Settings(max_agents=MAX_AGENTS_CAP).max_agents == MAX_AGENTS_CAP
+    with pytest.raises(ValidationError):
+        Settings(max_agents=MAX_AGENTS_CAP + 1)
