@@ -24,7 +24,8 @@ RUN pip install ./clients/python . && python -c "import sattn.service.server, sa
 
 USER nobody
 EXPOSE 8000 50051
+# /readyz on the port, TLS and keys the SATTN_* settings give (service/healthcheck.py)
 HEALTHCHECK --interval=10s --timeout=3s --start-period=30s \
-  CMD python -c "import urllib.request; urllib.request.urlopen('http://127.0.0.1:8000/readyz', timeout=2)"
+  CMD ["python", "-m", "sattn.service.healthcheck"]
 STOPSIGNAL SIGTERM
 CMD ["sattn", "serve"]

@@ -18,16 +18,18 @@ apiVersion: apps/v1
 kind: Deployment
 metadata:
   name: sattn
-  labels: {app: sattn}
+  labels: {app: sattn, variant: cpu}
 spec:
   replicas: 3
+  # variant: cpu, so that the autoscaler's CPU average (it reads this selector) leaves the GPU
+  # pods out; the headless service and the disruption budget take both variants (app: sattn)
   selector:
-    matchLabels: {app: sattn}
+    matchLabels: {app: sattn, variant: cpu}
   strategy:
     rollingUpdate: {maxUnavailable: 1, maxSurge: 1}
   template:
     metadata:
-      labels: {app: sattn}
+      labels: {app: sattn, variant: cpu}
       annotations:
         prometheus.io/scrape: "true"
         prometheus.io/port: "8000"
@@ -53,9 +55,10 @@ spec:
           readinessProbe:
             httpGet: {path: /readyz, port: http}
             periodSeconds: 5
-          livenessProbe:
+          livenessProbe:  # a restart loses the pod's sessions: only for a server that is stuck
             httpGet: {path: /livez, port: http}
             periodSeconds: 10
+            timeoutSeconds: 3
             failureThreshold: 3
           startupProbe:
             httpGet: {path: /readyz, port: http}
@@ -102,6 +105,12 @@ spec:
           livenessProbe:
             httpGet: {path: /livez, port: http}
             periodSeconds: 10
+            timeoutSeconds: 3
+            failureThreshold: 3
+          startupProbe:  # CUDA's start and the warm-up: up to 5 min before liveness counts
+            httpGet: {path: /readyz, port: http}
+            periodSeconds: 2
+            failureThreshold: 150
           resources:
             requests: {cpu: "4", memory: 8Gi}
             limits: {memory: 16Gi, nvidia.com/gpu: 1}
@@ -188,10 +197,12 @@ data:
           proxy_set_header Connection "";
           proxy_next_upstream error timeout;
           proxy_connect_timeout 2s;
+          proxy_read_timeout 1h;
         }
       }
       server {
         listen 50051 http2;
+        client_max_body_size 0;
         location / {
           grpc_pass grpc://sattn_grpc;
           grpc_next_upstream error timeout;

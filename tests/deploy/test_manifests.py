@@ -47,9 +47,11 @@ def test_the_deployment_has_what_running_it_needs():
 
 
 def _routing(conf: str) -> list[str]:
-    """The maps and locations of an nginx.conf, whitespace-normalised (what decides routing)."""
+    """The maps, locations and body limits of an nginx.conf, whitespace-normalised (what decides
+    routing, and what a call may carry)."""
     conf = re.sub(r"#.*", "", conf)
-    blocks = re.findall(r"(map [^{]+\{[^}]*\}|location / \{[^}]*\}|hash [^;]+;)", conf)
+    blocks = re.findall(r"(map [^{]+\{[^}]*\}|location / \{[^}]*\}|hash [^;]+;"
+                        r"|client_max_body_size [^;]+;)", conf)
     return [" ".join(b.split()) for b in blocks]
 
 
@@ -57,4 +59,42 @@ def test_the_router_in_kubernetes_routes_as_deploy_nginx_conf():
     router = next(d for d in DOCS if d["kind"] == "ConfigMap"
                   and d["metadata"]["name"] == "sattn-router")["data"]["nginx.conf"]
     mine = _routing((ROOT / "deploy" / "nginx.conf").read_text())
-    assert len(mine) == 6 and _routing(router) == mine
+    assert len(mine) == 8 and _routing(router) == mine
+
+
+def _selects(selector: dict[str, str], labels: dict[str, str]) -> bool:
+    return all(labels.get(k) == v for k, v in selector.items())
+
+
+def test_each_deployment_owns_its_own_pods_and_both_serve():
+    """The CPU Deployment's selector (which its autoscaler averages over) takes none of the GPU
+    pods; the headless service and the disruption budget take both; both wait on a startup
+    probe before liveness counts."""
+    by = {(d["kind"], d["metadata"]["name"]): d for d in DOCS}
+    cpu, gpu = by[("Deployment", "sattn")], by[("Deployment", "sattn-gpu")]
+    cpu_labels = cpu["spec"]["template"]["metadata"]["labels"]
+    gpu_labels = gpu["spec"]["template"]["metadata"]["labels"]
+    assert _selects(cpu["spec"]["selector"]["matchLabels"], cpu_labels)
+    assert not _selects(cpu["spec"]["selector"]["matchLabels"], gpu_labels)
+    assert _selects(gpu["spec"]["selector"]["matchLabels"], gpu_labels)
+    for selector in (by[("Service", "sattn-replicas")]["spec"]["selector"],
+                     by[("PodDisruptionBudget", "sattn")]["spec"]["selector"]["matchLabels"]):
+        assert _selects(selector, cpu_labels) and _selects(selector, gpu_labels)
+    for d in (cpu, gpu):
+        c = d["spec"]["template"]["spec"]["containers"][0]
+        assert c["startupProbe"]["httpGet"]["path"] == "/readyz"
+
+
+def test_compose_gives_every_upstream_of_nginx_conf_a_fixed_address():
+    """nginx resolves its upstreams once: each replica it names is a compose service with a
+    fixed address on the router's network, and the router waits for them to be healthy."""
+    compose = yaml.safe_load((ROOT / "deploy" / "docker-compose.yml").read_text())
+    services = compose["services"]
+    names = set(re.findall(r"server (sattn-\d+):\d+",
+                           re.sub(r"#.*", "", (ROOT / "deploy" / "nginx.conf").read_text())))
+    assert names == {"sattn-0", "sattn-1", "sattn-2"}
+    addresses = [services[n]["networks"]["sattn"]["ipv4_address"] for n in sorted(names)]
+    assert len(set(addresses)) == len(names)
+    router = services["router"]
+    assert "sattn" in router["networks"]
+    assert all(router["depends_on"][n]["condition"] == "service_healthy" for n in names)

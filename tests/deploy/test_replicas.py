@@ -177,6 +177,15 @@ def test_sessions_keep_their_replica_and_survive_a_kill_and_a_drain(cluster):
     assert all(s.healed == 0 for s in sessions) and all(d.session.healed == 0 for d in streams)
     assert len(set(where.values())) >= 2  # spread over the replicas
 
+    # 1b. a gRPC stream outlives nginx's default body limit (1 MiB, which nginx counts over a
+    # whole stream): 1.2 MB of frames through the proxy, every one answered
+    crowd = [pb.Detection(id=f"{j:0128d}", x=float(j), y=0.0) for j in range(60)]
+    frames = [pb.Frame(t=0.01 * k, detections=crowd) for k in range(140)]
+    assert sum(f.ByteSize() for f in frames) > 1.1 * 2**20
+    with grpc.insecure_channel(c["grpc"]) as ch:
+        ups = list(pb_grpc.PredictorStub(ch).StreamFrames(iter(frames), timeout=60))
+    assert len(ups) == len(frames) and not any(u.error.code for u in ups)
+
     # 2. the replica holding most sessions is killed: nobody sees an error, and those sessions
     # heal on another replica (their predictions at once: the SDK replays their history)
     names = [r.name for r in c["replicas"]]

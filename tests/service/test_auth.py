@@ -136,3 +136,22 @@ def test_half_a_tls_pair_is_refused(engine, tmp_path: Path):
     cert, _ = self_signed(tmp_path)
     with pytest.raises(ValueError, match="tls_cert and tls_key"):
         asyncio.run(Service(settings(tls_cert=cert), engine).start())
+
+
+def test_the_container_health_check_asks_the_server_its_settings_describe(make_server,
+                                                                         tmp_path: Path):
+    from sattn.service.healthcheck import ready
+
+    from .conftest import settings
+
+    cert, key = self_signed(tmp_path)
+    s = make_server(tls_cert=cert, tls_key=key, api_keys="hc-key", auth_health=True)
+    given = {"http_port": s.service.http_port, "tls_cert": cert, "tls_key": key}
+    assert ready(settings(**given, api_keys="hc-key", auth_health=True))
+    assert not ready(settings(**given, auth_health=True))  # no key to give: 401
+    assert not ready(settings(**{**given, "tls_cert": None, "tls_key": None},
+                              api_keys="hc-key", auth_health=True))  # plain HTTP on TLS
+    plain = make_server()
+    assert ready(settings(http_port=plain.service.http_port))
+    assert not ready(settings(http_port=plain.service.http_port, host="0.0.0.0",
+                              tls_cert=cert, tls_key=key))  # TLS asked of a plain server
