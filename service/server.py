@@ -42,6 +42,17 @@ class _Uvicorn(uvicorn.Server):
 GIL_SWITCH_S = 0.001
 
 
+# HTTP/2 keepalive. Clients may ping every 10 s (the least grpc-go and grpc-java allow; the SDK
+# pings every 20 s during a call), with or without a call open (grpc's defaults: every 5 min
+# with no data flowing, and never without a call; a client past them is sent GOAWAY
+# too_many_pings, which ends its streams: measured, a client pinging every second on an idle
+# stream). And the server pings every 30 s, so that a client gone silent (a NAT that forgot the
+# connection) frees its connection and streams within 40 s.
+KEEPALIVE = [("grpc.http2.min_recv_ping_interval_without_data_ms", 10_000),
+             ("grpc.keepalive_permit_without_calls", 1),
+             ("grpc.keepalive_time_ms", 30_000), ("grpc.keepalive_timeout_ms", 10_000)]
+
+
 class Service:
     """Both servers; `start` binds the ports (0: any free one), `stop` drains them."""
 
@@ -65,7 +76,7 @@ class Service:
         await self.core.start()
 
         opts = [("grpc.max_receive_message_length", TRANSPORT_LIMIT * s.max_body_bytes),
-                ("grpc.so_reuseport", 0)]
+                ("grpc.so_reuseport", 0), *KEEPALIVE]
         keys = Keys(load_keys(s), s.auth_health)  # read once, for gRPC and REST
         self.grpc = grpc.aio.server(options=opts, interceptors=[GrpcKeys(keys)])
         self.health = add_services(self.grpc, self.core)

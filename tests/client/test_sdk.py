@@ -5,10 +5,13 @@ from __future__ import annotations
 import asyncio
 import importlib
 import json
+import socket
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -205,8 +208,6 @@ def test_the_sdk_imports_without_torch():
 def test_a_stream_survives_a_real_server_restart(engine):
     """As the async test below: the restart comes once frames 0-14 are answered, so that the
     open call itself breaks and the client must reconnect and heal."""
-    import threading
-
     from tests.service.conftest import Running, settings
 
     first = Running(settings(grace_s=0.5), engine)
@@ -338,3 +339,82 @@ def test_closing_a_grpc_client_waits_for_grpcs_connectivity_poller(server):
         channel.close = close  # type: ignore[method-assign]
         c.close()
         assert polling_at_close == [False]
+
+
+class SilentProxy:
+    """A TCP forwarder to a server's port. silence() stops it passing bytes on the connections
+    open then, which stay open (a NAT that forgot them: nothing arrives, nothing fails); new
+    connections are passed as before."""
+
+    def __init__(self, port: int) -> None:
+        self.upstream = port
+        self.listener = socket.create_server(("127.0.0.1", 0))
+        self.port = self.listener.getsockname()[1]
+        self.connections: list[Any] = []  # (client socket, server socket, silenced event)
+        threading.Thread(target=self._accept, daemon=True).start()
+
+    def _accept(self) -> None:
+        while True:
+            try:
+                client, _ = self.listener.accept()
+            except OSError:
+                return
+            server = socket.create_connection(("127.0.0.1", self.upstream))
+            silent = threading.Event()
+            self.connections.append((client, server, silent))
+            for src, dst in ((client, server), (server, client)):
+                threading.Thread(target=self._pipe, args=(src, dst, silent), daemon=True).start()
+
+    @staticmethod
+    def _pipe(src: Any, dst: Any, silent: Any) -> None:
+        try:
+            while data := src.recv(65536):
+                if not silent.is_set():  # (silenced: read and dropped, so no side sees an error)
+                    dst.sendall(data)
+        except OSError:
+            pass
+
+    def silence(self) -> None:
+        for _, _, silent in self.connections:
+            silent.set()
+
+    def close(self) -> None:
+        self.listener.close()
+        for client, server, _ in self.connections:
+            client.close()
+            server.close()
+
+
+def test_a_stream_whose_connection_goes_silent_goes_on_over_a_new_one(server):
+    """Halfway through a stream its connection stops carrying anything without closing: the
+    SDK's keepalive ping goes unanswered, the stream is reopened on a new connection, and every
+    frame is answered, in the same session. Without the pings it would wait for ever."""
+    proxy = SilentProxy(server.service.grpc_port)
+    got: list[Any] = []
+    half = threading.Event()
+
+    def frames():
+        for k in range(20):
+            if k == 10:
+                assert half.wait(30)
+                proxy.silence()
+            yield Frame(0.1 * k, (Detection("a", 0.1 * k, 0.0),))
+
+    def run() -> None:
+        for u in s.stream(frames()):
+            got.append(u)
+            if len(got) == 10:
+                half.set()
+
+    try:
+        with Client(f"grpc://127.0.0.1:{proxy.port}", reconnect_s=30, keepalive_s=1.0) as c:
+            s = c.session()
+            t = threading.Thread(target=run, daemon=True)
+            t.start()
+            t.join(30)
+            assert not t.is_alive(), f"the stream hung after {len(got)} updates"
+        assert len(got) == 20 and len(proxy.connections) >= 2
+        assert s.healed == 0 and {u.session_id for u in got} == {s.session_id}
+        assert got[-1].steps == 5
+    finally:
+        proxy.close()

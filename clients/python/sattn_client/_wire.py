@@ -35,7 +35,7 @@ from .types import (
     Window,
 )
 
-__all__ = ["CHANNEL_OPTIONS", "Budget", "DetectionLike", "History", "Target", "WindowLike",
+__all__ = ["KEEPALIVE_S", "Budget", "DetectionLike", "History", "Target", "WindowLike",
            "backoff_s", "to_frame", "to_window"]
 
 WindowLike = Window | Mapping[str, Sequence[Sequence[float] | None]]
@@ -96,13 +96,15 @@ def grpc_credentials(ca: str | None) -> grpc.ChannelCredentials:
     return grpc.ssl_channel_credentials(None if ca is None else Path(ca).read_bytes())
 
 
-def grpc_channel(target: Target, ca: str | None, aio: bool = False) -> Any:
+def grpc_channel(target: Target, ca: str | None, aio: bool = False,
+                 keepalive_s: float = 0.0) -> Any:
     """The channel to a grpc:// (plain) or grpcs:// (TLS, trusting `ca`) target, sync or
-    asyncio."""
+    asyncio; pinging every keepalive_s seconds during calls (channel_options)."""
     mod = grpc.aio if aio else grpc
+    options = channel_options(keepalive_s)
     if target.tls:
-        return mod.secure_channel(target.netloc, grpc_credentials(ca), CHANNEL_OPTIONS)
-    return mod.insecure_channel(target.netloc, CHANNEL_OPTIONS)
+        return mod.secure_channel(target.netloc, grpc_credentials(ca), options)
+    return mod.insecure_channel(target.netloc, options)
 
 
 def close_watched(channel: grpc.Channel, callback: Any) -> None:
@@ -287,11 +289,28 @@ def update_error(m: pb.SessionUpdate) -> SattnError | None:
 # -- retries and healing ---------------------------------------------------------------------
 
 MAX_BACKOFF_S = 1.0
-# gRPC's own reconnect backoff starts at 1 s and grows to 120 s: a restarted server would be
-# found late. Reconnect within a second instead.
-CHANNEL_OPTIONS = (("grpc.initial_reconnect_backoff_ms", 100),
-                   ("grpc.min_reconnect_backoff_ms", 100),
-                   ("grpc.max_reconnect_backoff_ms", int(MAX_BACKOFF_S * 1000)))
+# A connection can go silent without closing (a NAT or a Wi-Fi access point that forgot it): a
+# stream over it would wait for its next update for ever. While a call is open, the channel pings
+# every KEEPALIVE_S seconds, and a ping unanswered for as long closes the connection: the call
+# fails UNAVAILABLE and is retried (a stream reopened) on a new one. The server accepts pings
+# that often (service/server.py; grpc's default would count pings more often than every 5 min,
+# without data, as abuse).
+KEEPALIVE_S = 20.0
+
+
+def channel_options(keepalive_s: float) -> tuple[tuple[str, int], ...]:
+    """gRPC's own reconnect backoff starts at 1 s and grows to 120 s: a restarted server would
+    be found late, so it reconnects within a second; and keepalive pings during calls every
+    keepalive_s seconds (0: none)."""
+    options = [("grpc.initial_reconnect_backoff_ms", 100),
+               ("grpc.min_reconnect_backoff_ms", 100),
+               ("grpc.max_reconnect_backoff_ms", int(MAX_BACKOFF_S * 1000))]
+    if keepalive_s > 0:
+        ms = max(int(keepalive_s * 1000), 1)
+        options += [("grpc.keepalive_time_ms", ms), ("grpc.keepalive_timeout_ms", ms),
+                    ("grpc.http2.max_pings_without_data", 0),
+                    ("grpc.http2.ping_timeout_ms", ms)]  # (any ping: grpc's own wait 60 s)
+    return tuple(options)
 
 
 def backoff_s(attempt: int, base_s: float) -> float:

@@ -25,14 +25,14 @@ class AsyncClient:
 
     def __init__(self, url: str, timeout: float = 10.0, reconnect_s: float = 30.0,
                  backoff_s: float = 0.1, api_key: str | None = None,
-                 ca: str | None = None) -> None:
+                 ca: str | None = None, keepalive_s: float = w.KEEPALIVE_S) -> None:
         self.target = w.Target(url)
         self._auth = w.auth_metadata(api_key)
         self.timeout, self.reconnect_s, self.backoff_s = timeout, reconnect_s, backoff_s
         self._http: httpx.AsyncClient | None = None
         self._channel: grpc.aio.Channel | None = None
         if self.target.is_grpc:
-            self._channel = w.grpc_channel(self.target, ca, aio=True)
+            self._channel = w.grpc_channel(self.target, ca, aio=True, keepalive_s=keepalive_s)
             self._stub = pb_grpc.PredictorStub(self._channel)
         else:
             self._http = httpx.AsyncClient(base_url=self.target.url, timeout=timeout,

@@ -29,19 +29,21 @@ class Client:
     that meets UNAVAILABLE / 503 (overloaded, restarting, unreachable) is retried, with backoff
     from `backoff_s` doubling up to 1 s; a gRPC client retries as soon as its channel is back.
     api_key: sent with every call, when the server wants one. https:// and grpcs:// speak TLS,
-    trusting the CA certificate file `ca` (default: the system's roots).
+    trusting the CA certificate file `ca` (default: the system's roots). keepalive_s (gRPC):
+    during a call, a ping every keepalive_s seconds; one unanswered as long means the
+    connection went silent, and the call is retried on a new one (0: no pings).
     """
 
     def __init__(self, url: str, timeout: float = 10.0, reconnect_s: float = 30.0,
                  backoff_s: float = 0.1, api_key: str | None = None,
-                 ca: str | None = None) -> None:
+                 ca: str | None = None, keepalive_s: float = w.KEEPALIVE_S) -> None:
         self.target = w.Target(url)
         self._auth = w.auth_metadata(api_key)
         self.timeout, self.reconnect_s, self.backoff_s = timeout, reconnect_s, backoff_s
         self._http: httpx.Client | None = None
         self._channel: grpc.Channel | None = None
         if self.target.is_grpc:
-            self._channel = w.grpc_channel(self.target, ca)
+            self._channel = w.grpc_channel(self.target, ca, keepalive_s=keepalive_s)
             self._state = grpc.ChannelConnectivity.IDLE
             self._channel.subscribe(self._on_state)
             self._stub = pb_grpc.PredictorStub(self._channel)
