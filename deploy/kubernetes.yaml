@@ -191,6 +191,9 @@ data:
       server {
         listen 8000;
         client_max_body_size 1m;
+        error_page 413 = @too_large;
+        error_page 502 503 = @unavailable;
+        error_page 504 = @timeout;
         location / {
           proxy_pass http://sattn_http;
           proxy_http_version 1.1;
@@ -198,6 +201,19 @@ data:
           proxy_next_upstream error timeout;
           proxy_connect_timeout 2s;
           proxy_read_timeout 1h;
+        }
+        location @too_large {
+          default_type application/problem+json;
+          return 413 '{"type":"about:blank","title":"Request Entity Too Large","status":413,"detail":"body: over the proxy limit of 1 MiB","code":"RESOURCE_EXHAUSTED","field":"body"}';
+        }
+        location @unavailable {
+          default_type application/problem+json;
+          add_header Retry-After 1 always;
+          return 503 '{"type":"about:blank","title":"Service Unavailable","status":503,"detail":"no replica answered the proxy","code":"UNAVAILABLE","field":null}';
+        }
+        location @timeout {
+          default_type application/problem+json;
+          return 504 '{"type":"about:blank","title":"Gateway Timeout","status":504,"detail":"the replica did not answer the proxy in time","code":"DEADLINE_EXCEEDED","field":null}';
         }
       }
       server {

@@ -50,8 +50,8 @@ def _routing(conf: str) -> list[str]:
     """The maps, locations and body limits of an nginx.conf, whitespace-normalised (what decides
     routing, and what a call may carry)."""
     conf = re.sub(r"#.*", "", conf)
-    blocks = re.findall(r"(map [^{]+\{[^}]*\}|location / \{[^}]*\}|hash [^;]+;"
-                        r"|client_max_body_size [^;]+;)", conf)
+    blocks = re.findall(r"(map [^{]+\{[^}]*\}|location [/@]\w* \{[^}]*\}|hash [^;]+;"
+                        r"|client_max_body_size [^;]+;|error_page [^;]+;)", conf)
     return [" ".join(b.split()) for b in blocks]
 
 
@@ -59,7 +59,7 @@ def test_the_router_in_kubernetes_routes_as_deploy_nginx_conf():
     router = next(d for d in DOCS if d["kind"] == "ConfigMap"
                   and d["metadata"]["name"] == "sattn-router")["data"]["nginx.conf"]
     mine = _routing((ROOT / "deploy" / "nginx.conf").read_text())
-    assert len(mine) == 8 and _routing(router) == mine
+    assert len(mine) == 14 and _routing(router) == mine
 
 
 def _selects(selector: dict[str, str], labels: dict[str, str]) -> bool:

@@ -186,6 +186,12 @@ def test_sessions_keep_their_replica_and_survive_a_kill_and_a_drain(cluster):
         ups = list(pb_grpc.PredictorStub(ch).StreamFrames(iter(frames), timeout=60))
     assert len(ups) == len(frames) and not any(u.error.code for u in ups)
 
+    # 1c. the proxy's own refusal is problem+json, as the replicas' are
+    r = httpx.post(f"{c['http']}/v1/predict", content=b" " * (2 << 20),
+                   headers={"content-type": "application/json"}, timeout=10)
+    assert (r.status_code, r.headers["content-type"]) == (413, "application/problem+json")
+    assert r.json()["code"] == "RESOURCE_EXHAUSTED"
+
     # 2. the replica holding most sessions is killed: nobody sees an error, and those sessions
     # heal on another replica (their predictions at once: the SDK replays their history)
     names = [r.name for r in c["replicas"]]
@@ -220,4 +226,10 @@ def test_sessions_keep_their_replica_and_survive_a_kill_and_a_drain(cluster):
         assert d.error is None
     rest.close()
     rpc.close()
+    # 4. with no replica left, the proxy answers 503 problem+json, UNAVAILABLE, retry later
+    left[1].proc.send_signal(signal.SIGKILL)
+    left[1].proc.wait(10)
+    r = httpx.post(f"{c['http']}/v1/predict", json={"agents": []}, timeout=10)
+    assert (r.status_code, r.headers["content-type"]) == (503, "application/problem+json")
+    assert r.json()["code"] == "UNAVAILABLE" and r.headers["retry-after"] == "1"
     assert time.monotonic() - start < 120
