@@ -280,10 +280,12 @@ def add_services(server: grpc.aio.Server, core: Predictor) -> health.aio.HealthS
     server.add_generic_rpc_handlers((_handler(PredictorServicer(core)),))
     checks = health.aio.HealthServicer()
     health_pb2_grpc.add_HealthServicer_to_server(checks, server)
-    names = (SERVICE, health_pb2.DESCRIPTOR.services_by_name["Health"].full_name,
-             reflection.SERVICE_NAME, REFLECTION_V1)
     # Reflection v1 (what current grpcurl and Postman ask for) has the messages of v1alpha
-    # under another package name: one servicer answers both.
+    # under another package name: one servicer answers both. It lists only the services it can
+    # describe: grpcio-reflection has no v1 descriptor, and a listed name that does not resolve
+    # makes `grpcurl describe` stop there.
+    names = (SERVICE, health_pb2.DESCRIPTOR.services_by_name["Health"].full_name,
+             reflection.SERVICE_NAME)
     reflecting = reflection.aio.ReflectionServicer(names)
     for name in (reflection.SERVICE_NAME, REFLECTION_V1):
         server.add_generic_rpc_handlers((grpc.method_handlers_generic_handler(name, {

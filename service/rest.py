@@ -19,7 +19,7 @@ from sattn_client.convert_json import (
     window_from_agents,
 )
 from sattn_client.errors import InvalidArgument, SattnError
-from sattn_client.types import TIMEOUT_HEADER, Frame
+from sattn_client.types import MAX_COORD_M, TIMEOUT_HEADER, Frame
 from starlette.exceptions import HTTPException
 
 from ..defaults import MAX_TIMEOUT_S
@@ -224,7 +224,13 @@ async def _validation_error(request: Request, err: Exception) -> Response:
         why = (first.get("ctx") or {}).get("error", "")
         return problem(400, f"body: not valid JSON ({why} at character {first['loc'][-1]})",
                        "INVALID_ARGUMENT", "body")
-    where = _field(tuple(first.get("loc", ())))
+    loc = tuple(first.get("loc", ()))
+    if len(loc) == 6 and loc[1:4:2] == ("agents", "positions"):  # one coordinate of a position:
+        axis = "x" if loc[5] == 0 else "y"  # named by its position, as the core names it
+        where = _field(loc[:5])
+        return problem(422, f"{where}: must be [x, y], finite metres within {MAX_COORD_M:g} of "
+                       f"the origin ({axis}: {first['msg']})", "INVALID_ARGUMENT", where)
+    where = _field(loc)
     if not where:  # the body itself: not an object, or a key that is not text
         msg = first["msg"] if first.get("type") == "string_unicode" else (
             "must be a JSON object, sent with Content-Type: application/json")

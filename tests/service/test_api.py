@@ -190,9 +190,13 @@ def test_health_readiness_and_reflection(server):
         response_deserializer=reflection_pb2.ServerReflectionResponse.FromString)
     reqs = [req, reflection_pb2.ServerReflectionRequest(file_containing_symbol="sattn.v1.Frame")]
     listed, found = list(v1(iter(reqs), timeout=10))
-    assert {"sattn.v1.Predictor", "grpc.reflection.v1.ServerReflection"} <= {
-        s.name for s in listed.list_services_response.service}
+    assert {s.name for s in listed.list_services_response.service} == names
     assert found.file_descriptor_response.file_descriptor_proto
+    # every service listed can be described (grpcurl describe stops at the first that cannot)
+    for call in (v1, refl.ServerReflectionInfo):
+        asks = [reflection_pb2.ServerReflectionRequest(file_containing_symbol=n) for n in names]
+        for name, r in zip(names, call(iter(asks), timeout=10), strict=True):
+            assert r.file_descriptor_response.file_descriptor_proto, (name, r.error_response)
     assert "/v1/predict" in server.http.get("/openapi.json").json()["paths"]
     assert server.http.get("/docs").status_code == 200
 

@@ -15,6 +15,8 @@ BAD_WINDOWS = [
     ({"agents": [{"id": "p1", "positions": [[0.0, float("nan")]]}]}, "agents[0].positions[0]"),
     ({"agents": [{"id": "p1", "positions": [[0.0, 1e400]]}]}, "agents[0].positions[0]"),
     ({"agents": [{"id": "p1", "positions": [[0.0, 0.0, 1.0]]}]}, "agents[0].positions[0]"),
+    ({"agents": [{"id": "p1", "positions": [[0.0, 0.0], [None, 0.0]]}]}, "agents[0].positions[1]"),
+    ({"agents": [{"id": "p1", "positions": [[0.0, "0"]]}]}, "agents[0].positions[0]"),
     ({"agents": [{"id": "p1", "positions": [[0.0, 0.0]] * 9}]}, "agents[0].positions"),
     ({"agents": [{"id": "p1", "positions": []}]}, "agents[0].positions"),
     ({"agents": [{"id": "p1", "positions": [[0.0, 0.0], None]}]}, "agents[0].positions"),
