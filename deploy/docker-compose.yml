@@ -31,4 +31,4 @@ services:
 networks:
   sattn:
     ipam:
-      config: [{subnet: 172.28.0.0/24}]
+      config: [{subnet: 172.28.0.0/24, ip_range: 172.28.0.128/25}]  # (dynamic: above .127)

@@ -52,7 +52,11 @@ def attacks(http: str, grpc_target: str) -> dict[str, Callable[[], object]]:
     agents = pb.PredictRequest(agents=[pb.AgentWindow(id="a", positions=[pb.Observation()])])
     n = LIMIT // agents.ByteSize() - 1
     many = pb.PredictRequest(agents=[pb.AgentWindow(id="a", positions=[pb.Observation()])] * n)
-    frame = pb.Frame(session_id="x", detections=[pb.Detection(id="a", x=1, y=1)] * (n * 2 // 3))
+    one = pb.Frame(session_id="x", detections=[pb.Detection(id="a", x=1, y=1)])
+    frame = pb.Frame(session_id="x", detections=list(one.detections) * (LIMIT // one.ByteSize()))
+    long = pb.PredictRequest(agents=[pb.AgentWindow(id="a", positions=[pb.Observation()] * (
+        LIMIT // 3))])
+    assert max(m.ByteSize() for m in (many, frame, long)) <= LIMIT
 
     def unary(call: Callable[..., object], m: object) -> Callable[[], object]:
         def go() -> object:
@@ -62,6 +66,7 @@ def attacks(http: str, grpc_target: str) -> dict[str, Callable[[], object]]:
                 return e.code()
         return go
     out["gRPC Predict, tiny agents"] = unary(stub.Predict, many)
+    out["gRPC Predict, one agent, many positions"] = unary(stub.Predict, long)
     out["gRPC PushFrame, many detections"] = unary(stub.PushFrame, frame)
     return out
 

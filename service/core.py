@@ -5,7 +5,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import logging
-from collections.abc import Callable, Iterable, Iterator
+from collections.abc import Callable, Iterator
 
 from sattn_client.errors import SattnError, Unavailable
 from sattn_client.types import Frame, Prediction, SessionInfo, SessionUpdate, Window
@@ -14,8 +14,8 @@ from . import logs
 from .batcher import Batcher
 from .jobs import ModelRunner
 from .metrics import Metrics
-from .predictions import check_count, check_forecast, check_positions, to_prediction, window_job
-from .session import Limits, check_frame
+from .predictions import check_forecast, check_window_head, to_prediction, window_job
+from .session import Limits, check_frame, check_frame_head
 from .settings import Settings
 from .store import SessionStore
 
@@ -74,14 +74,20 @@ class Predictor:
             self.metrics.errors.labels(kind="INTERNAL").inc()
             raise SattnError(f"internal error: {type(err).__name__}") from err
 
-    def check_sizes(self, what: str, n: int, positions: Iterable[int] = ()) -> None:
-        """Refuse a request by its sizes before the wire's message is converted: at most
-        MAX_AGENTS `what` ("agents" or "detections"), and each agent's positions (lengths, in
-        order) 1 to 8. The same errors as predict and push give."""
+    def check_window_head(self, agents: int, samples: int, modes: int) -> None:
+        """Refuse a window on what predict checks before reading any agent (the agent count,
+        samples, modes), with its errors, before the wire's message is converted."""
         with self._counted():
-            check_count(what, n, self.limits.max_agents)
-            for i, t in enumerate(positions):
-                check_positions(f"agents[{i}]", t)
+            lim = self.limits
+            check_window_head(agents, samples, modes, lim.max_agents, lim.samples_max,
+                              lim.modes_max)
+
+    def check_frame_head(self, t: float, samples: int, modes: int, detections: int) -> None:
+        """Refuse a frame on what push checks before reading any detection (t, samples, modes,
+        the detection count), with its errors, before the wire's message is converted and
+        before its session is looked up."""
+        with self._counted():
+            check_frame_head(t, samples, modes, detections, self.limits)
 
     def check_frame(self, frame: Frame) -> None:
         """Refuse a frame that no session would take (push checks it again, with the session's

@@ -33,6 +33,7 @@ from sattn_client.types import HEALS_KEY, Prediction, SessionUpdate
 
 from . import logs
 from .core import Predictor
+from .predictions import TOO_MANY_POSITIONS
 
 __all__ = ["SERVICE", "add_services", "rich_status", "set_serving"]
 
@@ -157,6 +158,7 @@ class PredictorServicer:
         start, status = time.perf_counter(), "OK"
         try:
             if isinstance(request, _Malformed):
+                self.core.metrics.errors.labels(kind=request.error.code).inc()
                 raise request.error
             return await call()
         except SattnError as err:
@@ -173,10 +175,10 @@ class PredictorServicer:
     async def Predict(self, request: pb.PredictRequest, context: grpc.aio.ServicerContext,
                       ) -> pb.Prediction:
         async def call() -> pb.Prediction:
-            self.core.check_sizes("agents", len(request.agents),
-                                  (len(a.positions) for a in request.agents))
+            self.core.check_window_head(len(request.agents), request.samples, request.modes)
             return prediction_to_pb(await self.core.predict(
-                window_from_pb(request), "grpc", self.core.deadline(context.time_remaining())))
+                window_from_pb(request, TOO_MANY_POSITIONS), "grpc",
+                self.core.deadline(context.time_remaining())))
         return await self._answer("Predict", context, request, call)
 
     async def CreateSession(self, request: pb.CreateSessionRequest,
@@ -203,7 +205,8 @@ class PredictorServicer:
                         ) -> pb.SessionUpdate:
         async def call() -> pb.SessionUpdate:
             sid = _session_id(request)
-            self.core.check_sizes("detections", len(request.detections))
+            self.core.check_frame_head(request.t, request.samples, request.modes,
+                                       len(request.detections))
             return self._update(await self.core.push(
                 sid, frame_from_pb(request), "grpc", self.core.deadline(context.time_remaining())))
         return await self._answer("PushFrame", context, request, call)
@@ -222,8 +225,10 @@ class PredictorServicer:
                 t = 0.0 if malformed else frame.t
                 try:
                     if malformed:
+                        self.core.metrics.errors.labels(kind=frame.error.code).inc()
                         raise frame.error
-                    self.core.check_sizes("detections", len(frame.detections))
+                    self.core.check_frame_head(frame.t, frame.samples, frame.modes,
+                                               len(frame.detections))
                     f = frame_from_pb(frame)
                     if not sid:  # the stream's first good frame opens a session
                         self.core.check_frame(f)

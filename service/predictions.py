@@ -37,20 +37,29 @@ def check_count(what: str, n: int, max_agents: int) -> None:
         raise InvalidArgument(f"{what}: {n} {what}, more than MAX_AGENTS = {max_agents}", what)
 
 
-def check_positions(where: str, t: int) -> None:
-    """1 to OBS_LEN positions for the agent at `where` ("agents[3]")."""
-    if not 1 <= t <= OBS_LEN:
-        raise InvalidArgument(f"{where}.positions: {t} positions, must be 1 to {OBS_LEN} "
-                              "(0.4 s apart, the last at the present)", f"{where}.positions")
+def check_samples(samples: int, samples_max: int) -> None:
+    if not 0 <= samples <= samples_max:
+        raise InvalidArgument(
+            f"samples: must be between 0 and {samples_max}, not {samples}", "samples")
+
+
+def check_window_head(n: int, samples: int, modes: int, max_agents: int, samples_max: int,
+                      modes_max: int) -> None:
+    """What window_job checks before reading any agent, in its order: a wire can check these on
+    its message before converting it."""
+    check_count("agents", n, max_agents)
+    check_samples(samples, samples_max)
+    check_modes(modes, modes_max)
+
+
+# A wire converts at most this many positions of an agent: one past OBS_LEN is refused as any
+# more would be, with the same error.
+TOO_MANY_POSITIONS = OBS_LEN + 1
 
 
 def window_job(w: Window, max_agents: int, samples_max: int, modes_max: int = 0) -> WindowJob:
     """The window as arrays (8, N, 2), right-aligned in time; raises naming the field at fault."""
-    check_count("agents", len(w.agents), max_agents)
-    if not 0 <= w.samples <= samples_max:
-        raise InvalidArgument(
-            f"samples: must be between 0 and {samples_max}, not {w.samples}", "samples")
-    check_modes(w.modes, modes_max)
+    check_window_head(len(w.agents), w.samples, w.modes, max_agents, samples_max, modes_max)
     n = len(w.agents)
     pos = np.zeros((OBS_LEN, n, 2), np.float32)
     present = np.zeros((OBS_LEN, n), bool)
@@ -59,7 +68,10 @@ def window_job(w: Window, max_agents: int, samples_max: int, modes_max: int = 0)
         where = f"agents[{a_i}]"
         check_id(a.id, ids, where)
         t = len(a.positions)
-        check_positions(where, t)
+        if not 1 <= t <= OBS_LEN:  # (a wire may convert only TOO_MANY_POSITIONS of them)
+            many = t if t < 1 else f"more than {OBS_LEN}"
+            raise InvalidArgument(f"{where}.positions: {many} positions, must be 1 to {OBS_LEN} "
+                                  "(0.4 s apart, the last at the present)", f"{where}.positions")
         if a.positions[-1] is None:
             raise InvalidArgument(f"{where}.positions: the last position (the present) must not "
                                   "be null", f"{where}.positions")

@@ -113,7 +113,7 @@ health = APIRouter(tags=["health"])
 @predict.post("/v1/predict", response_model=PredictionOut, responses=_ERRORS)
 async def post_predict(body: WindowIn, core: Core, request: Request) -> Response:
     """Predict the next 4.8 s of every pedestrian of one observation window (no session)."""
-    core.check_sizes("agents", len(body.agents))
+    core.check_window_head(len(body.agents), body.samples, body.modes)
     window = window_from_agents([a.model_dump() for a in body.agents], body.samples, body.modes)
     deadline = core.deadline(_timeout(request))
     p = await _while_connected(request, core.predict(window, "rest", deadline))
@@ -152,7 +152,7 @@ async def delete_session(session_id: str, core: Core) -> Response:
 @sessions.post("/{session_id}/frames", response_model=UpdateOut, responses=_ERRORS)
 async def post_frame(session_id: str, body: FrameIn, core: Core, request: Request) -> Response:
     """One frame of detections; the latest prediction (a new one every completed 0.4 s step)."""
-    core.check_sizes("detections", len(body.detections))
+    core.check_frame_head(body.t, body.samples, body.modes, len(body.detections))
     frame = Frame(body.t, detections_from_json([d.model_dump() for d in body.detections]),
                   body.samples, body.modes)
     deadline = core.deadline(_timeout(request))

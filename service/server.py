@@ -46,11 +46,14 @@ GIL_SWITCH_S = 0.001
 # pings every 20 s during a call), with or without a call open (grpc's defaults: every 5 min
 # with no data flowing, and never without a call; a client past them is sent GOAWAY
 # too_many_pings, which ends its streams: measured, a client pinging every second on an idle
-# stream). And the server pings every 30 s, so that a client gone silent (a NAT that forgot the
-# connection) frees its connection and streams within 40 s.
+# stream). And the server pings every 30 s, so that a client connected to it directly that went
+# silent (a NAT that forgot the connection) frees its connection and streams within 40 s (the
+# ping timeout too: grpc's own waits 60 s). Behind a proxy it is the proxy that answers these
+# pings: there the clients' own pings find a dead connection.
 KEEPALIVE = [("grpc.http2.min_recv_ping_interval_without_data_ms", 10_000),
              ("grpc.keepalive_permit_without_calls", 1),
-             ("grpc.keepalive_time_ms", 30_000), ("grpc.keepalive_timeout_ms", 10_000)]
+             ("grpc.keepalive_time_ms", 30_000), ("grpc.keepalive_timeout_ms", 10_000),
+             ("grpc.http2.ping_timeout_ms", 10_000)]
 
 
 class Service:
@@ -75,7 +78,8 @@ class Service:
                               modes_max=self.engine.modes_max)
         await self.core.start()
 
-        opts = [("grpc.max_receive_message_length", TRANSPORT_LIMIT * s.max_body_bytes),
+        receive = min(TRANSPORT_LIMIT * s.max_body_bytes, 2**31 - 1)  # (gRPC takes an int32)
+        opts = [("grpc.max_receive_message_length", receive),
                 ("grpc.so_reuseport", 0), *KEEPALIVE]
         keys = Keys(load_keys(s), s.auth_health)  # read once, for gRPC and REST
         self.grpc = grpc.aio.server(options=opts, interceptors=[GrpcKeys(keys)])

@@ -29,7 +29,14 @@ from sattn_client.types import (
 
 from .. import defaults
 from .jobs import Forecast, StepJob
-from .predictions import check_coord, check_count, check_id, check_modes, to_prediction
+from .predictions import (
+    check_coord,
+    check_count,
+    check_id,
+    check_modes,
+    check_samples,
+    to_prediction,
+)
 
 __all__ = ["Draft", "Limits", "Session"]
 
@@ -116,15 +123,18 @@ class Session:
         return len(self.crowd.slots)
 
 
+def check_frame_head(t: float, samples: int, modes: int, n: int, limits: Limits) -> None:
+    """What check_frame checks before reading any detection, in its order: a wire can check
+    these on its message before converting it."""
+    if not (math.isfinite(t) and abs(t) <= MAX_TIME_S):
+        raise InvalidArgument(f"t: must be finite seconds within {MAX_TIME_S:g} of 0, not {t}", "t")
+    check_samples(samples, limits.samples_max)
+    check_modes(modes, limits.modes_max)
+    check_count("detections", n, limits.max_agents)
+
+
 def check_frame(frame: Frame, limits: Limits) -> None:
-    if not (math.isfinite(frame.t) and abs(frame.t) <= MAX_TIME_S):
-        raise InvalidArgument(
-            f"t: must be finite seconds within {MAX_TIME_S:g} of 0, not {frame.t}", "t")
-    if not 0 <= frame.samples <= limits.samples_max:
-        raise InvalidArgument(
-            f"samples: must be between 0 and {limits.samples_max}, not {frame.samples}", "samples")
-    check_modes(frame.modes, limits.modes_max)
-    check_count("detections", len(frame.detections), limits.max_agents)
+    check_frame_head(frame.t, frame.samples, frame.modes, len(frame.detections), limits)
     ids: set[str] = set()
     for i, d in enumerate(frame.detections):
         where = f"detections[{i}]"

@@ -380,3 +380,40 @@ def test_max_agents_cannot_be_set_past_the_cap():
     assert Settings(max_agents=MAX_AGENTS_CAP).max_agents == MAX_AGENTS_CAP
     with pytest.raises(ValidationError):
         Settings(max_agents=MAX_AGENTS_CAP + 1)
+
+
+def test_the_early_checks_keep_the_order_of_the_full_ones(server):
+    """A request with several faults is refused for the same one as before the early size
+    checks, and as over REST: the first agent's bad id before the second's 9 positions."""
+    req = pb.PredictRequest(agents=[
+        pb.AgentWindow(id="", positions=[pb.Observation()]),
+        pb.AgentWindow(id="b", positions=[pb.Observation()] * 9)])
+    with pytest.raises(grpc.RpcError) as e:
+        server.grpc.Predict(req, timeout=10)
+    assert _status_details(e.value)["BadRequest"].field_violations[0].field == "agents[0].id"
+    many = pb.PredictRequest(agents=[pb.AgentWindow(id="a", positions=[pb.Observation()] * 10**5)])
+    with pytest.raises(grpc.RpcError) as e:  # (only the first 9 of them converted)
+        server.grpc.Predict(many, timeout=10)
+    assert "agents[0].positions: more than 8 positions" in e.value.details()
+    body = {"agents": [{"id": "", "positions": [[0, 0]]}, {"id": "b", "positions": [[0, 0]] * 9}]}
+    r = server.http.post("/v1/predict", json=body)
+    assert r.json()["field"] == "agents[0].id"
+
+
+def test_malformed_and_oversized_messages_are_counted_as_refusals(make_server):
+    s = make_server(max_body_bytes=4096)
+    key = 'sattn_errors_total{kind="INVALID_ARGUMENT"}'
+    raw = s.channel.unary_unary("/sattn.v1.Predictor/Predict")
+    with pytest.raises(grpc.RpcError):
+        raw(b"\xff" * 7, timeout=10)
+    assert s.metric(key) == 1
+    big = pb.PredictRequest(agents=[pb.AgentWindow(id=f"p{i}", positions=[pb.Observation()])
+                                    for i in range(1000)])
+    with pytest.raises(grpc.RpcError):
+        s.grpc.Predict(big, timeout=10)
+    assert s.metric('sattn_errors_total{kind="RESOURCE_EXHAUSTED"}') == 1
+
+
+def test_a_server_starts_with_a_body_limit_past_a_quarter_of_grpc_s_largest(make_server):
+    s = make_server(max_body_bytes=600 << 20)  # 4 x that is past gRPC's int32 option
+    assert s.http.post("/v1/predict", json=GOOD).status_code == 200

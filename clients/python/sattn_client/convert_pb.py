@@ -34,10 +34,12 @@ def window_to_pb(w: Window) -> pb.PredictRequest:
         for a in w.agents])
 
 
-def window_from_pb(m: pb.PredictRequest) -> Window:
+def window_from_pb(m: pb.PredictRequest, max_positions: int | None = None) -> Window:
+    """The window; with max_positions, each agent's first that many positions only (a server
+    that refuses more than it takes need not convert them all)."""
     return Window(tuple(AgentWindow(a.id, tuple(
-        None if o.missing else (o.x, o.y) for o in a.positions)) for a in m.agents), m.samples,
-        m.modes)
+        None if o.missing else (o.x, o.y) for o in a.positions[:max_positions]))
+        for a in m.agents), m.samples, m.modes)
 
 
 def frame_to_pb(f: Frame, session_id: str = "") -> pb.Frame:
