@@ -116,16 +116,17 @@ def _lr(args: TrainArgs, epoch: int) -> float:
     """The epoch's learning rate: constant (its last decay_epochs epochs on a cosine from lr down
     to lr / 20 at the last epoch, so that a finished run resumed with more epochs anneals), or
     cosine over all epochs from lr to lr / 20."""
-    low = args.lr / 20
+    def cosine(frac: float) -> float:  # lr at 0, lr / 20 at 1
+        low = args.lr / 20
+        return low + (args.lr - low) * 0.5 * (1 + math.cos(math.pi * frac))
+
     if args.lr_schedule == "constant":
         start = args.epochs - args.decay_epochs  # the last epoch at the full rate
         if args.decay_epochs <= 0 or epoch <= start:
             return args.lr
-        frac = (epoch - start) / args.decay_epochs
-        return low + (args.lr - low) * 0.5 * (1 + math.cos(math.pi * frac))
+        return cosine((epoch - start) / args.decay_epochs)
     if args.lr_schedule == "cosine":
-        frac = (epoch - 1) / max(args.epochs - 1, 1)
-        return low + (args.lr - low) * 0.5 * (1 + math.cos(math.pi * frac))
+        return cosine((epoch - 1) / max(args.epochs - 1, 1))
     raise ValueError(f"unknown lr schedule {args.lr_schedule!r}")
 
 

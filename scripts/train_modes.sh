@@ -2,8 +2,9 @@
 # Train modes-head checkpoints with the shipped recipe (chosen on val: results/modes_search.md,
 # "relaxed-scratch25", then 40 epochs: results/nested_val.md): agent frame, relaxed base, winner
 # by anchor, EMA 0.995, 40 epochs (Social Attention 50; EPOCHS sets all) at stride 2, batch 32,
-# lr 2e-3; Social Attention with the served neighbourhood (8 nearest within 6 m). Into OUT/ARCH/FOLD.pt (OUT runs/scratch), resumable (--resume), logs beside; each
-# argument is a queue of ARCH:FOLD, and the queues run side by side, one torch thread each.
+# lr 2e-3; Social Attention with the served neighbourhood (8 nearest within 6 m). Into
+# OUT/ARCH/FOLD.pt (OUT runs/scratch), resumable (--resume), logs beside; each argument is a
+# queue of ARCH:FOLD, and the queues run side by side, one torch thread each.
 # BASE=cv trains with the constant-velocity base; INIT=FOLDER starts each from
 # FOLDER/[ARCH/]FOLD.pt (sattn train --init; scripts/finetune_relaxed.sh). EXTRA: more sattn
 # train arguments; CONFIG: more ModelConfig fields, as JSON members (scripts/nested_val.sh).
