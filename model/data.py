@@ -36,6 +36,8 @@ __all__ = [
     "load_split",
     "make_windows",
     "packaged_dir",
+    "resample_scene",
+    "scene_text",
     "split_windows",
 ]
 
@@ -183,6 +185,29 @@ def load_split(fold: str, split: Split, root: Root = None) -> list[Scene]:
         folders = ", ".join(f"{f}/{split}" for f in folds)
         raise FileNotFoundError(f"no .txt files in {folders} of the ETH/UCY {base}")
     return [load_scene(by_name[n], base) for n in sorted(by_name)]
+
+
+def resample_scene(scene: Scene, rate: float) -> Scene:
+    """The scene at steps of `rate` of its own steps (rate 10 / 6: the time base of the sgan
+    split's biwi_eth, data PROVENANCE): positions linearly interpolated, a pedestrian present at
+    a new step when it is present at both steps around it; frames renumbered 10 apart."""
+    if not rate > 0:
+        raise ValueError(f"rate must be positive, got {rate}")
+    t = np.arange(0.0, len(scene.frames) - 1 + 1e-9, rate)
+    lo = np.floor(t).astype(int)
+    hi = np.minimum(lo + 1, len(scene.frames) - 1)
+    w = (t - lo)[:, None, None]
+    pos = scene.positions[lo] * (1 - w) + scene.positions[hi] * w  # NaN where either is absent
+    seen = ~np.isnan(pos[..., 0]).all(axis=0)
+    return Scene(scene.name, 10.0 * np.arange(len(t)), scene.ped_ids[seen], pos[:, seen])
+
+
+def scene_text(scene: Scene) -> str:
+    """The scene as a tab-separated `frame ped x y` file (0.1 mm), which load_scene reads back."""
+    t_idx, p_idx = np.nonzero(scene.present)
+    xy = scene.positions[t_idx, p_idx]
+    return "".join(f"{scene.frames[t]:.1f}\t{scene.ped_ids[p]:.1f}\t{x:.4f}\t{y:.4f}\n"
+                   for t, p, (x, y) in zip(t_idx, p_idx, xy, strict=True))
 
 
 @dataclass(frozen=True)

@@ -6,7 +6,8 @@
 # OUT/ARCH/FOLD.pt (OUT runs/scratch), resumable (--resume), logs beside; each argument is a
 # queue of ARCH:FOLD, and the queues run side by side, one torch thread each.
 # BASE=cv trains with the constant-velocity base; INIT=FOLDER starts each from
-# FOLDER/[ARCH/]FOLD.pt (sattn train --init; scripts/finetune_relaxed.sh). EXTRA: more sattn
+# FOLDER/ARCH/FOLD.pt, or FOLDER/[ARCH/]FOLD.pt as in model/checkpoints (sattn train --init;
+# scripts/finetune_relaxed.sh, scripts/finetune_rate.sh). EXTRA: more sattn
 # train arguments; CONFIG: more ModelConfig fields, as JSON members (scripts/nested_val.sh).
 #   scripts/train_modes.sh "social-attention:eth lstm:eth" "social-attention:hotel"
 set -euo pipefail
@@ -26,8 +27,8 @@ queue() {
     [ "$arch" = social-attention ] && config="$config,\"neighbours\":8,\"radius_m\":6.0"
     config="{$config${CONFIG:+,$CONFIG}}"
     init=()
-    if [ -n "$INIT" ]; then
-      sub="$arch/"; [ "$arch" = social-attention ] && sub=""
+    if [ -n "$INIT" ]; then  # INIT/ARCH/FOLD.pt, else the layout of model/checkpoints
+      sub="$arch/"; [ "$arch" = social-attention ] && [ ! -e "$INIT/$arch/$fold.pt" ] && sub=""
       init=(--init "$INIT/$sub$fold.pt")
     fi
     mkdir -p "$OUT/$arch"
