@@ -10,9 +10,10 @@ velocity; nothing the LSTM computes reaches the output. Writes runs/anchors/FOLD
 
 With --base relax the base is the relaxed path fitted to the fold's train split (modes_train.
 fit_relax) instead of constant velocity, and the anchors are fitted over it: the whole prior of
-a relaxed checkpoint, with no network.
+a relaxed checkpoint, with no network. --data fits both to another root's train split (the
+shipped head's: runs/rate/datav, scripts/finetune_rate.sh).
 
-    python scripts/anchors_model.py [--base relax --out runs/anchors-relaxed]
+    python scripts/anchors_model.py [--base relax --out runs/anchors-relaxed] [--data ROOT]
     sattn evaluate --fold eth --model runs/anchors/eth.pt --samples 20
 """
 
@@ -31,7 +32,8 @@ from sattn.model.modes_train import fit_model_anchors
 from sattn.model.network import ModelConfig
 
 
-def anchors_only(fold: str, like: Path, stride: int, base: str = "cv") -> torch.nn.Module:
+def anchors_only(fold: str, like: Path, stride: int, base: str = "cv",
+                 data: str | None = None) -> torch.nn.Module:
     cfg = ModelConfig.from_dict(load_checkpoint(like)["config"])
     if cfg.head != "modes":
         raise ValueError(f"{like} has no modes head")
@@ -44,7 +46,7 @@ def anchors_only(fold: str, like: Path, stride: int, base: str = "cv") -> torch.
             lin.weight.zero_()
             lin.bias.zero_()
         head.refine.bias.view(head.k, head.s, 5)[..., 2:4] = torch.tensor(0.3).log()
-    fit_model_anchors(model, split_windows(fold, "train", "sgan", stride), seed=0)
+    fit_model_anchors(model, split_windows(fold, "train", "sgan", stride, data), seed=0)
     return model.eval()
 
 
@@ -56,14 +58,17 @@ def main() -> None:
     p.add_argument("--like", help="take the head's config from this checkpoint instead")
     p.add_argument("--base", choices=("cv", "relax"), default="cv",
                    help="constant velocity (anchors alone), or the relaxed path fitted to train")
+    p.add_argument("--data", help="the root whose train split they are fitted to (default: the "
+                   "packaged copy)")
     args = p.parse_args()
     for fold in FOLDS if args.fold == "all" else (args.fold,):
         like = Path(args.like) if args.like else default_checkpoint(fold)
         name = args.like or f"model/checkpoints/{fold}.pt"
-        model = anchors_only(fold, like, args.stride, args.base)
+        model = anchors_only(fold, like, args.stride, args.base, args.data)
         out = Path(args.out) / f"{fold}.pt"
-        save_checkpoint(out, model, fold=fold, config_of=name, base=args.base)
-        print(f"{fold}: {out} (config of {name}, base {args.base})")
+        save_checkpoint(out, model, fold=fold, config_of=name, base=args.base,
+                        data=args.data or "packaged")
+        print(f"{fold}: {out} (config of {name}, base {args.base}, data {args.data or 'packaged'})")
 
 
 if __name__ == "__main__":

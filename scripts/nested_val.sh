@@ -11,14 +11,21 @@
 #                (run e25 first)
 #   a50          50 epochs, the last 10 annealed (--decay-epochs 10): the e25 runs continued
 #   cvbase       the constant-velocity base (BASE=cv)
+#   rate-e40     40 epochs on train splits that also hold every file at biwi_eth's time base
+#                (scripts/rate_data.py into runs/nested/rate)
+#   rate-ft      the shipped recipe's last stage (scripts/finetune_rate.sh): the e40 runs (Social
+#                Attention's e50) continued 10 epochs on runs/nested/rate (run those first)
 #   scripts/nested_val.sh [ARCH] [RECIPE...]
 set -euo pipefail
 ARCH=${1:-lstm}
 shift || true
 RECIPES=${*:-e25 reg reg-noscale scale e40 cvbase}
 python scripts/nested_data.py --out runs/nested/data > /dev/null
+case " $RECIPES " in *" rate-"*)
+  python scripts/rate_data.py --data runs/nested/data --out runs/nested/rate > /dev/null ;;
+esac
 run() {  # recipe, then the folds of one queue
-  local recipe=$1 extra="" config="" epochs=25 base=relax
+  local recipe=$1 extra="" config="" epochs=25 base=relax data=runs/nested/data init=""
   shift
   case $recipe in
     e25) ;;
@@ -29,6 +36,9 @@ run() {  # recipe, then the folds of one queue
     e50) epochs=50 ;;
     a50) epochs=50; extra="--decay-epochs 10" ;;
     cvbase) base=cv ;;
+    rate-e40) epochs=40; data=runs/nested/rate ;;
+    rate-ft) epochs=10; data=runs/nested/rate; init=runs/nested/e40
+      if [ "$ARCH" = social-attention ]; then init=runs/nested/e50; fi ;;
     *) echo "unknown recipe $recipe" >&2; exit 2 ;;
   esac
   local jobs=""
@@ -40,7 +50,7 @@ run() {  # recipe, then the folds of one queue
       cp "runs/nested/e25/$ARCH/$fold".{pt,log,pt.resume.pt} "runs/nested/$recipe/$ARCH/"
     fi
   done
-  OUT=runs/nested/$recipe EPOCHS=$epochs BASE=$base EXTRA="--data runs/nested/data $extra" \
+  OUT=runs/nested/$recipe EPOCHS=$epochs BASE=$base EXTRA="--data $data $extra" INIT=$init \
     CONFIG=$config scripts/train_modes.sh "$jobs"
 }
 for recipe in $RECIPES; do

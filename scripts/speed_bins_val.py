@@ -3,6 +3,7 @@ side by side with constant velocity: how each extrapolates to walkers faster tha
 its training (ETH's test split has 44 % of its walkers above 0.6 m per step, training 2 %).
 
     python scripts/speed_bins_val.py --fold eth runs/a.pt runs/b.pt [--json out.json]
+    python scripts/speed_bins_val.py --fold eth --data runs/rate/val ...   # val at 10 / 6 steps
 """
 
 from __future__ import annotations
@@ -49,9 +50,11 @@ def main() -> None:
     ap.add_argument("--split", default="val")
     ap.add_argument("checkpoints", nargs="+")
     ap.add_argument("--json")
+    ap.add_argument("--data", help="data root (default: the packaged copy; runs/rate/val: the val "
+                    "split at biwi_eth's time base, scripts/rate_data.py --splits val --only)")
     a = ap.parse_args()
     torch.set_num_threads(1)
-    windows = split_windows(a.fold, a.split, "sgan")
+    windows = split_windows(a.fold, a.split, "sgan", 1, a.data)
     rows: dict[str, list[float]] = {}
     counts: list[int] = []
     for path in [None, *a.checkpoints]:
@@ -68,8 +71,8 @@ def main() -> None:
         print(f"| {name} | " + " | ".join(f"{x:.3f}" for x in r) + " |")
     if a.json:
         with open(a.json, "w") as f:
-            json.dump({"fold": a.fold, "split": a.split, "edges": EDGES[:-1], "agents": counts,
-                       "ade": rows}, f, indent=1)
+            json.dump({"fold": a.fold, "split": a.split, "data": a.data or "packaged",
+                       "edges": EDGES[:-1], "agents": counts, "ade": rows}, f, indent=1)
 
 
 if __name__ == "__main__":
