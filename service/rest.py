@@ -3,14 +3,16 @@
 from __future__ import annotations
 
 import asyncio
+import json
 import math
-from collections.abc import Awaitable, MutableMapping
+from collections.abc import Awaitable, Callable, Coroutine, MutableMapping
 from http import HTTPStatus
 from typing import Annotated, Any
 
 from fastapi import APIRouter, Depends, FastAPI, Request
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse, PlainTextResponse, Response
+from fastapi.routing import APIRoute
 from sattn_client.convert_json import (
     detections_from_json,
     prediction_to_json,
@@ -105,8 +107,41 @@ async def _while_connected(request: Request, work: Awaitable[Any]) -> Any:
         raise
 
 
-predict = APIRouter(tags=["predict"])
-sessions = APIRouter(prefix="/v1/sessions", tags=["sessions"])
+PARSE_IN_THREAD_BYTES = 16 << 10  # bodies this large are parsed off the event loop
+
+
+def _parse_json(body: bytes) -> Any:
+    return json.loads(body)
+
+
+class ThreadParsedRoute(APIRoute):
+    """A route whose JSON body, when large, is parsed in a worker thread, not on the event loop
+    that serves every client (a 10 Hz robot's frames, over both wires): json.loads takes about
+    40 ms per MiB here. It holds the GIL while it runs, so one parse still pauses the loop, but
+    several large bodies no longer queue their parses on it back to back (scripts/
+    probe_stall.py). The result goes where Starlette keeps a request's parsed JSON, so FastAPI
+    validates it as usual; a body that does not parse is left to FastAPI, which parses it
+    again and answers as it always does."""
+
+    def get_route_handler(self) -> Callable[[Request], Coroutine[Any, Any, Response]]:
+        handle = super().get_route_handler()
+
+        async def route(request: Request) -> Response:
+            body = await request.body()
+            if len(body) >= PARSE_IN_THREAD_BYTES:
+                try:
+                    parsed = await asyncio.to_thread(_parse_json, body)
+                except Exception:  # (FastAPI parses it again, and its error names the fault)
+                    pass
+                else:
+                    request._json = parsed  # (Starlette's cache of Request.json())
+            return await handle(request)
+
+        return route
+
+
+predict = APIRouter(tags=["predict"], route_class=ThreadParsedRoute)
+sessions = APIRouter(prefix="/v1/sessions", tags=["sessions"], route_class=ThreadParsedRoute)
 health = APIRouter(tags=["health"])
 
 

@@ -417,3 +417,59 @@ def test_malformed_and_oversized_messages_are_counted_as_refusals(make_server):
 def test_a_server_starts_with_a_body_limit_past_a_quarter_of_grpc_s_largest(make_server):
     s = make_server(max_body_bytes=600 << 20)  # 4 x that is past gRPC's int32 option
     assert s.http.post("/v1/predict", json=GOOD).status_code == 200
+
+
+PAD = 20 << 10  # bytes of JSON whitespace: past rest.PARSE_IN_THREAD_BYTES
+
+
+def _post(server, path: str, text: str) -> httpx.Response:
+    return server.http.post(path, content=text.encode(),
+                            headers={"content-type": "application/json"})
+
+
+@pytest.mark.parametrize(("body", "field"), BAD_WINDOWS[::3])
+def test_large_bodies_parsed_off_the_event_loop_are_answered_the_same(server, body, field):
+    import json
+
+    text = json.dumps(body)
+    padded = text[:-1] + " " * PAD + text[-1]
+    small, large = _post(server, "/v1/predict", text), _post(server, "/v1/predict", padded)
+    assert large.status_code == small.status_code == 422
+    assert large.json() == small.json()
+    ok = json.dumps(GOOD)
+    assert _post(server, "/v1/predict", ok[:-1] + " " * PAD + "}").json() == (
+        _post(server, "/v1/predict", ok).json())
+    # malformed past the threshold: FastAPI's own parse names where, as for a small body
+    broken = '{"agents": [' + " " * PAD + "}"
+    r = _post(server, "/v1/predict", broken)
+    problem(r, 400, "body")
+    assert f"at character {len(broken) - 1}" in r.json()["detail"]
+
+
+def test_a_large_body_is_parsed_in_a_worker_thread_and_only_once(server, monkeypatch):
+    import json
+    import threading
+    import types
+
+    from sattn.service import rest
+
+    where: list[threading.Thread] = []
+
+    def parse(body: bytes) -> object:
+        where.append(threading.current_thread())
+        return json.loads(body)
+
+    again: list[int] = []  # Starlette's own parse, which the cached result must spare
+    monkeypatch.setattr(rest, "_parse_json", parse)
+    monkeypatch.setattr("starlette.requests.json", types.SimpleNamespace(
+        loads=lambda b: again.append(len(b)) or json.loads(b)))
+    sid = server.http.post("/v1/sessions").json()["session_id"]
+    frame = {"t": 0.0, "detections": [{"id": "p1", "x": 1.0, "y": 2.0}]}
+    text = json.dumps(frame)
+    r = _post(server, f"/v1/sessions/{sid}/frames", text[:-1] + " " * PAD + "}")
+    assert r.status_code == 200, r.text
+    assert len(where) == 1 and where[0] is not server.thread  # not the server's event loop
+    assert again == []
+    assert _post(server, f"/v1/sessions/{sid}/frames",
+                 json.dumps({**frame, "t": 0.4})).status_code == 200
+    assert len(where) == 1 and len(again) == 1  # a small body: parsed as before, on the loop
