@@ -120,21 +120,30 @@ class ThreadParsedRoute(APIRoute):
     40 ms per MiB here. It holds the GIL while it runs, so one parse still pauses the loop, but
     several large bodies no longer queue their parses on it back to back (scripts/
     probe_stall.py). The result goes where Starlette keeps a request's parsed JSON, so FastAPI
-    validates it as usual; a body that does not parse is left to FastAPI, which parses it
-    again and answers as it always does."""
+    validates it as usual. A body that cannot be read, or is not JSON, gets the error FastAPI
+    gives it, without a second parse; any other body json.loads refuses is left to FastAPI."""
 
     def get_route_handler(self) -> Callable[[Request], Coroutine[Any, Any, Response]]:
         handle = super().get_route_handler()
+        if self.body_field is None:  # a route that takes no body: nothing to parse
+            return handle
 
         async def route(request: Request) -> Response:
-            body = await request.body()
-            if len(body) >= PARSE_IN_THREAD_BYTES:
-                try:
-                    parsed = await asyncio.to_thread(_parse_json, body)
-                except Exception:  # (FastAPI parses it again, and its error names the fault)
-                    pass
-                else:
-                    request._json = parsed  # (Starlette's cache of Request.json())
+            try:
+                body = await request.body()
+            except Exception as e:  # a client gone mid-body: FastAPI's answer for it
+                raise HTTPException(400, "There was an error parsing the body") from e
+            if len(body) < PARSE_IN_THREAD_BYTES:
+                return await handle(request)
+            try:
+                parsed = await asyncio.to_thread(_parse_json, body)
+            except json.JSONDecodeError as e:  # FastAPI's own error for it, not parsed twice
+                raise RequestValidationError([{
+                    "type": "json_invalid", "loc": ("body", e.pos), "msg": "JSON decode error",
+                    "input": {}, "ctx": {"error": e.msg}}], body=e.doc) from e
+            except Exception:  # (FastAPI parses it again, and answers as it does)
+                return await handle(request)
+            request._json = parsed  # (Starlette's cache of Request.json())
             return await handle(request)
 
         return route

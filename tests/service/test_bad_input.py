@@ -473,3 +473,39 @@ def test_a_large_body_is_parsed_in_a_worker_thread_and_only_once(server, monkeyp
     assert _post(server, f"/v1/sessions/{sid}/frames",
                  json.dumps({**frame, "t": 0.4})).status_code == 200
     assert len(where) == 1 and len(again) == 1  # a small body: parsed as before, on the loop
+
+
+def test_a_client_gone_mid_body_is_a_400_and_body_less_routes_do_not_read(server):
+    """Called as ASGI with a body cut off by a disconnect (small and past the threshold)."""
+    from sattn.service import rest
+
+    app = rest.create_app(server.core)
+
+    async def call(path: str, body: bytes) -> tuple[list[int], bytes]:
+        scope = {"type": "http", "asgi": {"version": "3.0"}, "http_version": "1.1",
+                 "method": "POST", "scheme": "http", "path": path, "raw_path": path.encode(),
+                 "query_string": b"", "root_path": "", "client": ("127.0.0.1", 1),
+                 "server": ("127.0.0.1", 80), "headers": [
+                     (b"content-type", b"application/json"),
+                     (b"content-length", str(len(body) + 10).encode())]}
+        msgs = [{"type": "http.request", "body": body, "more_body": True}]
+
+        async def receive() -> dict:
+            return msgs.pop(0) if msgs else {"type": "http.disconnect"}
+
+        sent: list[dict] = []
+
+        async def send(m: dict) -> None:
+            sent.append(m)
+
+        await app(scope, receive, send)
+        return ([m["status"] for m in sent if m["type"] == "http.response.start"],
+                b"".join(m.get("body", b"") for m in sent if m["type"] == "http.response.body"))
+
+    internal = server.metric('sattn_errors_total{kind="INTERNAL"}')
+    for body in (b'{"agents": [', b'{"agents": [' + b" " * PAD):
+        status, text = server.run(call("/v1/predict", body))
+        assert status == [400] and b'"field":"body"' in text, text
+    status, _ = server.run(call("/v1/sessions", b'{"a": 1'))  # takes no body: never read
+    assert status == [201]
+    assert server.metric('sattn_errors_total{kind="INTERNAL"}') == internal
