@@ -190,7 +190,8 @@ def load_split(fold: str, split: Split, root: Root = None) -> list[Scene]:
 def resample_scene(scene: Scene, rate: float) -> Scene:
     """The scene at steps of `rate` of its own steps (rate 10 / 6: the time base of the sgan
     split's biwi_eth, data PROVENANCE): positions linearly interpolated, a pedestrian present at
-    a new step when it is present at both steps around it; frames renumbered 10 apart."""
+    a new step when it is present at both steps around it (or at the step itself, when the new
+    step falls on one); frames renumbered 10 apart."""
     if not rate > 0:
         raise ValueError(f"rate must be positive, got {rate}")
     t = np.arange(0.0, len(scene.frames) - 1 + 1e-9, rate)
@@ -198,6 +199,7 @@ def resample_scene(scene: Scene, rate: float) -> Scene:
     hi = np.minimum(lo + 1, len(scene.frames) - 1)
     w = (t - lo)[:, None, None]
     pos = scene.positions[lo] * (1 - w) + scene.positions[hi] * w  # NaN where either is absent
+    pos = np.where(w == 0, scene.positions[lo], pos)  # on an original step: that step alone
     seen = ~np.isnan(pos[..., 0]).all(axis=0)
     return Scene(scene.name, 10.0 * np.arange(len(t)), scene.ped_ids[seen], pos[:, seen])
 

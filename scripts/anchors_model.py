@@ -27,7 +27,7 @@ import torch
 
 from sattn.model.baselines import build_model
 from sattn.model.checkpoint import default_checkpoint, load_checkpoint, save_checkpoint
-from sattn.model.data import FOLDS, split_windows
+from sattn.model.data import FOLDS, DataRoot, split_windows
 from sattn.model.modes_train import fit_model_anchors
 from sattn.model.network import ModelConfig
 
@@ -58,17 +58,17 @@ def main() -> None:
     p.add_argument("--like", help="take the head's config from this checkpoint instead")
     p.add_argument("--base", choices=("cv", "relax"), default="cv",
                    help="constant velocity (anchors alone), or the relaxed path fitted to train")
-    p.add_argument("--data", help="the root whose train split they are fitted to (default: the "
-                   "packaged copy)")
+    p.add_argument("--data", help="the root whose train split they are fitted to (default: "
+                   "$SATTN_DATA, else the packaged copy)")
     args = p.parse_args()
     for fold in FOLDS if args.fold == "all" else (args.fold,):
         like = Path(args.like) if args.like else default_checkpoint(fold)
         name = args.like or f"model/checkpoints/{fold}.pt"
         model = anchors_only(fold, like, args.stride, args.base, args.data)
         out = Path(args.out) / f"{fold}.pt"
-        save_checkpoint(out, model, fold=fold, config_of=name, base=args.base,
-                        data=args.data or "packaged")
-        print(f"{fold}: {out} (config of {name}, base {args.base}, data {args.data or 'packaged'})")
+        data = args.data or DataRoot.open().source  # (not a path of this machine)
+        save_checkpoint(out, model, fold=fold, config_of=name, base=args.base, data=data)
+        print(f"{fold}: {out} (config of {name}, base {args.base}, data {data})")
 
 
 if __name__ == "__main__":

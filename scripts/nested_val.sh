@@ -13,16 +13,18 @@
 #   cvbase       the constant-velocity base (BASE=cv)
 #   rate-e40     40 epochs on train splits that also hold every file at biwi_eth's time base
 #                (scripts/rate_data.py into runs/nested/rate)
-#   rate-ft      the shipped recipe's last stage (scripts/finetune_rate.sh): the e40 runs (Social
-#                Attention's e50) continued 10 epochs on runs/nested/rate (run those first)
+#   rate-ft      scripts/finetune_rate.sh's recipe (tried, not shipped): the e40 runs (Social
+#                Attention's e50) continued 10 epochs on runs/nested/rate (run those first),
+#                selected, as every nested run, on the held-out scene at its own time base
 #   scripts/nested_val.sh [ARCH] [RECIPE...]
 set -euo pipefail
 ARCH=${1:-lstm}
 shift || true
 RECIPES=${*:-e25 reg reg-noscale scale e40 cvbase}
 python scripts/nested_data.py --out runs/nested/data > /dev/null
-case " $RECIPES " in *" rate-"*)
-  python scripts/rate_data.py --data runs/nested/data --out runs/nested/rate > /dev/null ;;
+case " $RECIPES " in *" rate-"*)  # (built once: a run of another ARCH may be reading it)
+  [ -d runs/nested/rate ] ||
+    python scripts/rate_data.py --data runs/nested/data --out runs/nested/rate > /dev/null ;;
 esac
 run() {  # recipe, then the folds of one queue
   local recipe=$1 extra="" config="" epochs=25 base=relax data=runs/nested/data init=""

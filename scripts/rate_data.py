@@ -5,8 +5,9 @@ steps of 10 original frames, about 0.67 s (data PROVENANCE, known issue 1), whil
 scene keeps 0.4 s steps: a model trained on those sees ETH's walkers move 1.67 times farther
 per step, and its 12 steps span 8 s. This writes a standard-layout root in which the chosen
 splits of each fold also hold each of their files resampled the same way (data.resample_scene,
-`<name>_r1p667.txt`): with --splits train val (the shipped recipe) a model meets the longer
-steps in training and the epoch kept is the best at both time bases. Other splits are copied
+`<name>_r1p667.txt`; biwi_eth's own train and val files, at that time base already, are copied
+only): with --splits train val (the recipe tried, scripts/finetune_rate.sh) a model meets the
+longer steps in training and the epoch kept is the best at both time bases. Other splits are copied
 unchanged. With --only the resampled files replace the originals: a val set at the other time
 base alone, to score a recipe on without test.
 
@@ -26,10 +27,20 @@ from sattn.model.data import FOLDS, DataRoot, load_scene, resample_scene, scene_
 RATE = 10 / 6  # biwi_eth's step in original 0.4 s steps
 
 
+ALREADY = "biwi_eth"  # files at that time base already: copied, never resampled again
+
+
 def build(out: Path, root: str | None = None, rate: float = RATE,
           splits: tuple[str, ...] = ("train",), only: bool = False) -> dict[str, int]:
-    """Write the root at out; per fold the number of files resampled."""
+    """Write the root at out (built beside it, then moved into place); per fold the number of
+    files resampled. Test splits are never resampled."""
+    if "test" in splits:
+        raise ValueError("test splits are copied as they are, never resampled")
     src = DataRoot.open(root)
+    out = out.resolve()
+    if src.path.resolve() in (out, *out.parents) or out in src.path.resolve().parents:
+        raise ValueError(f"--out {out.name} must not hold, or be inside, the source root")
+    final, out = out, out.with_name(out.name + ".tmp")
     shutil.rmtree(out, ignore_errors=True)
     tag = f"_r{rate:.3f}".replace(".", "p")
     added: dict[str, int] = {}
@@ -40,12 +51,16 @@ def build(out: Path, root: str | None = None, rate: float = RATE,
             folder.mkdir(parents=True, exist_ok=True)
             for rel in src.files(fold, split):
                 name = PurePosixPath(rel).name
-                if not (only and split in splits):
+                again = split in splits and not name.startswith(ALREADY)
+                if not (only and again):
                     (folder / name).write_bytes(src.read_bytes(rel))
-                if split in splits:
+                if again:
                     text = scene_text(resample_scene(load_scene(rel, src), rate))
-                    (folder / f"{Path(name).stem}{tag}.txt").write_text(text)
-                    added[fold] += 1
+                    if text:  # (a scene with nobody at two neighbouring steps is left out)
+                        (folder / f"{Path(name).stem}{tag}.txt").write_text(text)
+                        added[fold] += 1
+    shutil.rmtree(final, ignore_errors=True)
+    out.rename(final)
     return added
 
 
@@ -55,7 +70,7 @@ def main() -> None:
     ap.add_argument("--data", help="the source root (default: $SATTN_DATA, else packaged)")
     ap.add_argument("--rate", type=float, default=RATE,
                     help="the new step in original steps (default 10 / 6, biwi_eth's)")
-    ap.add_argument("--splits", nargs="+", default=["train"], choices=["train", "val", "test"],
+    ap.add_argument("--splits", nargs="+", default=["train"], choices=["train", "val"],
                     help="the splits that get resampled copies (default: train)")
     ap.add_argument("--only", action="store_true",
                     help="the resampled copies replace those splits' files")

@@ -16,7 +16,7 @@ import torch
 
 from sattn.defaults import OBS_LEN, PRED_LEN
 from sattn.model.checkpoint import load_model
-from sattn.model.data import collate, split_windows
+from sattn.model.data import DataRoot, collate, split_windows
 
 EDGES = (0.0, 0.1, 0.3, 0.6, 0.8, float("inf"))  # metres per step
 
@@ -50,8 +50,9 @@ def main() -> None:
     ap.add_argument("--split", default="val")
     ap.add_argument("checkpoints", nargs="+")
     ap.add_argument("--json")
-    ap.add_argument("--data", help="data root (default: the packaged copy; runs/rate/val: the val "
-                    "split at biwi_eth's time base, scripts/rate_data.py --splits val --only)")
+    ap.add_argument("--data", help="data root (default: $SATTN_DATA, else the packaged copy; "
+                    "runs/rate/val: the val split at biwi_eth's time base, scripts/rate_data.py "
+                    "--splits val --only)")
     a = ap.parse_args()
     torch.set_num_threads(1)
     windows = split_windows(a.fold, a.split, "sgan", 1, a.data)
@@ -71,7 +72,7 @@ def main() -> None:
         print(f"| {name} | " + " | ".join(f"{x:.3f}" for x in r) + " |")
     if a.json:
         with open(a.json, "w") as f:
-            json.dump({"fold": a.fold, "split": a.split, "data": a.data or "packaged",
+            json.dump({"fold": a.fold, "split": a.split, "data": a.data or DataRoot.open().source,
                        "edges": EDGES[:-1], "agents": counts, "ade": rows}, f, indent=1)
 
 

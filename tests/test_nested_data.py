@@ -3,20 +3,16 @@ is scored on that scene whole; every scene is held out once; no test file is cop
 
 from __future__ import annotations
 
-import importlib.util
 from pathlib import Path
 
 from sattn.model.data import FOLDS, DataRoot, split_windows
+from tests.script_loader import load_script
 
 ROOT = Path(__file__).resolve().parent.parent
 
 
 def _script():  # type: ignore[no-untyped-def]
-    spec = importlib.util.spec_from_file_location("nested_data", ROOT / "scripts/nested_data.py")
-    assert spec is not None and spec.loader is not None
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
+    return load_script("nested_data")
 
 
 def test_each_nested_fold_holds_one_more_scene_out_and_scores_on_it(tmp_path):

@@ -4,7 +4,6 @@ and selects on."""
 
 from __future__ import annotations
 
-import importlib.util
 from pathlib import Path
 
 import numpy as np
@@ -19,26 +18,24 @@ from sattn.model.data import (
     scene_text,
     split_windows,
 )
+from tests.script_loader import load_script
 
 ROOT = Path(__file__).resolve().parent.parent
 
 
 def _script():  # type: ignore[no-untyped-def]
-    spec = importlib.util.spec_from_file_location("rate_data", ROOT / "scripts/rate_data.py")
-    assert spec is not None and spec.loader is not None
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
+    return load_script("rate_data")
 
 
 def _scene() -> Scene:
     """Pedestrian 1 walks 0.3 m per step along x for 10 steps; 2 is seen at steps 0-3 only;
-    3 is seen at step 9 alone."""
-    pos = np.full((10, 3, 2), np.nan)
+    3 is seen at step 9 alone, 4 at step 5 alone (a step the new ones fall on)."""
+    pos = np.full((10, 4, 2), np.nan)
     pos[:, 0] = np.stack([0.3 * np.arange(10), np.full(10, 2.0)], axis=-1)
     pos[:4, 1] = [[5.0, 5.0], [5.0, 6.0], [5.0, 7.0], [5.0, 8.0]]
     pos[9, 2] = [1.0, 1.0]
-    return Scene("toy", 10.0 * np.arange(10), np.array([1.0, 2.0, 3.0]), pos)
+    pos[5, 3] = [3.0, 4.0]
+    return Scene("toy", 10.0 * np.arange(10), np.array([1.0, 2.0, 3.0, 4.0]), pos)
 
 
 def test_resampling_interpolates_at_the_new_steps_and_scales_the_speed() -> None:
@@ -53,7 +50,12 @@ def test_resampling_interpolates_at_the_new_steps_and_scales_the_speed() -> None
     assert list(short) == [True, True] + [False] * (len(t) - 2)
     np.testing.assert_allclose(out.positions[1, 1], [5.0, 6.0 + 2 / 3], atol=1e-12)
     assert 3.0 not in out.ped_ids  # its one step is never between two steps it is seen at
-    assert list(resample_scene(_scene(), 1.0).frames) == list(_scene().frames)
+    lone = out.present[:, list(out.ped_ids).index(4.0)]  # t = 5 is a new step: kept there
+    assert list(np.flatnonzero(lone)) == [3]
+    np.testing.assert_array_equal(out.positions[3, list(out.ped_ids).index(4.0)], [3.0, 4.0])
+    same = resample_scene(_scene(), 1.0)  # every original step, as it was
+    assert list(same.frames) == list(_scene().frames) and list(same.ped_ids) == [1, 2, 3, 4]
+    np.testing.assert_array_equal(same.positions, _scene().positions)  # NaN alike
     with pytest.raises(ValueError, match="positive"):
         resample_scene(_scene(), 0.0)
 
@@ -73,16 +75,26 @@ def test_the_root_adds_resampled_copies_and_never_touches_test(tmp_path: Path) -
     rd.build(both, splits=("train", "val"))
     rd.build(only, splits=("val",), only=True)
     src = DataRoot.open()
+
+    def again(rels: list[str]) -> set[str]:  # biwi_eth's files are at that time base already
+        return {f"{Path(r).stem}_r1p667.txt" for r in rels
+                if not Path(r).name.startswith("biwi_eth")}
+
     for fold in FOLDS:
-        names = {Path(r).name for r in src.files(fold, "train")}
-        stems = {n.removesuffix(".txt") for n in names}
+        train, val = src.files(fold, "train"), src.files(fold, "val")
         assert {p.name for p in (both / fold / "train").iterdir()} == (
-            names | {f"{s}_r1p667.txt" for s in stems})
-        assert {p.name for p in (only / fold / "val").iterdir()} == {
-            f"{Path(r).stem}_r1p667.txt" for r in src.files(fold, "val")}
+            {Path(r).name for r in train} | again(train))
+        assert {p.name for p in (only / fold / "val").iterdir()} == again(val) | {
+            Path(r).name for r in val if Path(r).name.startswith("biwi_eth")}
         for root in (both, only):  # test copied as it is
             assert {p.name: p.read_bytes() for p in (root / fold / "test").iterdir()} == {
                 Path(r).name: src.read_bytes(r) for r in src.files(fold, "test")}
+    assert "biwi_eth_val.txt" in {p.name for p in (only / "hotel" / "val").iterdir()}
+    with pytest.raises(ValueError, match="test"):
+        rd.build(tmp_path / "t", splits=("test",))
+    with pytest.raises(ValueError, match="source"):  # never written over the data it reads
+        rd.build(both / "eth", root=str(both), splits=("val",))
+    assert (both / "eth" / "train").is_dir()
     # the resampled val: fewer windows, since a track needs 33 of its steps, not 20
     plain, fast = split_windows("eth", "val"), split_windows("eth", "val", root=only)
     assert 0 < len(fast) < len(plain)

@@ -5,26 +5,20 @@ are what the script writes."""
 from __future__ import annotations
 
 import copy
-import importlib.util
 import json
-import sys
 from pathlib import Path
 from types import ModuleType
 from typing import Any
 
 import pytest
 
+from tests.script_loader import load_script
+
 ROOT = Path(__file__).resolve().parent.parent
 
 
 def _load_script() -> ModuleType:
-    path = ROOT / "scripts" / "write_results.py"
-    spec = importlib.util.spec_from_file_location("write_results", path)
-    assert spec is not None and spec.loader is not None
-    mod = importlib.util.module_from_spec(spec)
-    sys.modules["write_results"] = mod
-    spec.loader.exec_module(mod)
-    return mod
+    return load_script("write_results")
 
 
 wr = _load_script()
