@@ -1,7 +1,8 @@
 """Val ADE / FDE of checkpoint folders at both time bases: each fold's val split as it is (0.4 s
 steps), the same files resampled to biwi_eth's steps (10 / 6 of their own, scripts/rate_data.py)
 and both together (what scripts/finetune_rate.sh selects its epoch on), per fold and in the fold
-mean, as markdown tables; then, per fold, the folder with the least val ADE at both time bases.
+mean, on both protocols, as markdown tables; then, per protocol and fold, the folder with the
+least val ADE at both time bases.
 
     python scripts/time_base_val.py runs/long40/social-attention runs/rate/ft/social-attention
 """
@@ -33,35 +34,44 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("dirs", nargs="+", help="folders of FOLD.pt checkpoints")
     ap.add_argument("--folds", nargs="+", default=list(FOLDS), choices=[*FOLDS, "all"])
+    ap.add_argument("--protocols", nargs="+", default=["sgan", "paper"], choices=["sgan", "paper"],
+                    help="both by default: only the paper protocol scores pedestrians seen for "
+                    "part of the window, as a served crowd has (results/nested_val.md)")
     ap.add_argument("--threads", type=int, default=1)
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
     bases = ("0.4 s", "10 / 6 of it", "both")
-    # score[dir][base][fold] = (ade, fde)
-    score = {d: {b: {} for b in bases} for d in args.dirs}
+    # score[protocol][dir][base][fold] = (ade, fde)
+    score = {p: {d: {b: {} for b in bases} for d in args.dirs} for p in args.protocols}
     with tempfile.TemporaryDirectory() as tmp:
         build_rate_root(Path(tmp), splits=("val",), only=True)
-        for fold in args.folds:
-            plain = split_windows(fold, "val", "sgan", 1)
-            fast = split_windows(fold, "val", "sgan", 1, tmp)
+        for proto in args.protocols:
+            for fold in args.folds:
+                plain = split_windows(fold, "val", proto, 1)
+                fast = split_windows(fold, "val", proto, 1, tmp)
+                for d in args.dirs:
+                    path = f"{d}/{fold}.pt"
+                    (a0, f0), (a1, f1) = _score(path, plain), _score(path, fast)
+                    s = score[proto][d]
+                    s["0.4 s"][fold] = (a0.mean(), f0.mean())
+                    s["10 / 6 of it"][fold] = (a1.mean(), f1.mean())
+                    s["both"][fold] = (np.concatenate([a0, a1]).mean(),
+                                       np.concatenate([f0, f1]).mean())
+    for proto in args.protocols:
+        for b in bases:
+            print(f"\nprotocol {proto}, val at {b}: ADE / FDE\n")
+            print("| checkpoints | mean | " + " | ".join(args.folds) + " |")
+            print("|---|---:|" + "---:|" * len(args.folds))
             for d in args.dirs:
-                (a0, f0), (a1, f1) = _score(f"{d}/{fold}.pt", plain), _score(f"{d}/{fold}.pt", fast)
-                score[d]["0.4 s"][fold] = (a0.mean(), f0.mean())
-                score[d]["10 / 6 of it"][fold] = (a1.mean(), f1.mean())
-                score[d]["both"][fold] = (np.concatenate([a0, a1]).mean(),
-                                          np.concatenate([f0, f1]).mean())
-    for b in bases:
-        print(f"\nval at {b}: ADE / FDE\n")
-        print("| checkpoints | mean | " + " | ".join(args.folds) + " |")
-        print("|---|---:|" + "---:|" * len(args.folds))
-        for d in args.dirs:
-            s = score[d][b]
-            a, f = np.mean([s[x] for x in args.folds], 0)
-            print(f"| {d} | {a:.4f} / {f:.4f} | "
-                  + " | ".join(f"{s[x][0]:.4f} / {s[x][1]:.3f}" for x in args.folds) + " |")
-    print("\nleast val ADE at both time bases, per fold:")
-    for fold in args.folds:
-        print(f"- {fold}: {min(args.dirs, key=lambda d: score[d]['both'][fold][0])}")
+                s = score[proto][d][b]
+                a, f = np.mean([s[x] for x in args.folds], 0)
+                print(f"| {d} | {a:.4f} / {f:.4f} | "
+                      + " | ".join(f"{s[x][0]:.4f} / {s[x][1]:.3f}" for x in args.folds) + " |")
+    for proto in args.protocols:
+        print(f"\nprotocol {proto}, least val ADE at both time bases, per fold:")
+        for fold in args.folds:
+            best = min(args.dirs, key=lambda d: score[proto][d]["both"][fold][0])
+            print(f"- {fold}: {best}")
 
 
 if __name__ == "__main__":
