@@ -21,12 +21,13 @@ from sattn.model.checkpoint import load_model
 from sattn.model.data import FOLDS, Window, split_windows
 from sattn.model.evaluate import evaluate_windows
 from sattn.model.metrics import ade_fde
+from sattn.model.network import CrowdModel
 
 
-def _score(path: str, windows: list[Window]) -> tuple[np.ndarray, np.ndarray]:
+def _score(model: CrowdModel, windows: list[Window]) -> tuple[np.ndarray, np.ndarray]:
     """Per-agent ADE and FDE of the served most-likely future."""
     got: dict = {}  # type: ignore[type-arg]
-    evaluate_windows(load_model(path), windows, 0, collect=got, mixture_draws=0)
+    evaluate_windows(model, windows, 0, collect=got, mixture_draws=0)
     return ade_fde(got["mean"], got["truth"], got["valid"])
 
 
@@ -50,8 +51,8 @@ def main() -> None:
                 plain = split_windows(fold, "val", proto, 1)
                 fast = split_windows(fold, "val", proto, 1, tmp)
                 for d in args.dirs:
-                    path = f"{d}/{fold}.pt"
-                    (a0, f0), (a1, f1) = _score(path, plain), _score(path, fast)
+                    model = load_model(f"{d}/{fold}.pt")
+                    (a0, f0), (a1, f1) = _score(model, plain), _score(model, fast)
                     s = score[proto][d]
                     s["0.4 s"][fold] = (a0.mean(), f0.mean())
                     s["10 / 6 of it"][fold] = (a1.mean(), f1.mean())

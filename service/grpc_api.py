@@ -81,16 +81,20 @@ class _Malformed:
 TRANSPORT_LIMIT = 4
 
 
-def _parser(cls: Any, max_bytes: int) -> Callable[[bytes], Any]:
+def _parser(cls: Any, max_bytes: int, core: Predictor) -> Callable[[bytes], Any]:
+    def refuse(error: SattnError) -> _Malformed:  # counted here, raised by the method
+        core.metrics.errors.labels(kind=error.code).inc()
+        return _Malformed(error)
+
     def parse(data: bytes) -> Any:
         if len(data) > max_bytes:
-            return _Malformed(ResourceExhausted(
+            return refuse(ResourceExhausted(
                 f"request: {len(data)} bytes, over the limit of {max_bytes} bytes", "request"))
         try:
             return cls.FromString(data)
         except DecodeError as err:
             why = str(err).split(": ")[-1]
-            return _Malformed(InvalidArgument(
+            return refuse(InvalidArgument(
                 f"request: not a valid {cls.DESCRIPTOR.full_name} message ({why})", "request"))
     return parse
 
@@ -158,7 +162,6 @@ class PredictorServicer:
         start, status = time.perf_counter(), "OK"
         try:
             if isinstance(request, _Malformed):
-                self.core.metrics.errors.labels(kind=request.error.code).inc()
                 raise request.error
             return await call()
         except SattnError as err:
@@ -225,7 +228,6 @@ class PredictorServicer:
                 t = 0.0 if malformed else frame.t
                 try:
                     if malformed:
-                        self.core.metrics.errors.labels(kind=frame.error.code).inc()
                         raise frame.error
                     self.core.check_frame_head(frame.t, frame.samples, frame.modes,
                                                len(frame.detections))
@@ -266,7 +268,7 @@ class PredictorServicer:
 def _handler(servicer: PredictorServicer) -> grpc.GenericRpcHandler:
     """The Predictor's methods, with parsers that turn a malformed or oversized request into an
     error."""
-    max_bytes = servicer.core.settings.max_body_bytes
+    core = servicer.core
     kinds = {(False, False): grpc.unary_unary_rpc_method_handler,
              (True, True): grpc.stream_stream_rpc_method_handler}
     methods = {}
@@ -274,7 +276,7 @@ def _handler(servicer: PredictorServicer) -> grpc.GenericRpcHandler:
         make = kinds[(m.client_streaming, m.server_streaming)]
         methods[m.name] = make(getattr(servicer, m.name),
                                request_deserializer=_parser(getattr(pb, m.input_type.name),
-                                                            max_bytes),
+                                                            core.settings.max_body_bytes, core),
                                response_serializer=getattr(pb, m.output_type.name)
                                .SerializeToString)
     return grpc.method_handlers_generic_handler(SERVICE, methods)

@@ -436,6 +436,11 @@ def test_large_bodies_parsed_off_the_event_loop_are_answered_the_same(server, bo
     small, large = _post(server, "/v1/predict", text), _post(server, "/v1/predict", padded)
     assert large.status_code == small.status_code == 422
     assert large.json() == small.json()
+
+
+def test_large_good_and_malformed_bodies_are_answered_as_small_ones(server):
+    import json
+
     ok = json.dumps(GOOD)
     assert _post(server, "/v1/predict", ok[:-1] + " " * PAD + "}").json() == (
         _post(server, "/v1/predict", ok).json())
