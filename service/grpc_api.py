@@ -359,10 +359,20 @@ class _MethodsPool:
             return found.file
 
 
+class _Health(health.aio.HealthServicer):
+    """grpc.health.v1 with List too (grpcio's asyncio servicer leaves it unimplemented)."""
+
+    async def List(self, request: health_pb2.HealthListRequest,  # noqa: N802 (the proto's name)
+                   context: grpc.aio.ServicerContext) -> health_pb2.HealthListResponse:
+        return health_pb2.HealthListResponse(statuses={
+            name: health_pb2.HealthCheckResponse(status=status)
+            for name, status in self._server_status.items()})
+
+
 def add_services(server: grpc.aio.Server, core: Predictor) -> health.aio.HealthServicer:
     """The predictor, grpc.health.v1 and reflection on one server; the health servicer."""
     server.add_generic_rpc_handlers((_handler(PredictorServicer(core)),))
-    checks = health.aio.HealthServicer()
+    checks = _Health()
     health_pb2_grpc.add_HealthServicer_to_server(checks, server)
     # Reflection v1 (what current grpcurl and Postman ask for) has the messages of v1alpha
     # under another package name: one servicer answers both. It lists only the services it can

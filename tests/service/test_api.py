@@ -178,6 +178,10 @@ def test_health_readiness_and_reflection(server):
     for name in ("", "sattn.v1.Predictor"):
         r = checks.Check(health_pb2.HealthCheckRequest(service=name), timeout=10)
         assert r.status == health_pb2.HealthCheckResponse.SERVING
+    listed = checks.List(health_pb2.HealthListRequest(), timeout=10).statuses
+    assert {n: r.status for n, r in listed.items()} == {
+        "": health_pb2.HealthCheckResponse.SERVING,
+        "sattn.v1.Predictor": health_pb2.HealthCheckResponse.SERVING}
     refl = reflection_pb2_grpc.ServerReflectionStub(server.channel)
     req = reflection_pb2.ServerReflectionRequest(list_services="")
     names = {s.name for r in refl.ServerReflectionInfo(iter([req]), timeout=10)
