@@ -78,6 +78,7 @@ class Service:
             raise ValueError("tls_cert and tls_key go together: give both, or neither")
         sys.setswitchinterval(min(sys.getswitchinterval(), GIL_SWITCH_S))  # (process-wide)
         if self.engine is None:
+            log.info("loading %s", s.model)
             self.engine = await asyncio.get_running_loop().run_in_executor(
                 None, Engine.load, s.model, s.device, s.threads, s.precision == "bf16")
         self.core = Predictor(self.engine, s, warm_up=self.engine.warm_up,

@@ -176,3 +176,30 @@ def test_sigterm_ends_the_server_while_the_model_is_busy(installed):
         assert time.monotonic() - start < 0.5 + 2 * 0.5 + 5 + 3  # the watchdog's deadline
     finally:
         proc.kill()
+
+
+def test_sigterm_while_the_model_loads_ends_the_server_at_once(installed, tmp_path: Path):
+    # A container's PID 1 ignores SIGTERM unless it handles it, so the handler is installed
+    # before the model loads, and a signal then ends the process at once (128 + 15), not by
+    # the default action (-15, which a PID 1 would not take). The model is a FIFO nobody
+    # writes, so the load is still waiting when the signal comes.
+    fifo = tmp_path / "model.pt"
+    os.mkfifo(fifo)
+    venv, env = installed
+    proc = subprocess.Popen(
+        [str(venv / "bin/sattn"), "serve", "--host", "127.0.0.1", "--http-port", "0",
+         "--grpc-port", "0", "--model", str(fifo)],
+        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, cwd=venv.parent, env=env)
+    assert proc.stdout is not None
+    try:
+        seen = []
+        for line in proc.stdout:
+            seen.append(line)
+            if f"loading {fifo}" in line:
+                break
+        assert seen and "loading" in seen[-1], "".join(seen)
+        proc.send_signal(signal.SIGTERM)
+        assert proc.wait(timeout=10) == 128 + signal.SIGTERM
+        assert "while starting" in proc.stdout.read()
+    finally:
+        proc.kill()
