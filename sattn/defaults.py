@@ -8,11 +8,10 @@ from dataclasses import dataclass, field
 from typing import Any
 
 __all__ = [
-    "BATCH_WAIT_MS", "DRAIN_DELAY_S", "GRACE_S", "GRPC_PORT", "HTTP_PORT", "MAX_AGENTS",
-    "MAX_AGENTS_CAP",
-    "MAX_BATCH_AGENTS", "MAX_BODY_BYTES", "MAX_SESSIONS", "MAX_TIMEOUT_S", "OBS_LEN",
-    "PRED_LEN", "QUEUE_MAX", "SAMPLES_MAX", "SEQ_LEN", "SESSION_TTL_S", "STEP_S",
-    "TRACK_COAST_S", "TrainArgs", "WINDOW_CHUNK_AGENT_STEPS",
+    "BATCH_WAIT_MS", "BODY_TIMEOUT_S", "DRAIN_DELAY_S", "GRACE_S", "GRPC_PORT", "HTTP_PORT",
+    "MAX_AGENTS", "MAX_AGENTS_CAP", "MAX_BATCH_AGENTS", "MAX_BODY_BYTES", "MAX_CONNECTIONS",
+    "MAX_SESSIONS", "MAX_TIMEOUT_S", "OBS_LEN", "PRED_LEN", "QUEUE_MAX", "SAMPLES_MAX", "SEQ_LEN",
+    "SESSION_TTL_S", "STEP_S", "TRACK_COAST_S", "TrainArgs", "WINDOW_CHUNK_AGENT_STEPS",
 ]
 
 # The time grid (the SDK's sattn_client.types states the same on the wire; a test checks).
@@ -36,6 +35,8 @@ QUEUE_MAX = 4096  # jobs waiting for the model
 TRACK_COAST_S = 1.2  # seconds a missing track coasts before it is dropped
 SAMPLES_MAX = 20
 MAX_BODY_BYTES = 1 << 20  # REST bodies and gRPC messages
+BODY_TIMEOUT_S = 60.0  # seconds a REST request's body may take to arrive
+MAX_CONNECTIONS = 4096  # connections open at once, on each port
 GRACE_S = 5.0  # seconds to finish requests on shutdown
 DRAIN_DELAY_S = 1.0  # seconds of failing readiness before new work is refused
 

@@ -7,15 +7,22 @@ import contextlib
 import logging
 from collections.abc import Callable, Iterator
 
-from sattn_client.errors import SattnError, Unavailable
+from sattn_client.errors import DeadlineExceeded, NotFound, SattnError, Unavailable
 from sattn_client.types import Frame, Prediction, SessionInfo, SessionUpdate, Window
 
 from . import logs
 from .batcher import Batcher
 from .jobs import ModelRunner
 from .metrics import Metrics
-from .predictions import check_forecast, check_window_head, to_prediction, window_job
-from .session import Limits, check_frame, check_frame_head
+from .predictions import (
+    check_forecast,
+    check_window_head,
+    heavy_forecast,
+    off_loop,
+    to_prediction,
+    window_job,
+)
+from .session import Limits, Session, check_frame, check_frame_head
 from .settings import Settings
 from .store import SessionStore
 
@@ -118,10 +125,11 @@ class Predictor:
             self.metrics.windows.labels(api=api).inc()
             ids = [a.id for a in window.agents]
             if not ids:
+                _in_time(deadline)
                 return Prediction(0.0, 0.4, ())
             forecast = await self.batcher.submit(job, deadline)
             check_forecast(forecast, "agents")
-            return to_prediction(ids, forecast, 0.0)
+            return await off_loop(heavy_forecast(forecast), to_prediction, ids, forecast, 0.0)
 
     def create_session(self, session_id: str | None = None, heals: str | None = None
                        ) -> SessionInfo:
@@ -132,6 +140,11 @@ class Predictor:
             if heals:
                 logs.event("healed", info.session_id, healed_from=heals[:128])
             return info
+
+    def abandon_session(self, session_id: str) -> None:
+        """Release a session opened for a frame that was then not taken (refused, cancelled,
+        too late): it holds nothing, and its caller was never told its id."""
+        self.store.release(session_id, "was opened for a frame that was not taken")
 
     def get_session(self, session_id: str) -> SessionInfo:
         with self._counted():
@@ -153,6 +166,13 @@ class Predictor:
             self.store.get(session_id)  # NotFound for an unknown one
             self.store.release(session_id)
 
+    def _still(self, session_id: str, s: Session) -> None:
+        """NotFound unless s is still the live session of its id: deleted meanwhile, or deleted
+        and opened again by the same id (a client healing), the frame would land in neither."""
+        if self.store.get(session_id) is not s:
+            raise NotFound(f"session_id: session {session_id!r} was deleted while this frame "
+                           "waited (a new session of that id is open now)", "session_id")
+
     async def push(self, session_id: str, frame: Frame, api: str = "rest",
                    deadline: float | None = None) -> SessionUpdate:
         """Apply one frame: every grid step it completes, then the latest prediction. A frame
@@ -160,7 +180,7 @@ class Predictor:
         with self._counted():
             s = self.store.get(session_id)
             async with s.lock:
-                self.store.get(session_id)  # still there after waiting for the lock
+                self._still(session_id, s)  # after waiting for the lock
                 draft = s.draft(frame)
                 before = s.tracks
                 while (job := draft.next_job()) is not None:
@@ -170,11 +190,20 @@ class Predictor:
                         check_forecast(forecast, "detections")
                     else:
                         await asyncio.sleep(0)  # never hold the event loop between steps
-                    self.store.get(session_id)  # not deleted meanwhile
+                    self._still(session_id, s)
                     draft.apply(forecast)
                     self.metrics.steps.inc()
+                await off_loop(draft.heavy, draft.convert)
+                _in_time(deadline)  # (a frame that ran no model met no deadline yet)
                 s.commit(draft)
                 s.last_used = self.store.clock()
                 self.store.tracks_changed(s, s.tracks - before)
             self.metrics.frames.labels(api=api).inc()
             return s.update()
+
+
+def _in_time(deadline: float | None) -> None:
+    """DeadlineExceeded once the event-loop time deadline has passed."""
+    if deadline is not None and asyncio.get_running_loop().time() >= deadline:
+        raise DeadlineExceeded("the request's deadline passed before it was answered; nothing "
+                               "changed")

@@ -10,7 +10,6 @@ from __future__ import annotations
 import asyncio
 import math
 import time
-from collections import OrderedDict
 from collections.abc import AsyncIterator, Awaitable, Callable
 from typing import Any, TypeVar
 
@@ -18,7 +17,7 @@ import grpc
 from google.protobuf import any_pb2, descriptor_pool, duration_pb2
 from google.protobuf.message import DecodeError, Message
 from google.rpc import code_pb2, error_details_pb2, status_pb2
-from grpc_health.v1 import health, health_pb2, health_pb2_grpc
+from grpc_health.v1 import health, health_pb2
 from grpc_reflection.v1alpha import reflection, reflection_pb2
 from grpc_status import rpc_status
 from sattn_client.convert_pb import (
@@ -29,11 +28,16 @@ from sattn_client.convert_pb import (
 )
 from sattn_client.errors import InvalidArgument, ResourceExhausted, SattnError
 from sattn_client.proto import predictor_pb2 as pb
-from sattn_client.types import HEALS_KEY, SESSION_HEADER, Prediction, SessionUpdate
+from sattn_client.types import (
+    HEALS_KEY,
+    MAX_ID_CHARS,
+    SESSION_HEADER,
+    SessionUpdate,
+)
 
 from . import logs
 from .core import DRAINING, Predictor
-from .predictions import TOO_MANY_POSITIONS
+from .predictions import TOO_MANY_POSITIONS, Encoded, heavy, off_loop
 
 __all__ = ["SERVICE", "add_services", "rich_status", "set_serving"]
 
@@ -41,6 +45,7 @@ _SERVICE = pb.DESCRIPTOR.services_by_name["Predictor"]
 SERVICE = _SERVICE.full_name  # "sattn.v1.Predictor"
 DOMAIN = "sattn"
 REFLECTION_V1 = "grpc.reflection.v1.ServerReflection"
+HEALTH = health_pb2.DESCRIPTOR.services_by_name["Health"].full_name  # "grpc.health.v1.Health"
 
 T = TypeVar("T")
 
@@ -109,11 +114,18 @@ def _metadata(context: grpc.aio.ServicerContext, key: str) -> str | None:
     return None
 
 
+def _brief(session_id: str) -> str:
+    """A session id as messages and logs quote it: cut to MAX_ID_CHARS (a longer one is refused
+    anyway), so that a megabyte of id is not echoed into an error or a log line."""
+    return session_id if len(session_id) <= MAX_ID_CHARS else session_id[:MAX_ID_CHARS] + "..."
+
+
 def _log_call(method: str, status: str, start: float, request_id: str | None,
               session_id: str | None, frames: int | None = None) -> None:
     ms = round(1000 * (time.perf_counter() - start), 2)
     logs.requests_log.info("%s %s", method, status, extra={
-        "api": "grpc", "method": method, "status": status, "ms": ms, "session_id": session_id,
+        "api": "grpc", "method": method, "status": status, "ms": ms,
+        "session_id": None if session_id is None else _brief(session_id),
         "request_id": logs.request_id(request_id), **({"frames": frames} if frames else {})})
 
 
@@ -140,31 +152,11 @@ def _session_id(request: Any) -> str:
     return str(request.session_id)
 
 
-class PredictionMessages:
-    """Each session's latest prediction as a message, converted once: the frames between two
-    grid steps (PushFrame, StreamFrames, a refused frame's update) all answer with the same
-    prediction. Keeps the `size` sessions used last."""
-
-    def __init__(self, size: int) -> None:
-        self.size = size
-        self._by_session: OrderedDict[str, tuple[Prediction, pb.Prediction]] = OrderedDict()
-
-    def get(self, session_id: str, prediction: Prediction) -> pb.Prediction:
-        """The message of `prediction`, the session's latest; do not change it (CopyFrom)."""
-        hit = self._by_session.get(session_id)
-        if hit is None or hit[0] is not prediction:
-            hit = (prediction, prediction_to_pb(prediction))
-            self._by_session[session_id] = hit
-        self._by_session.move_to_end(session_id)
-        while len(self._by_session) > self.size:
-            self._by_session.popitem(last=False)
-        return hit[1]
-
-
 class PredictorServicer:
     def __init__(self, core: Predictor) -> None:
         self.core = core
-        self.messages = PredictionMessages(core.settings.max_sessions)
+        self.messages = Encoded(core.settings.max_sessions, prediction_to_pb)
+        core.store.on_release.append(self.messages.forget)
 
     def _check_routed(self, context: grpc.aio.ServicerContext, session_id: str) -> None:
         """A call routed by the metadata x-sattn-session (the proxy hashes it) must be about
@@ -173,13 +165,13 @@ class PredictorServicer:
         routed = _metadata(context, SESSION_HEADER)
         if routed and session_id and routed != session_id:
             self.core.metrics.errors.labels(kind="INVALID_ARGUMENT").inc()
-            raise InvalidArgument(f"session_id: {session_id!r} is not the session the metadata "
-                                  f"{SESSION_HEADER} names ({routed!r}), which routes the call",
-                                  "session_id")
+            raise InvalidArgument(f"session_id: {_brief(session_id)!r} is not the session the "
+                                  f"metadata {SESSION_HEADER} names ({_brief(routed)!r}), which "
+                                  "routes the call", "session_id")
 
-    def _update(self, u: SessionUpdate) -> pb.SessionUpdate:
+    async def _update(self, u: SessionUpdate) -> pb.SessionUpdate:
         m = pb.SessionUpdate(session_id=u.session_id, t=u.t, steps=u.steps)
-        m.prediction.CopyFrom(self.messages.get(u.session_id, u.prediction))
+        m.prediction.CopyFrom(await self.messages.get(u.session_id, u.prediction))
         return m
 
     async def _answer(self, method: str, context: grpc.aio.ServicerContext, request: Any,
@@ -208,9 +200,9 @@ class PredictorServicer:
                       ) -> pb.Prediction:
         async def call() -> pb.Prediction:
             self.core.check_window_head(len(request.agents), request.samples, request.modes)
-            return prediction_to_pb(await self.core.predict(
-                window_from_pb(request, TOO_MANY_POSITIONS), "grpc",
-                self.core.deadline(context.time_remaining())))
+            p = await self.core.predict(window_from_pb(request, TOO_MANY_POSITIONS), "grpc",
+                                        self.core.deadline(context.time_remaining()))
+            return await off_loop(heavy(p), prediction_to_pb, p)
         return await self._answer("Predict", context, request, call)
 
     async def CreateSession(self, request: pb.CreateSessionRequest,
@@ -239,7 +231,7 @@ class PredictorServicer:
             sid = _session_id(request)
             self.core.check_frame_head(request.t, request.samples, request.modes,
                                        len(request.detections))
-            return self._update(await self.core.push(
+            return await self._update(await self.core.push(
                 sid, frame_from_pb(request), "grpc", self.core.deadline(context.time_remaining())))
         return await self._answer("PushFrame", context, request, call)
 
@@ -280,20 +272,26 @@ class PredictorServicer:
                     self.core.check_frame_head(frame.t, frame.samples, frame.modes,
                                                len(frame.detections))
                     f = frame_from_pb(frame)
-                    if not sid:  # the stream's first good frame opens a session
+                    opened = not sid  # the stream's first good frame opens a session ...
+                    if opened:
                         self.core.check_frame(f)
                         sid = current = self.core.create_session().session_id
-                    update = await self.core.push(sid, f, "grpc",
-                                                  self.core.deadline(context.time_remaining()))
-                    current = sid
-                    yield self._update(update)
+                    try:
+                        update = await self.core.push(
+                            sid, f, "grpc", self.core.deadline(context.time_remaining()))
+                    except BaseException:  # ... which is gone again if the frame is not taken
+                        if opened:
+                            self.core.abandon_session(sid)
+                            sid = current = ""
+                        raise
+                    yield await self._update(update)
                 except SattnError as err:
-                    yield self._refused(sid, t, pb.Error(
+                    yield await self._refused(sid, t, pb.Error(
                         code=err.code, message=err.message, field=err.field or "",
                         retry_after_s=err.retry_after_s or 0.0))
                 except Exception as err:  # a failure of the model: this frame only
                     self.core.metrics.errors.labels(kind="INTERNAL").inc()
-                    yield self._refused(sid, t, pb.Error(
+                    yield await self._refused(sid, t, pb.Error(
                         code="INTERNAL", message=f"internal error: {type(err).__name__}"))
         except asyncio.CancelledError:
             status = "CANCELLED"
@@ -305,33 +303,97 @@ class PredictorServicer:
             _log_call("StreamFrames", _ended(context, status, stream=True), begun,
                       _metadata(context, "x-request-id"), current or None, frames)
 
-    def _refused(self, sid: str, t: float, error: pb.Error) -> pb.SessionUpdate:
+    async def _refused(self, sid: str, t: float, error: pb.Error) -> pb.SessionUpdate:
         """The update of a refused frame: the error, and the unchanged session's steps and
         latest prediction (when it exists)."""
-        m = pb.SessionUpdate(session_id=sid, t=t, error=error)
-        info = self.core.peek_session(sid) if sid else None
+        m = pb.SessionUpdate(session_id=_brief(sid), t=t, error=error)
+        info = self.core.peek_session(sid) if sid and len(sid) <= MAX_ID_CHARS else None
         if info is not None:
             m.steps = info.steps
             if info.prediction is not None:
-                m.prediction.CopyFrom(self.messages.get(sid, info.prediction))
+                m.prediction.CopyFrom(await self.messages.get(sid, info.prediction))
         return m
+
+
+def _one_message(method: Callable[[Any, grpc.aio.ServicerContext], Awaitable[T]],
+                 ) -> Callable[[AsyncIterator[Any], grpc.aio.ServicerContext], Awaitable[T]]:
+    """A unary method as a client-streaming one (the same on the wire) that reads its one
+    message itself: grpcio's asyncio server never answers a unary call half-closed without a
+    whole message (no status, no reset; each held about 18 KB until the client left), and
+    ignores a second one. Here both are INVALID_ARGUMENT."""
+    async def handle(requests: AsyncIterator[Any], context: grpc.aio.ServicerContext) -> T:
+        it = aiter(requests)
+        request = await anext(it, None)
+        if request is None:
+            request = _Malformed(InvalidArgument("request: no message (the call was "
+                                                 "half-closed without one)", "request"))
+        elif await anext(it, None) is not None:
+            request = _Malformed(InvalidArgument("request: more than one message on a unary "
+                                                 "method", "request"))
+        return await method(request, context)
+    return handle
 
 
 def _handler(servicer: PredictorServicer) -> grpc.GenericRpcHandler:
     """The Predictor's methods, with parsers that turn a malformed or oversized request into an
     error."""
     core = servicer.core
-    kinds = {(False, False): grpc.unary_unary_rpc_method_handler,
-             (True, True): grpc.stream_stream_rpc_method_handler}
     methods = {}
     for m in _SERVICE.methods:
-        make = kinds[(m.client_streaming, m.server_streaming)]
-        methods[m.name] = make(getattr(servicer, m.name),
-                               request_deserializer=_parser(getattr(pb, m.input_type.name),
-                                                            core.settings.max_body_bytes, core),
-                               response_serializer=getattr(pb, m.output_type.name)
-                               .SerializeToString)
+        parse = _parser(getattr(pb, m.input_type.name), core.settings.max_body_bytes, core)
+        answer = getattr(pb, m.output_type.name).SerializeToString
+        if m.client_streaming:
+            methods[m.name] = grpc.stream_stream_rpc_method_handler(
+                getattr(servicer, m.name), request_deserializer=parse,
+                response_serializer=answer)
+        else:
+            methods[m.name] = grpc.stream_unary_rpc_method_handler(
+                _one_message(getattr(servicer, m.name)), request_deserializer=parse,
+                response_serializer=answer)
     return grpc.method_handlers_generic_handler(SERVICE, methods)
+
+
+def _checked(method: Callable[..., Any], server_streaming: bool) -> Callable[..., Any]:
+    """A health or reflection method whose request (or, in a stream, any request) that is not
+    a message is INVALID_ARGUMENT (grpcio's own parse answered UNKNOWN, naming a Python
+    exception, and logged a traceback at ERROR for every such call)."""
+    if server_streaming:  # (reflection: a stream of requests, a stream of answers)
+        async def stream(requests: AsyncIterator[Any], context: grpc.aio.ServicerContext,
+                         ) -> AsyncIterator[Any]:
+            async def good() -> AsyncIterator[Any]:
+                async for r in requests:
+                    await _refuse(r, context)
+                    yield r
+            async for answer in method(good(), context):
+                yield answer
+        return stream
+
+    async def unary(requests: AsyncIterator[Any], context: grpc.aio.ServicerContext) -> Any:
+        async def one(request: Any, context: grpc.aio.ServicerContext) -> Any:
+            await _refuse(request, context)
+            return await method(request, context)
+        return await _one_message(one)(requests, context)
+    return unary
+
+
+async def _refuse(request: Any, context: grpc.aio.ServicerContext) -> None:
+    """Abort the call with the error of a request that was not parsed."""
+    if isinstance(request, _Malformed):
+        await context.abort(getattr(grpc.StatusCode, request.error.code), request.error.message)
+
+
+def _checked_handlers(name: str, methods: dict[str, tuple[Any, Any, Any, bool]],
+                      core: Predictor) -> grpc.GenericRpcHandler:
+    """name's methods {method: (handler, request class, response class, server streaming)},
+    every one reading its requests as a stream (see _one_message, _checked)."""
+    handlers = {}
+    for method, (handle, request, response, streaming) in methods.items():
+        make = (grpc.stream_stream_rpc_method_handler if streaming
+                else grpc.stream_unary_rpc_method_handler)
+        handlers[method] = make(_checked(handle, streaming),
+                                request_deserializer=_parser(request, 64 << 10, core),
+                                response_serializer=response.SerializeToString)
+    return grpc.method_handlers_generic_handler(name, handlers)
 
 
 class _MethodsPool:
@@ -373,21 +435,33 @@ def add_services(server: grpc.aio.Server, core: Predictor) -> health.aio.HealthS
     """The predictor, grpc.health.v1 and reflection on one server; the health servicer."""
     server.add_generic_rpc_handlers((_handler(PredictorServicer(core)),))
     checks = _Health()
-    health_pb2_grpc.add_HealthServicer_to_server(checks, server)
+    request, answer = health_pb2.HealthCheckRequest, health_pb2.HealthCheckResponse
+
+    async def watch(requests: AsyncIterator[Any], context: grpc.aio.ServicerContext) -> None:
+        first = await anext(aiter(requests), None)
+        if first is None:
+            await context.abort(grpc.StatusCode.INVALID_ARGUMENT, "request: no message")
+        await _refuse(first, context)
+        await checks.Watch(first, context)  # (it writes its answers itself)
+
+    handlers = _checked_handlers(HEALTH, {
+        "Check": (checks.Check, request, answer, False),
+        "List": (checks.List, health_pb2.HealthListRequest, health_pb2.HealthListResponse,
+                 False)}, core)
+    server.add_generic_rpc_handlers((handlers, grpc.method_handlers_generic_handler(HEALTH, {
+        "Watch": grpc.stream_stream_rpc_method_handler(
+            watch, request_deserializer=_parser(request, 64 << 10, core),
+            response_serializer=answer.SerializeToString)}),))
     # Reflection v1 (what current grpcurl and Postman ask for) has the messages of v1alpha
     # under another package name: one servicer answers both. It lists only the services it can
     # describe: grpcio-reflection has no v1 descriptor, and a listed name that does not resolve
     # makes `grpcurl describe` stop there.
-    names = (SERVICE, health_pb2.DESCRIPTOR.services_by_name["Health"].full_name,
-             reflection.SERVICE_NAME)
+    names = (SERVICE, HEALTH, reflection.SERVICE_NAME)
     reflecting = reflection.aio.ReflectionServicer(names, pool=_MethodsPool())
     for name in (reflection.SERVICE_NAME, REFLECTION_V1):
-        server.add_generic_rpc_handlers((grpc.method_handlers_generic_handler(name, {
-            "ServerReflectionInfo": grpc.stream_stream_rpc_method_handler(
-                reflecting.ServerReflectionInfo,
-                request_deserializer=reflection_pb2.ServerReflectionRequest.FromString,
-                response_serializer=reflection_pb2.ServerReflectionResponse.SerializeToString),
-        }),))
+        server.add_generic_rpc_handlers((_checked_handlers(name, {"ServerReflectionInfo": (
+            reflecting.ServerReflectionInfo, reflection_pb2.ServerReflectionRequest,
+            reflection_pb2.ServerReflectionResponse, True)}, core),))
     return checks
 
 

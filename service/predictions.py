@@ -2,7 +2,11 @@
 
 from __future__ import annotations
 
+import asyncio
 import math
+from collections import OrderedDict
+from collections.abc import Callable
+from typing import Generic, TypeVar
 
 import numpy as np
 from sattn_client.errors import InvalidArgument
@@ -19,8 +23,63 @@ from sattn_client.types import (
 
 from .jobs import Forecast, WindowJob
 
-__all__ = ["check_coord", "check_forecast", "check_id", "check_modes", "to_prediction",
-           "window_job"]
+__all__ = ["Encoded", "check_coord", "check_forecast", "check_id", "check_modes", "heavy",
+           "heavy_forecast", "off_loop", "to_prediction", "window_job"]
+
+T = TypeVar("T")
+E = TypeVar("E")
+
+# A prediction of this many futures (each pedestrian's most-likely one, its samples and its
+# modes) or more is converted and encoded off the event loop: 128 pedestrians with 20 samples
+# and 20 modes took about 0.6 s of pure Python to convert and answer, which every other client
+# of the process waited out (scripts/probe_answer_cost.py); below it a thread costs more than
+# it spares. A thread still holds the GIL while it runs, but gives it back every millisecond
+# (server.GIL_SWITCH_S), so the loop goes on.
+HEAVY_FUTURES = 256
+
+
+def heavy(p: Prediction) -> bool:
+    """Whether p is big enough to convert or encode off the event loop."""
+    if not p.agents:
+        return False
+    a = p.agents[0]
+    return len(p.agents) * (1 + len(a.samples) + len(a.modes)) >= HEAVY_FUTURES
+
+
+def heavy_forecast(f: Forecast) -> bool:
+    n = f.mean.shape[1]
+    modes = 0 if f.mode_p is None else f.mode_p.shape[0]
+    return n * (1 + f.samples.shape[0] + modes) >= HEAVY_FUTURES
+
+
+async def off_loop(is_heavy: bool, fn: Callable[..., T], *args: object) -> T:
+    """fn(*args), in a worker thread when is_heavy."""
+    return await asyncio.to_thread(fn, *args) if is_heavy else fn(*args)
+
+
+class Encoded(Generic[E]):
+    """Each session's latest prediction encoded for a wire (a message, JSON bytes) once: the
+    frames between two grid steps, and a refused frame's update, all answer with the same
+    prediction. Keeps the `size` sessions used last, and forgets a session once it is released
+    (register `forget` with the store); do not change what it returns."""
+
+    def __init__(self, size: int, encode: Callable[[Prediction], E]) -> None:
+        self.size, self.encode = size, encode
+        self._by_session: OrderedDict[str, tuple[Prediction, E]] = OrderedDict()
+
+    async def get(self, session_id: str, prediction: Prediction) -> E:
+        hit = self._by_session.get(session_id)
+        if hit is None or hit[0] is not prediction:
+            hit = (prediction, await off_loop(heavy(prediction), self.encode, prediction))
+            self._by_session[session_id] = hit
+        self._by_session.move_to_end(session_id)
+        while len(self._by_session) > self.size:
+            self._by_session.popitem(last=False)
+        return hit[1]
+
+    def forget(self, session_id: str) -> None:
+        """Drop a released session's encoding (SessionStore.on_release)."""
+        self._by_session.pop(session_id, None)
 
 
 def check_modes(modes: int, modes_max: int) -> None:

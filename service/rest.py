@@ -5,10 +5,13 @@ from __future__ import annotations
 import asyncio
 import json
 import math
+import re
 from collections.abc import Awaitable, Callable, Coroutine, MutableMapping
+from dataclasses import replace
 from http import HTTPStatus
 from typing import Annotated, Any
 
+import orjson
 from fastapi import APIRouter, Depends, FastAPI, Request
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse, PlainTextResponse, Response
@@ -17,17 +20,17 @@ from sattn_client.convert_json import (
     detections_from_json,
     prediction_to_json,
     session_to_json,
-    update_to_json,
     window_from_agents,
 )
 from sattn_client.errors import InvalidArgument, SattnError
-from sattn_client.types import MAX_COORD_M, TIMEOUT_HEADER, Frame
+from sattn_client.types import MAX_COORD_M, TIMEOUT_HEADER, Frame, Prediction
 from starlette.exceptions import HTTPException
 
-from ..defaults import MAX_TIMEOUT_S
+from ..defaults import BODY_TIMEOUT_S, MAX_TIMEOUT_S
 from .auth import Keys, RestKeys, load_keys
 from .core import Predictor
 from .logs import AccessLog
+from .predictions import Encoded, heavy, off_loop
 from .schemas import CreatedOut, FrameIn, PredictionOut, SessionOut, UpdateOut, WindowIn
 
 __all__ = ["create_app"]
@@ -56,7 +59,9 @@ def _predictor(request: Request) -> Predictor:
 Core = Annotated[Predictor, Depends(_predictor)]
 _ERRORS: dict[int | str, dict[str, Any]] = {
     s: {"description": d, "content": {PROBLEM: {}}} for s, d in (
-        (400, "the body is not JSON (malformed, not UTF-8, nested too deeply)"),
+        (400, "the body is not JSON (malformed, not UTF-8, nested too deeply), or its framing "
+              "headers are repeated"),
+        (408, "the body did not arrive in time"),
         (401, "API keys are on, and the request brought no known one"),
         (404, "unknown or expired session"), (409, "time going backwards"),
         (415, "a body sent with a content type other than application/json"),
@@ -67,13 +72,16 @@ _ERRORS: dict[int | str, dict[str, Any]] = {
 CLIENT_GONE = 499  # (nginx's status for a client that closed the connection; nobody reads it)
 
 
+_DECIMAL = re.compile(r"[0-9]*\.?[0-9]+(?:[eE][-+]?[0-9]+)?|[0-9]+\.")  # (float() takes 1_0)
+
+
 def _timeout(request: Request) -> float | None:
     """The request's own deadline, seconds from now (X-Request-Timeout), or None."""
     raw = request.headers.get(TIMEOUT_HEADER)
     if raw is None:
         return None
     try:
-        value = float(raw)
+        value = float(raw) if _DECIMAL.fullmatch(raw) else math.nan
     except ValueError:
         value = math.nan
     if not (math.isfinite(value) and 0 < value <= MAX_TIMEOUT_S):
@@ -107,42 +115,81 @@ async def _while_connected(request: Request, work: Awaitable[Any]) -> Any:
         raise
 
 
-PARSE_IN_THREAD_BYTES = 16 << 10  # bodies this large are parsed off the event loop
+PARSE_IN_THREAD_BYTES = 16 << 10  # bodies this large are parsed and checked off the event loop
+MAX_KEYS = 16  # more keys than any object of the API has
+
+
+class _Refused(ValueError):
+    """A body that is JSON, but no body of this API (refused as it is parsed)."""
+
+
+def _object(pairs: list[tuple[str, Any]]) -> dict[str, Any]:
+    """A JSON object as a dict; a key given twice, or more keys than any of the API's objects
+    has, is refused (another parser might keep the first of two keys where json keeps the last,
+    and a flood of unknown keys would otherwise be validated, and each one reported)."""
+    d = dict(pairs)
+    if len(d) != len(pairs):
+        seen: set[str] = set()
+        for key, _ in pairs:
+            if key in seen:
+                raise _Refused(f"the key {_text(key)[:64]!r} appears twice in one object")
+            seen.add(key)
+    if len(d) > MAX_KEYS:
+        raise _Refused(f"an object with {len(d)} keys (the API's objects have at most "
+                       f"{MAX_KEYS}; unknown fields are not allowed)")
+    return d
 
 
 def _parse_json(body: bytes) -> Any:
-    return json.loads(body)
+    return json.loads(body, object_pairs_hook=_object)
 
 
 class ThreadParsedRoute(APIRoute):
-    """A route whose JSON body, when large, is parsed in a worker thread, not on the event loop
-    that serves every client (a 10 Hz robot's frames, over both wires): json.loads takes about
-    40 ms per MiB here. It holds the GIL while it runs, so one parse still pauses the loop, but
-    several large bodies no longer queue their parses on it back to back (scripts/
-    probe_stall.py). The result goes where Starlette keeps a request's parsed JSON, so FastAPI
-    validates it as usual. A body that cannot be read, or is not JSON, gets the error FastAPI
-    gives it, without a second parse; any other body json.loads refuses is left to FastAPI."""
+    """A route that parses its JSON body itself: on the event loop when small, and when large
+    (PARSE_IN_THREAD_BYTES) in a worker thread, which also validates it, so that neither the
+    parse (json.loads takes about 40 ms per MiB here) nor the error list of a body with
+    thousands of wrong fields holds the loop that serves every client (a 10 Hz robot's frames,
+    over both wires). A thread holds the GIL while it runs, so one large body still slows the
+    loop, but no longer stops it (scripts/probe_stall.py). The result goes where Starlette keeps
+    a request's parsed JSON, so FastAPI validates it as usual; a body refused here gets the
+    answer FastAPI gives it (400 for one that is not JSON), or 422 for a repeated key."""
 
     def get_route_handler(self) -> Callable[[Request], Coroutine[Any, Any, Response]]:
         handle = super().get_route_handler()
-        if self.body_field is None:  # a route that takes no body: nothing to parse
+        field = self.body_field
+        if field is None:  # a route that takes no body: nothing to parse
             return handle
+
+        def checked(body: bytes) -> Any:
+            parsed = _parse_json(body)
+            _, errors = field.validate(parsed, {}, loc=("body",))
+            if errors:
+                raise RequestValidationError(errors[:1])
+            return parsed
 
         async def route(request: Request) -> Response:
             try:
                 body = await request.body()
             except Exception as e:  # a client gone mid-body: FastAPI's answer for it
                 raise HTTPException(400, "There was an error parsing the body") from e
-            if len(body) < PARSE_IN_THREAD_BYTES:
+            if not body:  # (FastAPI's answer: the body is required)
                 return await handle(request)
             try:
-                parsed = await asyncio.to_thread(_parse_json, body)
-            except json.JSONDecodeError as e:  # FastAPI's own error for it, not parsed twice
+                if len(body) < PARSE_IN_THREAD_BYTES:
+                    parsed = _parse_json(body)
+                else:
+                    parsed = await asyncio.to_thread(checked, body)
+            except json.JSONDecodeError as e:  # FastAPI's own error for it
                 raise RequestValidationError([{
                     "type": "json_invalid", "loc": ("body", e.pos), "msg": "JSON decode error",
                     "input": {}, "ctx": {"error": e.msg}}], body=e.doc) from e
-            except Exception:  # (FastAPI parses it again, and answers as it does)
-                return await handle(request)
+            except _Refused as e:
+                raise RequestValidationError([{"type": "json_refused", "loc": ("body",),
+                                               "msg": str(e), "input": None}]) from e
+            except RequestValidationError:
+                raise
+            except Exception as e:  # not UTF-8, nested too deeply, a number too long
+                raise HTTPException(400, "There was an error parsing the body") from e
             request._json = parsed  # (Starlette's cache of Request.json())
             return await handle(request)
 
@@ -154,6 +201,24 @@ sessions = APIRouter(prefix="/v1/sessions", tags=["sessions"], route_class=Threa
 health = APIRouter(tags=["health"])
 
 
+def _prediction_json(p: Prediction) -> bytes:
+    return orjson.dumps(prediction_to_json(p))
+
+
+def _json(body: bytes) -> Response:
+    return Response(body, media_type="application/json")
+
+
+def _bodies(request: Request) -> Encoded[bytes]:
+    """The JSON of each session's latest prediction, encoded once (the frames between two grid
+    steps answer with the same prediction); an answer is spliced from it and its own fields."""
+    bodies: Encoded[bytes] = request.app.state.bodies
+    return bodies
+
+
+Bodies = Annotated[Encoded[bytes], Depends(_bodies)]
+
+
 @predict.post("/v1/predict", response_model=PredictionOut, responses=_ERRORS)
 async def post_predict(body: WindowIn, core: Core, request: Request) -> Response:
     """Predict the next 4.8 s of every pedestrian of one observation window (no session)."""
@@ -161,7 +226,9 @@ async def post_predict(body: WindowIn, core: Core, request: Request) -> Response
     window = window_from_agents([a.model_dump() for a in body.agents], body.samples, body.modes)
     deadline = core.deadline(_timeout(request))
     p = await _while_connected(request, core.predict(window, "rest", deadline))
-    return Response(status_code=CLIENT_GONE) if p is None else JSONResponse(prediction_to_json(p))
+    if p is None:
+        return Response(status_code=CLIENT_GONE)
+    return _json(await off_loop(heavy(p), _prediction_json, p))
 
 
 @sessions.post("", status_code=201, response_model=CreatedOut, responses=_ERRORS)
@@ -182,9 +249,14 @@ async def put_session(session_id: str, core: Core, heals: str | None = None) -> 
 
 
 @sessions.get("/{session_id}", response_model=SessionOut, responses=_ERRORS)
-async def get_session(session_id: str, core: Core) -> Response:
+async def get_session(session_id: str, core: Core, bodies: Bodies) -> Response:
     """The session's tracks and latest prediction."""
-    return JSONResponse(session_to_json(core.get_session(session_id)))
+    info = core.get_session(session_id)
+    head = orjson.dumps(session_to_json(replace(info, prediction=None)))
+    if info.prediction is None:
+        return _json(head)
+    body = await bodies.get(session_id, info.prediction)
+    return _json(head[:head.rindex(b',"prediction":null}')] + b',"prediction":' + body + b"}")
 
 
 @sessions.delete("/{session_id}", status_code=204, responses=_ERRORS)
@@ -194,14 +266,19 @@ async def delete_session(session_id: str, core: Core) -> Response:
 
 
 @sessions.post("/{session_id}/frames", response_model=UpdateOut, responses=_ERRORS)
-async def post_frame(session_id: str, body: FrameIn, core: Core, request: Request) -> Response:
+async def post_frame(session_id: str, body: FrameIn, core: Core, bodies: Bodies,
+                     request: Request) -> Response:
     """One frame of detections; the latest prediction (a new one every completed 0.4 s step)."""
     core.check_frame_head(body.t, body.samples, body.modes, len(body.detections))
     frame = Frame(body.t, detections_from_json([d.model_dump() for d in body.detections]),
                   body.samples, body.modes)
     deadline = core.deadline(_timeout(request))
     u = await _while_connected(request, core.push(session_id, frame, "rest", deadline))
-    return Response(status_code=CLIENT_GONE) if u is None else JSONResponse(update_to_json(u))
+    if u is None:
+        return Response(status_code=CLIENT_GONE)
+    head = orjson.dumps({"session_id": u.session_id, "t": u.t, "steps": u.steps})
+    prediction = await bodies.get(u.session_id, u.prediction)  # {"t0": ..., "agents": ...}
+    return _json(head[:-1] + b"," + prediction[1:])
 
 
 @health.get("/livez")
@@ -268,6 +345,8 @@ async def _validation_error(request: Request, err: Exception) -> Response:
         why = (first.get("ctx") or {}).get("error", "")
         return problem(400, f"body: not valid JSON ({why} at character {first['loc'][-1]})",
                        "INVALID_ARGUMENT", "body")
+    if first.get("type") == "json_refused":
+        return problem(422, f"body: {first['msg']}", "INVALID_ARGUMENT", "body")
     loc = tuple(first.get("loc", ()))
     if len(loc) == 6 and loc[1:4:2] == ("agents", "positions"):  # one coordinate of a position:
         axis = "x" if loc[5] == 0 else "y"  # named by its position, as the core names it
@@ -290,8 +369,11 @@ def _is_json(content_type: bytes) -> bool:
 
 
 class BodyLimit:
-    """ASGI middleware: 415 for a body that is not JSON, 413 for one over max_bytes (declared
-    or streamed)."""
+    """ASGI middleware: the whole body read here, within BODY_TIMEOUT_S and max_bytes (408 or
+    413 as soon as either is passed, counted as the bytes arrive: a declared length is not
+    trusted, since h11 frames a chunked body by its chunks whatever Content-Length says); 415
+    for a body that is not JSON; 400 for a request that repeats Content-Type or Content-Length,
+    or gives both a length and chunks (RFC 9112 6.3: its framing is ambiguous)."""
 
     def __init__(self, app: Any, max_bytes: int) -> None:
         self.app, self.max_bytes = app, max_bytes
@@ -299,6 +381,13 @@ class BodyLimit:
     async def __call__(self, scope: MutableMapping[str, Any], receive: Any, send: Any) -> None:
         if scope["type"] != "http":
             return await self.app(scope, receive, send)
+        names = [name for name, _ in scope["headers"]]
+        if (names.count(b"content-type") > 1 or names.count(b"content-length") > 1
+                or (b"content-length" in names and b"transfer-encoding" in names)):
+            r = problem(400, "headers: Content-Type or Content-Length repeated, or both "
+                        "Content-Length and Transfer-Encoding", "INVALID_ARGUMENT", "headers",
+                        headers={"Connection": "close"})
+            return await r(scope, receive, send)
         headers = dict(scope["headers"])
         length = headers.get(b"content-length")
         if (length not in (None, b"0") or b"transfer-encoding" in headers) and not _is_json(
@@ -306,20 +395,25 @@ class BodyLimit:
             r = problem(415, "body: must be JSON, sent with Content-Type: application/json",
                         "INVALID_ARGUMENT", "body")
             return await r(scope, receive, send)
-        if length is not None:  # (the HTTP server holds the body to its declared length)
-            if int(length) > self.max_bytes:
-                return await self._reject(scope, receive, send)
-            return await self.app(scope, receive, send)
-        body, more = b"", True  # no length declared: read it all first, within the limit
-        while more:
-            msg = await receive()
-            if msg["type"] != "http.request":
-                return await self.app(scope, receive, send)
-            body += msg.get("body", b"")
-            more = msg.get("more_body", False)
-            if len(body) > self.max_bytes:
-                return await self._reject(scope, receive, send)
-        done = False
+        if length is not None and int(length) > self.max_bytes:
+            return await self._reject(scope, receive, send)
+        chunks, size, more = [], 0, True
+        try:
+            async with asyncio.timeout(BODY_TIMEOUT_S):
+                while more:
+                    msg = await receive()
+                    if msg["type"] != "http.request":  # (the client is gone)
+                        return await self.app(scope, receive, send)
+                    chunks.append(msg.get("body", b""))
+                    size += len(chunks[-1])
+                    more = msg.get("more_body", False)
+                    if size > self.max_bytes:
+                        return await self._reject(scope, receive, send)
+        except TimeoutError:
+            r = problem(408, f"body: not received within {BODY_TIMEOUT_S:g} s", "DEADLINE_EXCEEDED",
+                        "body", headers={"Connection": "close"})
+            return await r(scope, receive, send)
+        body, done = b"".join(chunks), False
 
         async def replay() -> MutableMapping[str, Any]:
             nonlocal done
@@ -364,6 +458,8 @@ def create_app(core: Predictor, keys: Keys | None = None) -> FastAPI:
         "Social Attention trajectory prediction for robots in crowds. Metres in the client's "
         "ground-plane frame, seconds; 12 predicted steps 0.4 s apart."))
     app.state.predictor = core
+    app.state.bodies = Encoded(core.settings.max_sessions, _prediction_json)
+    core.store.on_release.append(app.state.bodies.forget)
     for r in (predict, sessions, health):
         app.include_router(r)
     if core.settings.viewer:

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import gc
 import logging
 import os
 import signal
@@ -20,6 +21,7 @@ from .auth import GrpcKeys, Keys, load_keys
 from .core import Predictor
 from .engine import Engine
 from .grpc_api import TRANSPORT_LIMIT, add_services, set_serving
+from .http_guard import GuardedH11, raise_descriptor_limit
 from .rest import create_app
 from .settings import Settings, unknown_variables
 
@@ -41,6 +43,9 @@ class _Uvicorn(uvicorn.Server):
 # which made a 64-session batch 2 to 4 times slower than the engine alone (sattn bench load).
 GIL_SWITCH_S = 0.001
 
+# Open files kept for everything but REST connections (gRPC's, the model's, the logs')
+RESERVED_DESCRIPTORS = 256
+
 
 # HTTP/2 keepalive. Clients may ping every 10 s (the least grpc-go and grpc-java allow; the SDK
 # pings every 20 s during a call), with or without a call open (grpc's defaults: every 5 min
@@ -55,6 +60,10 @@ KEEPALIVE = [("grpc.http2.min_recv_ping_interval_without_data_ms", 10_000),
              ("grpc.keepalive_time_ms", 30_000), ("grpc.keepalive_timeout_ms", 10_000),
              ("grpc.http2.ping_timeout_ms", 10_000)]
 
+
+# A gRPC connection with no call open this long is sent GOAWAY (a client reconnects when it next
+# calls): a client that connected and went quiet does not hold its connection for good.
+GRPC_IDLE_MS = 300_000
 
 # HTTP keep-alive: an idle client connection is kept this long. It must outlast the proxy's own
 # (deploy/nginx.conf keeps idle upstream connections 60 s): a proxy that reuses a connection the
@@ -84,9 +93,17 @@ class Service:
         self.core = Predictor(self.engine, s, warm_up=self.engine.warm_up,
                               modes_max=self.engine.modes_max)
         await self.core.start()
+        # What start-up made (torch, the model, the modules: over a million objects) is kept for
+        # good, out of the collector's sight: each full collection walked all of it, and the
+        # conversion of a large answer, which makes tuples by the hundred thousand, ran several
+        # (128 pedestrians with 20 samples and 20 modes: 215 ms to convert, 124 ms frozen)
+        gc.freeze()
 
         receive = min(TRANSPORT_LIMIT * s.max_body_bytes, 2**31 - 1)  # (gRPC takes an int32)
         opts = [("grpc.max_receive_message_length", receive),
+                ("grpc.max_concurrent_streams", max(256, 2 * s.max_sessions)),  # per connection
+                ("grpc.max_allowed_incoming_connections", s.max_connections),
+                ("grpc.max_connection_idle_ms", GRPC_IDLE_MS),
                 ("grpc.so_reuseport", 0), *KEEPALIVE]
         keys = Keys(load_keys(s), s.auth_health)  # read once, for gRPC and REST
         self.grpc = grpc.aio.server(options=opts, interceptors=[GrpcKeys(keys)])
@@ -108,8 +125,15 @@ class Service:
         sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
         sock.bind((s.host, s.http_port))
         self.http_port = sock.getsockname()[1]
+        descriptors = raise_descriptor_limit()
+        if s.max_connections + RESERVED_DESCRIPTORS > descriptors:
+            log.warning("max_connections %d with %d open files allowed (ulimit -n): connections "
+                        "beyond about %d will fail", s.max_connections, descriptors,
+                        descriptors - RESERVED_DESCRIPTORS)
+        protocol = type("GuardedH11", (GuardedH11,), {"max_connections": s.max_connections})
         config = uvicorn.Config(
-            create_app(self.core, keys), log_level=s.log_level, lifespan="off", access_log=False,
+            create_app(self.core, keys), http=protocol, log_level=s.log_level, lifespan="off",
+            access_log=False,
             log_config=None,  # (its loggers go to ours: JSON lines, logs.configure)
             timeout_graceful_shutdown=int(s.grace_s), timeout_keep_alive=HTTP_KEEP_ALIVE_S,
             ssl_certfile=None if s.tls_cert is None else str(s.tls_cert),

@@ -35,6 +35,7 @@ from .predictions import (
     check_id,
     check_modes,
     check_samples,
+    heavy_forecast,
     to_prediction,
 )
 
@@ -154,6 +155,7 @@ class Draft:
         if self.c.grid0 is None:
             self.c.grid0 = frame.t
         self._pending: tuple[list[str], np.ndarray, float] | None = None
+        self._forecast: tuple[list[str], Forecast, float] | None = None
         self._taken = 0  # steps this frame has asked for
         self._max_steps = int(limits.coast_s / DT) + 8
 
@@ -210,14 +212,28 @@ class Draft:
         c.slots, c.positions, c.steps = ids, positions, c.steps + 1
         if forecast is None:
             c.state, c.next_pos = None, np.zeros((0, 2), np.float32)
-            c.prediction = Prediction(g, DT, ())
+            c.prediction, self._forecast = Prediction(g, DT, ()), None
         else:
             c.state, c.next_pos = forecast.state, forecast.mean[0]
-            c.prediction = to_prediction(ids, forecast, g)
+            self._forecast = (ids, forecast, g)  # (converted once, for the frame's last step)
         self._pending = None
+
+    @property
+    def heavy(self) -> bool:
+        """Whether the last step's prediction is big enough to convert off the event loop."""
+        return self._forecast is not None and heavy_forecast(self._forecast[1])
+
+    def convert(self) -> None:
+        """The last step's forecast as the crowd's prediction (a plain function: it may run in
+        a worker thread, while the frame holds the session's lock)."""
+        if self._forecast is not None:
+            ids, forecast, g = self._forecast
+            self.c.prediction = to_prediction(ids, forecast, g)
+            self._forecast = None
 
     def finish(self) -> _Crowd:
         """The crowd after the frame: its detections remembered, old ones forgotten."""
+        self.convert()
         c, t = self.c, self.frame.t
         seen = {i: s for i, s in c.seen.items()
                 if i in c.slots or t - s.t <= self.limits.coast_s}

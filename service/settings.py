@@ -57,6 +57,9 @@ class Settings(BaseSettings):
         d.SAMPLES_MAX, ge=0, description="sampled futures per request at most")
     max_body_bytes: int = Field(d.MAX_BODY_BYTES, ge=1024, description="largest request body "
                                 "(REST and gRPC messages)")
+    max_connections: int = Field(d.MAX_CONNECTIONS, ge=1, description="connections open at "
+                                 "once at most, on each port (REST: a new one beyond it gets 503 "
+                                 "and is closed; gRPC: it is closed)")
     grace_s: float = Field(
         d.GRACE_S, ge=0, le=300, description="seconds to finish requests on shutdown")
     drain_delay_s: float = Field(d.DRAIN_DELAY_S, ge=0, le=60, description="seconds on shutdown "

@@ -274,24 +274,29 @@ def test_rest_connections_send_without_waiting_for_acks(server):
             s.getsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY) for s in socks)
 
 
-def test_a_sessions_prediction_is_converted_to_a_message_once():
-    """PredictionMessages: the same prediction of a session answers with the one message; a
-    new one is converted afresh; the sessions used longest ago are dropped beyond its size."""
+def test_a_sessions_prediction_is_encoded_once():
+    """Encoded: the same prediction of a session answers with the one encoding; a new one is
+    encoded afresh; the sessions used longest ago are dropped beyond its size."""
+    from sattn_client.convert_pb import prediction_to_pb
     from sattn_client.types import AgentPrediction, Prediction
 
-    from sattn.service.grpc_api import PredictionMessages
+    from sattn.service.predictions import Encoded
 
     def pred(x: float) -> Prediction:
         return Prediction(0.4, 0.4, (AgentPrediction("a", (0.8,), ((x, 0.0),), ((0.1, 0.1),),
                                                      (0.0,)),))
 
-    cache, p, q = PredictionMessages(size=2), pred(1.0), pred(2.0)
-    first = cache.get("s1", p)
-    assert cache.get("s1", p) is first and first.agents[0].mean[0].x == 1.0
-    second = cache.get("s1", q)
-    assert second is not first and second.agents[0].mean[0].x == 2.0
-    cache.get("s2", p), cache.get("s3", p)  # s1 is now the one used longest ago: dropped
-    assert cache.get("s1", q) is not second and cache.get("s3", p) is cache.get("s3", p)
+    async def check() -> None:
+        cache, p, q = Encoded(2, prediction_to_pb), pred(1.0), pred(2.0)
+        first = await cache.get("s1", p)
+        assert await cache.get("s1", p) is first and first.agents[0].mean[0].x == 1.0
+        second = await cache.get("s1", q)
+        assert second is not first and second.agents[0].mean[0].x == 2.0
+        await cache.get("s2", p), await cache.get("s3", p)  # s1, used longest ago: dropped
+        assert await cache.get("s1", q) is not second
+        assert await cache.get("s3", p) is await cache.get("s3", p)
+
+    asyncio.run(check())
 
 
 def test_an_open_stream_ends_unavailable_when_the_server_drains(make_server):

@@ -494,7 +494,8 @@ def test_a_large_body_is_parsed_in_a_worker_thread_and_only_once(server, monkeyp
     assert again == []
     assert _post(server, f"/v1/sessions/{sid}/frames",
                  json.dumps({**frame, "t": 0.4})).status_code == 200
-    assert len(where) == 1 and len(again) == 1  # a small body: parsed as before, on the loop
+    # a small body: parsed by the same function (it refuses repeated keys), on the loop
+    assert len(where) == 2 and where[1] is server.thread and again == []
 
 
 def test_a_client_gone_mid_body_is_a_400_and_body_less_routes_do_not_read(server):

@@ -92,7 +92,7 @@ def test_a_rest_request_past_its_deadline_is_504_and_never_runs(gated):
 
 
 def test_a_bad_timeout_header_names_itself(server):
-    for bad in ("0", "-1", "nan", "soon", "1e9"):
+    for bad in ("0", "-1", "nan", "soon", "1e9", "1_0", "0x10", "infinity"):
         r = server.http.post("/v1/predict", json=GOOD, headers={"X-Request-Timeout": bad})
         assert r.status_code == 422 and r.json()["field"] == "X-Request-Timeout", bad
 

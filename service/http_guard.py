@@ -1,0 +1,95 @@
+"""The REST port's connections, bounded: uvicorn's h11 protocol closes an idle connection only
+after a response (its keep-alive timer), so a client that connects and sends nothing, or sends
+its headers a byte at a time, kept its connection (and a file descriptor) for ever, and a few
+hundred of them ran the process out of descriptors (every client then timed out, and asyncio
+logged thousands of accept errors a second). Here:
+
+- a new connection that sends nothing is closed after the keep-alive time, as an idle
+  keep-alive one is;
+- a request's headers must be complete within HEADER_TIMEOUT_S of its first byte;
+- beyond max_connections open at once, a new connection gets 503 and is closed;
+- the process's soft descriptor limit is raised to its hard one at start.
+
+The body has its own deadline (rest.BodyLimit, BODY_TIMEOUT_S); behind the proxy its
+client_header_timeout and client_body_timeout do the same for the clients."""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import logging
+import resource
+from typing import Any
+
+from uvicorn.protocols.http.h11_impl import H11Protocol
+
+__all__ = ["HEADER_TIMEOUT_S", "GuardedH11", "raise_descriptor_limit"]
+
+log = logging.getLogger("sattn")
+
+HEADER_TIMEOUT_S = 20.0  # from a request's first byte to the end of its headers
+
+_FULL = json.dumps({
+    "type": "about:blank", "title": "Service Unavailable", "status": 503,
+    "detail": "too many open connections; retry later", "code": "UNAVAILABLE",
+    "field": None}).encode()
+FULL_RESPONSE = (b"HTTP/1.1 503 Service Unavailable\r\ncontent-type: application/problem+json\r\n"
+                 b"retry-after: 1\r\nconnection: close\r\ncontent-length: %d\r\n\r\n%s"
+                 % (len(_FULL), _FULL))
+
+
+class GuardedH11(H11Protocol):
+    """uvicorn's h11 protocol with the bounds above (max_connections: set by the server)."""
+
+    max_connections = 4096
+
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
+        super().__init__(*args, **kwargs)
+        self._header_timer: asyncio.TimerHandle | None = None
+
+    def connection_made(self, transport: asyncio.Transport) -> None:  # type: ignore[override]
+        super().connection_made(transport)
+        if len(self.connections) > self.max_connections:
+            log.warning("REST connection refused: %d open, at most %d", len(self.connections) - 1,
+                        self.max_connections)
+            transport.write(FULL_RESPONSE)
+            transport.close()
+            return
+        # (uvicorn arms its keep-alive timer only once a response is complete)
+        self.timeout_keep_alive_task = self.loop.call_later(
+            self.timeout_keep_alive, self.timeout_keep_alive_handler)
+
+    def data_received(self, data: bytes) -> None:
+        super().data_received(data)
+        if self.cycle is not None and not self.cycle.response_complete:
+            self._stop_header_timer()  # the request's headers are in: the app has it
+        elif self._header_timer is None and not self.transport.is_closing():
+            self._header_timer = self.loop.call_later(HEADER_TIMEOUT_S, self._headers_late)
+
+    def connection_lost(self, exc: Exception | None) -> None:
+        self._stop_header_timer()
+        super().connection_lost(exc)
+
+    def _stop_header_timer(self) -> None:
+        if self._header_timer is not None:
+            self._header_timer.cancel()
+            self._header_timer = None
+
+    def _headers_late(self) -> None:
+        self._header_timer = None
+        if self.cycle is None or self.cycle.response_complete:
+            log.info("REST connection closed: no complete request headers within %g s",
+                     HEADER_TIMEOUT_S)
+            self.transport.close()
+
+
+def raise_descriptor_limit() -> int:
+    """Raise the soft limit on open files to the hard one; the limit now in force."""
+    soft, hard = resource.getrlimit(resource.RLIMIT_NOFILE)
+    if soft != hard:
+        try:
+            resource.setrlimit(resource.RLIMIT_NOFILE, (hard, hard))
+            soft = hard
+        except (ValueError, OSError):  # (hard may be RLIM_INFINITY, which Linux refuses as soft)
+            pass
+    return soft

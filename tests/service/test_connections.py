@@ -1,0 +1,218 @@
+"""The REST port's connections and bodies under clients that do not play by the rules: slow
+or silent connections, too many of them, ambiguous framing, repeated keys, and a session
+deleted and opened again while a frame is under way. Real servers, raw sockets."""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import socket
+import threading
+import time
+
+import grpc
+import httpx
+import pytest
+from sattn_client.errors import DeadlineExceeded, NotFound
+from sattn_client.types import Detection, Frame
+
+from sattn.service import http_guard, rest
+from sattn.service import server as server_module
+
+WINDOW = {"agents": [{"id": "a", "positions": [[0.0, 0.0], [0.4, 0.0]]}]}
+
+
+def connect(r, data: bytes = b"") -> socket.socket:
+    s = socket.create_connection(("127.0.0.1", r.service.http_port), timeout=10)
+    if data:
+        s.sendall(data)
+    return s
+
+
+def answer(s: socket.socket) -> tuple[int, bytes]:
+    """The status and body of the one answer the server writes before closing, or (0, b"")
+    when it closes without one."""
+    got = b""
+    while chunk := s.recv(65536):
+        got += chunk
+    if not got:
+        return 0, b""
+    head, _, body = got.partition(b"\r\n\r\n")
+    return int(head.split(b" ")[1]), body
+
+
+def closed_within(s: socket.socket, seconds: float) -> bool:
+    s.settimeout(seconds)
+    try:
+        return s.recv(1) == b""
+    except TimeoutError:
+        return False
+
+
+def test_a_declared_length_with_chunks_is_refused_not_read_past_the_limit(make_server):
+    # h11 frames a chunked body by its chunks whatever Content-Length says: a body limit that
+    # trusted the length read any amount (150 MiB took 300 MB of memory, answered 200)
+    r = make_server(max_body_bytes=4096)
+    for length in (b"5", b"0"):
+        s = connect(r, b"POST /v1/predict HTTP/1.1\r\nHost: x\r\nContent-Type: application/json"
+                    b"\r\nContent-Length: " + length + b"\r\nTransfer-Encoding: chunked\r\n\r\n"
+                    b"2000\r\n" + b" " * 0x2000 + b"\r\n")
+        status, body = answer(s)
+        assert status == 400 and json.loads(body)["field"] == "headers"
+    # chunks alone are counted as they come: 413 once past the limit
+    s = connect(r, b"POST /v1/predict HTTP/1.1\r\nHost: x\r\nContent-Type: application/json\r\n"
+                b"Transfer-Encoding: chunked\r\nConnection: close\r\n\r\n")
+    with pytest.raises(OSError):  # (the server may close while the rest is still sent)
+        for _ in range(64):
+            s.sendall(b"400\r\n" + b" " * 0x400 + b"\r\n")
+            time.sleep(0.001)
+    status, _ = answer(s)
+    assert status in (0, 413)
+    assert httpx.post(f"{r.url}/v1/predict", json=WINDOW).status_code == 200
+
+
+def test_a_repeated_content_type_is_400(server):
+    # (two equal lengths h11 merges into one, and two different ones it refuses itself)
+    body = json.dumps(WINDOW).encode()
+    for first, second in ((b"text/plain", b"application/json"),
+                          (b"application/json", b"text/plain")):
+        s = connect(server, b"POST /v1/predict HTTP/1.1\r\nHost: x\r\nConnection: close\r\n"
+                    b"Content-Type: " + first + b"\r\nContent-Type: " + second + b"\r\n"
+                    b"Content-Length: %d\r\n\r\n" % len(body) + body)
+        status, got = answer(s)
+        assert status == 400 and json.loads(got)["field"] == "headers", got
+
+
+@pytest.mark.parametrize(("text", "what"), [
+    ('{"agents": [{"id": "a", "id": "b", "positions": [[0, 0]]}]}', "'id' appears twice"),
+    ('{"agents": [{"id": "a", "positions": [[0, 0]]}], "agents": []}', "'agents' appears twice"),
+    ("{" + ", ".join(f'"k{i}": 0' for i in range(5000)) + "}", "5000 keys"),
+])
+def test_a_repeated_key_or_a_flood_of_keys_is_refused(server, text, what):
+    for padded in (text, text[:-1] + " " * (rest.PARSE_IN_THREAD_BYTES + 10) + "}"):
+        r = server.http.post("/v1/predict", content=padded.encode(),
+                             headers={"content-type": "application/json"})
+        assert r.status_code == 422, r.text
+        assert r.json()["field"] == "body" and what in r.json()["detail"]
+
+
+def test_a_large_body_with_thousands_of_errors_is_checked_off_the_event_loop(server,
+                                                                             monkeypatch):
+    # 3000 agents whose 8 positions are strings: 24,000 validation errors, listed in a worker
+    # thread (on the loop, listing them held every client for about 0.6 s); the answer names
+    # the first
+    made: list[tuple[threading.Thread, int]] = []
+
+    class Recorded(rest.RequestValidationError):
+        def __init__(self, errors, **kw) -> None:
+            made.append((threading.current_thread(), len(errors)))
+            super().__init__(errors, **kw)
+
+    monkeypatch.setattr(rest, "RequestValidationError", Recorded)
+    bad = {"agents": [{"id": str(i), "positions": ["x"] * 8} for i in range(3000)]}
+    r = server.http.post("/v1/predict", json=bad)
+    assert r.status_code == 422 and r.json()["field"] == "agents[0].positions[0]"
+    assert len(made) == 1 and made[0][0] is not server.thread and made[0][1] == 1
+
+
+def test_silent_and_slow_connections_are_closed(make_server, monkeypatch):
+    monkeypatch.setattr(server_module, "HTTP_KEEP_ALIVE_S", 1)
+    monkeypatch.setattr(http_guard, "HEADER_TIMEOUT_S", 1.0)
+    monkeypatch.setattr(rest, "BODY_TIMEOUT_S", 1.0)
+    r = make_server()
+    silent = connect(r)
+    headers = connect(r, b"POST /v1/predict HTTP/1.1\r\nHost: x\r\n")
+    body = connect(r, b"POST /v1/predict HTTP/1.1\r\nHost: x\r\nContent-Type: application/json"
+                   b"\r\nContent-Length: 100\r\n\r\n{")
+    start = time.monotonic()
+    for s in (silent, headers):
+        assert closed_within(s, 5)
+    status, got = answer(body)
+    assert status == 408 and json.loads(got)["field"] == "body"
+    assert time.monotonic() - start < 5
+    # a request that comes in time on a kept-alive connection is answered as ever
+    with httpx.Client(base_url=r.url) as c:
+        for _ in range(2):
+            assert c.post("/v1/predict", json=WINDOW).status_code == 200
+            time.sleep(0.3)
+
+
+def test_connections_past_max_connections_get_503_and_are_closed(make_server):
+    r = make_server(max_connections=3)
+    held = [connect(r) for _ in range(3)]
+    time.sleep(0.2)
+    status, got = answer(connect(r))
+    assert status == 503 and json.loads(got)["code"] == "UNAVAILABLE"
+    for s in held:
+        s.close()
+    time.sleep(0.2)
+    assert httpx.post(f"{r.url}/v1/predict", json=WINDOW).status_code == 200
+
+
+def test_grpc_connections_past_max_connections_are_refused(make_server):
+    from grpc_health.v1 import health_pb2, health_pb2_grpc
+
+    r = make_server(max_connections=2)
+    own = [("grpc.use_local_subchannel_pool", 1)]  # (each channel its own connection)
+    channels = [grpc.insecure_channel(r.target, options=own) for _ in range(3)]
+    try:
+        ask = [health_pb2_grpc.HealthStub(c).Check for c in channels]
+        for check in ask[:2]:
+            assert check(health_pb2.HealthCheckRequest(), timeout=10).status == 1
+        with pytest.raises(grpc.RpcError) as e:
+            ask[2](health_pb2.HealthCheckRequest(), timeout=5)
+        assert e.value.code() == grpc.StatusCode.UNAVAILABLE
+    finally:
+        for c in channels:
+            c.close()
+
+
+def _frame(t: float) -> Frame:
+    return Frame(t, tuple(Detection(f"p{i}", i * 0.7 + t, 0.0) for i in range(8)))
+
+
+def test_a_frame_whose_session_is_deleted_and_opened_again_meanwhile_is_not_found(make_server):
+    r = make_server()
+    core = r.core
+    sid = core.create_session("healing").session_id
+    r.run(core.push(sid, _frame(0.0)))
+
+    async def race() -> tuple[BaseException | None, int]:
+        submit, entered, go = core.batcher.submit, asyncio.Event(), asyncio.Event()
+
+        async def held(job, deadline=None):  # the frame's first model step waits here
+            entered.set()
+            await go.wait()
+            return await submit(job, deadline)
+
+        core.batcher.submit = held
+        try:
+            frame = asyncio.ensure_future(core.push(sid, _frame(1.2)))
+            await entered.wait()
+            core.delete_session(sid)
+            core.create_session(sid)  # a client healing its session by the same id
+            go.set()
+            try:
+                await frame
+                err = None
+            except NotFound as e:
+                err = e
+        finally:
+            core.batcher.submit = submit
+        return err, core.get_session(sid).steps
+
+    err, steps = r.run(race())
+    assert isinstance(err, NotFound)  # (it was 200, and went into the deleted session)
+    assert steps == 0  # the new session has none of it
+
+
+def test_a_deadline_already_past_changes_nothing_even_without_a_model_step(server):
+    sid = server.http.post("/v1/sessions").json()["session_id"]
+    late = {"X-Request-Timeout": "1e-9"}
+    r = server.http.post(f"/v1/sessions/{sid}/frames", json={"t": 0.0, "detections": []},
+                         headers=late)
+    assert r.status_code == 504
+    assert server.http.get(f"/v1/sessions/{sid}").json()["steps"] == 0
+    assert server.http.post("/v1/predict", json={"agents": []}, headers=late).status_code == 504
+    with pytest.raises(DeadlineExceeded):
+        server.run(server.core.push(sid, Frame(0.0, ()), deadline=0.0))
