@@ -6,6 +6,7 @@ import asyncio
 import contextlib
 import logging
 from collections.abc import Callable, Iterator
+from typing import TypeVar
 
 from sattn_client.errors import DeadlineExceeded, NotFound, SattnError, Unavailable
 from sattn_client.types import Frame, Prediction, SessionInfo, SessionUpdate, Window
@@ -17,6 +18,7 @@ from .metrics import Metrics
 from .predictions import (
     check_forecast,
     check_window_head,
+    heavy,
     heavy_forecast,
     off_loop,
     to_prediction,
@@ -27,6 +29,8 @@ from .settings import Settings
 from .store import SessionStore
 
 __all__ = ["Predictor"]
+
+E = TypeVar("E")
 
 log = logging.getLogger("sattn")
 
@@ -141,6 +145,21 @@ class Predictor:
                 logs.event("healed", info.session_id, healed_from=heals[:128])
             return info
 
+    async def encoded(self, session_id: str, prediction: Prediction, wire: str,
+                      encode: Callable[[Prediction], E]) -> E:
+        """prediction as `wire` encodes it (a message, JSON bytes), encoded once while it is the
+        session's latest: the frames between two grid steps, and a refused frame's update, all
+        answer with it. Large ones are encoded off the event loop. Do not change the result."""
+        s = self.store.find(session_id)
+        hit = None if s is None else s.encoded.get(wire)
+        if hit is not None and hit[0] is prediction:
+            return hit[1]
+        value = await off_loop(heavy(prediction), encode, prediction)
+        s = self.store.find(session_id)  # (still the session's latest after the await?)
+        if s is not None and s.crowd.prediction is prediction:
+            s.encoded[wire] = (prediction, value)
+        return value
+
     def abandon_session(self, session_id: str) -> None:
         """Release a session opened for a frame that was then not taken (refused, cancelled,
         too late): it holds nothing, and its caller was never told its id."""
@@ -194,6 +213,7 @@ class Predictor:
                     draft.apply(forecast)
                     self.metrics.steps.inc()
                 await off_loop(draft.heavy, draft.convert)
+                self._still(session_id, s)
                 _in_time(deadline)  # (a frame that ran no model met no deadline yet)
                 s.commit(draft)
                 s.last_used = self.store.clock()

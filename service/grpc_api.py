@@ -37,7 +37,7 @@ from sattn_client.types import (
 
 from . import logs
 from .core import DRAINING, Predictor
-from .predictions import TOO_MANY_POSITIONS, Encoded, heavy, off_loop
+from .predictions import TOO_MANY_POSITIONS, heavy, off_loop
 
 __all__ = ["SERVICE", "add_services", "rich_status", "set_serving"]
 
@@ -155,8 +155,6 @@ def _session_id(request: Any) -> str:
 class PredictorServicer:
     def __init__(self, core: Predictor) -> None:
         self.core = core
-        self.messages = Encoded(core.settings.max_sessions, prediction_to_pb)
-        core.store.on_release.append(self.messages.forget)
 
     def _check_routed(self, context: grpc.aio.ServicerContext, session_id: str) -> None:
         """A call routed by the metadata x-sattn-session (the proxy hashes it) must be about
@@ -171,7 +169,8 @@ class PredictorServicer:
 
     async def _update(self, u: SessionUpdate) -> pb.SessionUpdate:
         m = pb.SessionUpdate(session_id=u.session_id, t=u.t, steps=u.steps)
-        m.prediction.CopyFrom(await self.messages.get(u.session_id, u.prediction))
+        m.prediction.CopyFrom(await self.core.encoded(u.session_id, u.prediction, "grpc",
+                                                      prediction_to_pb))
         return m
 
     async def _answer(self, method: str, context: grpc.aio.ServicerContext, request: Any,
@@ -311,7 +310,8 @@ class PredictorServicer:
         if info is not None:
             m.steps = info.steps
             if info.prediction is not None:
-                m.prediction.CopyFrom(await self.messages.get(sid, info.prediction))
+                m.prediction.CopyFrom(await self.core.encoded(sid, info.prediction, "grpc",
+                                                              prediction_to_pb))
         return m
 
 
@@ -342,14 +342,16 @@ def _handler(servicer: PredictorServicer) -> grpc.GenericRpcHandler:
     for m in _SERVICE.methods:
         parse = _parser(getattr(pb, m.input_type.name), core.settings.max_body_bytes, core)
         answer = getattr(pb, m.output_type.name).SerializeToString
-        if m.client_streaming:
+        if m.client_streaming and m.server_streaming:
             methods[m.name] = grpc.stream_stream_rpc_method_handler(
                 getattr(servicer, m.name), request_deserializer=parse,
                 response_serializer=answer)
-        else:
+        elif not (m.client_streaming or m.server_streaming):
             methods[m.name] = grpc.stream_unary_rpc_method_handler(
                 _one_message(getattr(servicer, m.name)), request_deserializer=parse,
                 response_serializer=answer)
+        else:
+            raise NotImplementedError(f"{m.name}: a method of a kind the server does not serve")
     return grpc.method_handlers_generic_handler(SERVICE, methods)
 
 

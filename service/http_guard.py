@@ -6,7 +6,8 @@ logged thousands of accept errors a second). Here:
 
 - a new connection that sends nothing is closed after the keep-alive time, as an idle
   keep-alive one is;
-- a request's headers must be complete within HEADER_TIMEOUT_S of its first byte;
+- a request's headers must be complete within HEADER_TIMEOUT_S of its first byte (and the rest
+  of a body answered before it was read, within as long);
 - beyond max_connections open at once, a new connection gets 503 and is closed;
 - the process's soft descriptor limit is raised to its hard one at start.
 
@@ -21,6 +22,7 @@ import logging
 import resource
 from typing import Any
 
+import h11
 from uvicorn.protocols.http.h11_impl import H11Protocol
 
 __all__ = ["HEADER_TIMEOUT_S", "GuardedH11", "raise_descriptor_limit"]
@@ -60,14 +62,23 @@ class GuardedH11(H11Protocol):
             self.timeout_keep_alive, self.timeout_keep_alive_handler)
 
     def data_received(self, data: bytes) -> None:
-        super().data_received(data)
+        super().data_received(data)  # (which stops the keep-alive timer)
+        if self.transport.is_closing():
+            return
         if self.cycle is not None and not self.cycle.response_complete:
-            self._stop_header_timer()  # the request's headers are in: the app has it
-        elif self._header_timer is None and not self.transport.is_closing():
+            self._stop_header_timer()  # a request's headers are in: the app has it
+        elif self.conn.their_state is h11.IDLE and not self.conn.trailing_data[0]:
+            # nothing of a next request (the rest of a body answered early, now read): idle
+            self._stop_header_timer()
+            if self.timeout_keep_alive_task is None:
+                self.timeout_keep_alive_task = self.loop.call_later(
+                    self.timeout_keep_alive, self.timeout_keep_alive_handler)
+        elif self._header_timer is None:  # a next request has begun, or an answered body goes on
             self._header_timer = self.loop.call_later(HEADER_TIMEOUT_S, self._headers_late)
 
     def connection_lost(self, exc: Exception | None) -> None:
         self._stop_header_timer()
+        self._unset_keepalive_if_required()  # (uvicorn's own does only when closed cleanly)
         super().connection_lost(exc)
 
     def _stop_header_timer(self) -> None:

@@ -3,10 +3,10 @@
 from __future__ import annotations
 
 import asyncio
+import concurrent.futures
 import math
-from collections import OrderedDict
 from collections.abc import Callable
-from typing import Generic, TypeVar
+from typing import TypeVar
 
 import numpy as np
 from sattn_client.errors import InvalidArgument
@@ -23,11 +23,10 @@ from sattn_client.types import (
 
 from .jobs import Forecast, WindowJob
 
-__all__ = ["Encoded", "check_coord", "check_forecast", "check_id", "check_modes", "heavy",
+__all__ = ["check_coord", "check_forecast", "check_id", "check_modes", "heavy",
            "heavy_forecast", "off_loop", "to_prediction", "window_job"]
 
 T = TypeVar("T")
-E = TypeVar("E")
 
 # A prediction of this many futures (each pedestrian's most-likely one, its samples and its
 # modes) or more is converted and encoded off the event loop: 128 pedestrians with 20 samples
@@ -52,34 +51,16 @@ def heavy_forecast(f: Forecast) -> bool:
     return n * (1 + f.samples.shape[0] + modes) >= HEAVY_FUTURES
 
 
+# One worker for them all: conversions are pure Python, so several threads would only take the
+# GIL from each other (and from the event loop) at once.
+_CONVERTER = concurrent.futures.ThreadPoolExecutor(1, thread_name_prefix="sattn-convert")
+
+
 async def off_loop(is_heavy: bool, fn: Callable[..., T], *args: object) -> T:
-    """fn(*args), in a worker thread when is_heavy."""
-    return await asyncio.to_thread(fn, *args) if is_heavy else fn(*args)
-
-
-class Encoded(Generic[E]):
-    """Each session's latest prediction encoded for a wire (a message, JSON bytes) once: the
-    frames between two grid steps, and a refused frame's update, all answer with the same
-    prediction. Keeps the `size` sessions used last, and forgets a session once it is released
-    (register `forget` with the store); do not change what it returns."""
-
-    def __init__(self, size: int, encode: Callable[[Prediction], E]) -> None:
-        self.size, self.encode = size, encode
-        self._by_session: OrderedDict[str, tuple[Prediction, E]] = OrderedDict()
-
-    async def get(self, session_id: str, prediction: Prediction) -> E:
-        hit = self._by_session.get(session_id)
-        if hit is None or hit[0] is not prediction:
-            hit = (prediction, await off_loop(heavy(prediction), self.encode, prediction))
-            self._by_session[session_id] = hit
-        self._by_session.move_to_end(session_id)
-        while len(self._by_session) > self.size:
-            self._by_session.popitem(last=False)
-        return hit[1]
-
-    def forget(self, session_id: str) -> None:
-        """Drop a released session's encoding (SessionStore.on_release)."""
-        self._by_session.pop(session_id, None)
+    """fn(*args), in the converter thread when is_heavy."""
+    if not is_heavy:
+        return fn(*args)
+    return await asyncio.get_running_loop().run_in_executor(_CONVERTER, fn, *args)
 
 
 def check_modes(modes: int, modes_max: int) -> None:

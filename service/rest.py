@@ -30,7 +30,7 @@ from ..defaults import BODY_TIMEOUT_S, MAX_TIMEOUT_S
 from .auth import Keys, RestKeys, load_keys
 from .core import Predictor
 from .logs import AccessLog
-from .predictions import Encoded, heavy, off_loop
+from .predictions import heavy, off_loop
 from .schemas import CreatedOut, FrameIn, PredictionOut, SessionOut, UpdateOut, WindowIn
 
 __all__ = ["create_app"]
@@ -209,16 +209,6 @@ def _json(body: bytes) -> Response:
     return Response(body, media_type="application/json")
 
 
-def _bodies(request: Request) -> Encoded[bytes]:
-    """The JSON of each session's latest prediction, encoded once (the frames between two grid
-    steps answer with the same prediction); an answer is spliced from it and its own fields."""
-    bodies: Encoded[bytes] = request.app.state.bodies
-    return bodies
-
-
-Bodies = Annotated[Encoded[bytes], Depends(_bodies)]
-
-
 @predict.post("/v1/predict", response_model=PredictionOut, responses=_ERRORS)
 async def post_predict(body: WindowIn, core: Core, request: Request) -> Response:
     """Predict the next 4.8 s of every pedestrian of one observation window (no session)."""
@@ -249,13 +239,13 @@ async def put_session(session_id: str, core: Core, heals: str | None = None) -> 
 
 
 @sessions.get("/{session_id}", response_model=SessionOut, responses=_ERRORS)
-async def get_session(session_id: str, core: Core, bodies: Bodies) -> Response:
+async def get_session(session_id: str, core: Core) -> Response:
     """The session's tracks and latest prediction."""
     info = core.get_session(session_id)
     head = orjson.dumps(session_to_json(replace(info, prediction=None)))
     if info.prediction is None:
         return _json(head)
-    body = await bodies.get(session_id, info.prediction)
+    body = await core.encoded(session_id, info.prediction, "json", _prediction_json)
     return _json(head[:head.rindex(b',"prediction":null}')] + b',"prediction":' + body + b"}")
 
 
@@ -266,8 +256,7 @@ async def delete_session(session_id: str, core: Core) -> Response:
 
 
 @sessions.post("/{session_id}/frames", response_model=UpdateOut, responses=_ERRORS)
-async def post_frame(session_id: str, body: FrameIn, core: Core, bodies: Bodies,
-                     request: Request) -> Response:
+async def post_frame(session_id: str, body: FrameIn, core: Core, request: Request) -> Response:
     """One frame of detections; the latest prediction (a new one every completed 0.4 s step)."""
     core.check_frame_head(body.t, body.samples, body.modes, len(body.detections))
     frame = Frame(body.t, detections_from_json([d.model_dump() for d in body.detections]),
@@ -277,7 +266,8 @@ async def post_frame(session_id: str, body: FrameIn, core: Core, bodies: Bodies,
     if u is None:
         return Response(status_code=CLIENT_GONE)
     head = orjson.dumps({"session_id": u.session_id, "t": u.t, "steps": u.steps})
-    prediction = await bodies.get(u.session_id, u.prediction)  # {"t0": ..., "agents": ...}
+    # the latest prediction's JSON, encoded once for the frames until the next step, spliced
+    prediction = await core.encoded(u.session_id, u.prediction, "json", _prediction_json)
     return _json(head[:-1] + b"," + prediction[1:])
 
 
@@ -368,6 +358,9 @@ def _is_json(content_type: bytes) -> bool:
                                            and kind.endswith(b"+json"))
 
 
+_UNREAD = {"Connection": "close"}  # an answer before the body was read: the rest is not read
+
+
 class BodyLimit:
     """ASGI middleware: the whole body read here, within BODY_TIMEOUT_S and max_bytes (408 or
     413 as soon as either is passed, counted as the bytes arrive: a declared length is not
@@ -393,7 +386,7 @@ class BodyLimit:
         if (length not in (None, b"0") or b"transfer-encoding" in headers) and not _is_json(
                 headers.get(b"content-type", b"")):
             r = problem(415, "body: must be JSON, sent with Content-Type: application/json",
-                        "INVALID_ARGUMENT", "body")
+                        "INVALID_ARGUMENT", "body", headers=_UNREAD)
             return await r(scope, receive, send)
         if length is not None and int(length) > self.max_bytes:
             return await self._reject(scope, receive, send)
@@ -426,7 +419,7 @@ class BodyLimit:
 
     async def _reject(self, scope: Any, receive: Any, send: Any) -> None:
         r = problem(413, f"body: over the limit of {self.max_bytes} bytes", "RESOURCE_EXHAUSTED",
-                    "body")
+                    "body", headers=_UNREAD)
         await r(scope, receive, send)
 
 
@@ -458,8 +451,6 @@ def create_app(core: Predictor, keys: Keys | None = None) -> FastAPI:
         "Social Attention trajectory prediction for robots in crowds. Metres in the client's "
         "ground-plane frame, seconds; 12 predicted steps 0.4 s apart."))
     app.state.predictor = core
-    app.state.bodies = Encoded(core.settings.max_sessions, _prediction_json)
-    core.store.on_release.append(app.state.bodies.forget)
     for r in (predict, sessions, health):
         app.include_router(r)
     if core.settings.viewer:

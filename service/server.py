@@ -97,6 +97,7 @@ class Service:
         # good, out of the collector's sight: each full collection walked all of it, and the
         # conversion of a large answer, which makes tuples by the hundred thousand, ran several
         # (128 pedestrians with 20 samples and 20 modes: 215 ms to convert, 124 ms frozen)
+        gc.collect()
         gc.freeze()
 
         receive = min(TRANSPORT_LIMIT * s.max_body_bytes, 2**31 - 1)  # (gRPC takes an int32)
@@ -126,10 +127,10 @@ class Service:
         sock.bind((s.host, s.http_port))
         self.http_port = sock.getsockname()[1]
         descriptors = raise_descriptor_limit()
-        if s.max_connections + RESERVED_DESCRIPTORS > descriptors:
-            log.warning("max_connections %d with %d open files allowed (ulimit -n): connections "
-                        "beyond about %d will fail", s.max_connections, descriptors,
-                        descriptors - RESERVED_DESCRIPTORS)
+        if 2 * s.max_connections + RESERVED_DESCRIPTORS > descriptors:  # (on each port)
+            log.warning("max_connections %d on each of 2 ports with %d open files allowed "
+                        "(ulimit -n): connections beyond about %d in all will fail",
+                        s.max_connections, descriptors, descriptors - RESERVED_DESCRIPTORS)
         protocol = type("GuardedH11", (GuardedH11,), {"max_connections": s.max_connections})
         config = uvicorn.Config(
             create_app(self.core, keys), http=protocol, log_level=s.log_level, lifespan="off",

@@ -83,6 +83,8 @@ class Session:
         self.last_used = now  # monotonic seconds
         self.created = now
         self.crowd = _Crowd()
+        # the latest prediction as each wire encodes it (Predictor.encoded), kept until the next
+        self.encoded: dict[str, tuple[Prediction, Any]] = {}
 
     def draft(self, frame: Frame) -> Draft:
         """Check the frame against the session; raises with the field at fault."""
@@ -95,6 +97,8 @@ class Session:
 
     def commit(self, draft: Draft) -> None:
         self.crowd = draft.finish()
+        if self.encoded and next(iter(self.encoded.values()))[0] is not self.crowd.prediction:
+            self.encoded = {}
 
     def info(self) -> SessionInfo:
         c = self.crowd

@@ -49,7 +49,6 @@ class SessionStore:
         self._sessions: dict[str, Session] = {}
         self._released: OrderedDict[str, str] = OrderedDict()  # id -> why
         self.released_since_trim = 0  # sessions whose memory may wait in the allocator
-        self.on_release: list[Callable[[str], None]] = []  # told each released session's id
 
     def __len__(self) -> int:
         return len(self._sessions)
@@ -102,8 +101,6 @@ class SessionStore:
         if s is None:
             return False
         self.metrics.tracks.dec(s.tracks)
-        for forget in self.on_release:
-            forget(session_id)
         self.released_since_trim += 1
         self._released[session_id] = why
         logs.event("expired" if why.startswith("expired") else "deleted", session_id, why=why)

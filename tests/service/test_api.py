@@ -274,29 +274,34 @@ def test_rest_connections_send_without_waiting_for_acks(server):
             s.getsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY) for s in socks)
 
 
-def test_a_sessions_prediction_is_encoded_once():
-    """Encoded: the same prediction of a session answers with the one encoding; a new one is
-    encoded afresh; the sessions used longest ago are dropped beyond its size."""
+def test_a_sessions_prediction_is_encoded_once_per_wire_while_it_is_the_latest(make_server):
+    """Predictor.encoded: the frames between two steps answer with one encoding per wire,
+    kept on the session; a new step's prediction is encoded afresh and the old one dropped; a
+    released session keeps nothing."""
     from sattn_client.convert_pb import prediction_to_pb
-    from sattn_client.types import AgentPrediction, Prediction
+    from sattn_client.types import Detection, Frame
 
-    from sattn.service.predictions import Encoded
+    s = make_server()
+    core = s.core
+    sid = core.create_session().session_id
 
-    def pred(x: float) -> Prediction:
-        return Prediction(0.4, 0.4, (AgentPrediction("a", (0.8,), ((x, 0.0),), ((0.1, 0.1),),
-                                                     (0.0,)),))
+    def push(t: float):
+        return s.run(core.push(sid, Frame(t, (Detection("a", t, 0.0),))))
 
-    async def check() -> None:
-        cache, p, q = Encoded(2, prediction_to_pb), pred(1.0), pred(2.0)
-        first = await cache.get("s1", p)
-        assert await cache.get("s1", p) is first and first.agents[0].mean[0].x == 1.0
-        second = await cache.get("s1", q)
-        assert second is not first and second.agents[0].mean[0].x == 2.0
-        await cache.get("s2", p), await cache.get("s3", p)  # s1, used longest ago: dropped
-        assert await cache.get("s1", q) is not second
-        assert await cache.get("s3", p) is await cache.get("s3", p)
+    def encoded(u, wire="grpc"):
+        return s.run(core.encoded(sid, u.prediction, wire, prediction_to_pb))
 
-    asyncio.run(check())
+    first = push(0.0)
+    m = encoded(first)
+    between = push(0.1)  # no step: the same prediction, the same message
+    assert between.prediction is first.prediction and encoded(between) is m
+    assert encoded(first, "other") is not m  # (each wire its own)
+    stepped = push(0.4)
+    fresh = encoded(stepped)
+    assert fresh is not m and fresh.t0 == pytest.approx(0.4)
+    assert core.store.find(sid).encoded.keys() == {"grpc"}  # the old step's are gone
+    core.delete_session(sid)
+    assert encoded(stepped) is not fresh  # encoded, not kept
 
 
 def test_an_open_stream_ends_unavailable_when_the_server_drains(make_server):

@@ -5,6 +5,7 @@ deleted and opened again while a frame is under way. Real servers, raw sockets."
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import json
 import socket
 import threading
@@ -59,15 +60,15 @@ def test_a_declared_length_with_chunks_is_refused_not_read_past_the_limit(make_s
                     b"2000\r\n" + b" " * 0x2000 + b"\r\n")
         status, body = answer(s)
         assert status == 400 and json.loads(body)["field"] == "headers"
-    # chunks alone are counted as they come: 413 once past the limit
+    # (chunks alone were counted as they came before too: 413 once past the limit)
     s = connect(r, b"POST /v1/predict HTTP/1.1\r\nHost: x\r\nContent-Type: application/json\r\n"
-                b"Transfer-Encoding: chunked\r\nConnection: close\r\n\r\n")
-    with pytest.raises(OSError):  # (the server may close while the rest is still sent)
+                b"Transfer-Encoding: chunked\r\n\r\n")
+    with contextlib.suppress(OSError):  # (the server may close while the rest is still sent)
         for _ in range(64):
             s.sendall(b"400\r\n" + b" " * 0x400 + b"\r\n")
-            time.sleep(0.001)
-    status, _ = answer(s)
-    assert status in (0, 413)
+    with contextlib.suppress(OSError):
+        status, _ = answer(s)
+        assert status in (0, 413)
     assert httpx.post(f"{r.url}/v1/predict", json=WINDOW).status_code == 200
 
 
@@ -137,16 +138,41 @@ def test_silent_and_slow_connections_are_closed(make_server, monkeypatch):
             time.sleep(0.3)
 
 
+def test_an_early_answer_closes_and_a_kept_alive_connection_outlives_the_header_time(
+        make_server, monkeypatch):
+    monkeypatch.setattr(server_module, "HTTP_KEEP_ALIVE_S", 3)
+    monkeypatch.setattr(http_guard, "HEADER_TIMEOUT_S", 0.5)
+    r = make_server(max_body_bytes=4096)
+    # an answer before the body was read (415, 413) closes the connection: the rest is not read
+    for head in (b"Content-Type: text/plain\r\nContent-Length: 10\r\n",
+                 b"Content-Type: application/json\r\nContent-Length: 5000\r\n"):
+        s = connect(r, b"POST /v1/predict HTTP/1.1\r\nHost: x\r\n" + head + b"\r\n")
+        status, _ = answer(s)
+        assert status in (413, 415)
+    # an idle kept-alive connection stays for the keep-alive time, past the header time
+    body = json.dumps(WINDOW).encode()
+    request = (b"POST /v1/predict HTTP/1.1\r\nHost: x\r\nContent-Type: application/json\r\n"
+               b"Content-Length: %d\r\n\r\n" % len(body) + body)
+    s = connect(r, request)
+    assert b" 200 " in s.recv(65536).split(b"\r\n")[0]
+    assert not closed_within(s, 1.5)  # (3 x the header time)
+    s.sendall(request)
+    assert b" 200 " in s.recv(65536).split(b"\r\n")[0]
+    assert closed_within(s, 6)  # and then goes at the keep-alive time
+
+
 def test_connections_past_max_connections_get_503_and_are_closed(make_server):
     r = make_server(max_connections=3)
     held = [connect(r) for _ in range(3)]
-    time.sleep(0.2)
     status, got = answer(connect(r))
     assert status == 503 and json.loads(got)["code"] == "UNAVAILABLE"
     for s in held:
         s.close()
-    time.sleep(0.2)
-    assert httpx.post(f"{r.url}/v1/predict", json=WINDOW).status_code == 200
+    deadline = time.monotonic() + 10  # (until the server has seen them close)
+    while (code := httpx.post(f"{r.url}/v1/predict", json=WINDOW).status_code) == 503:
+        assert time.monotonic() < deadline
+        time.sleep(0.05)
+    assert code == 200
 
 
 def test_grpc_connections_past_max_connections_are_refused(make_server):
@@ -204,6 +230,44 @@ def test_a_frame_whose_session_is_deleted_and_opened_again_meanwhile_is_not_foun
     err, steps = r.run(race())
     assert isinstance(err, NotFound)  # (it was 200, and went into the deleted session)
     assert steps == 0  # the new session has none of it
+
+
+def test_a_frame_whose_session_is_deleted_while_its_answer_is_converted_is_not_found(
+        make_server, monkeypatch):
+    # a large prediction is converted off the event loop: a DELETE (and a PUT of the same id)
+    # may come meanwhile, and the frame must not land in the session it no longer is
+    from sattn.service import session as session_module
+
+    r = make_server()
+    core = r.core
+    sid = core.create_session("converting").session_id
+    r.run(core.push(sid, _frame(0.0)))
+    entered, go = threading.Event(), threading.Event()
+    convert = session_module.Draft.convert
+
+    def held(self) -> None:  # in the converter thread
+        entered.set()
+        go.wait(10)
+        convert(self)
+
+    monkeypatch.setattr(session_module.Draft, "heavy", property(lambda self: True))
+    monkeypatch.setattr(session_module.Draft, "convert", held)
+
+    async def race() -> BaseException | None:
+        frame = asyncio.ensure_future(core.push(sid, _frame(0.4)))
+        while not entered.is_set():
+            await asyncio.sleep(0.01)
+        core.delete_session(sid)
+        core.create_session(sid)
+        go.set()
+        try:
+            await frame
+        except NotFound as e:
+            return e
+        return None
+
+    assert isinstance(r.run(race()), NotFound)
+    assert core.get_session(sid).steps == 0
 
 
 def test_a_deadline_already_past_changes_nothing_even_without_a_model_step(server):
