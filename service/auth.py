@@ -81,7 +81,9 @@ class RestKeys:
         if scope["type"] != "http" or not self.keys or (
                 scope["path"] in OPEN_PATHS and not self.keys.auth_health):
             return await self.app(scope, receive, send)
-        headers = dict(scope["headers"])
+        headers: dict[bytes, bytes] = {}
+        for name, value in scope["headers"]:  # (the first of a repeated header, as Starlette)
+            headers.setdefault(name, value)
         given = headers.get(b"x-api-key")
         if given is None and scope["path"].startswith(VIEWER):  # (an EventSource: ?key=)
             given = _query_key(scope.get("query_string", b""))

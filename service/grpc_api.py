@@ -276,14 +276,14 @@ class PredictorServicer:
                         self.core.check_frame(f)
                         sid = current = self.core.create_session().session_id
                     try:
-                        update = await self.core.push(
-                            sid, f, "grpc", self.core.deadline(context.time_remaining()))
-                    except BaseException:  # ... which is gone again if the frame is not taken
+                        update = await self._update(await self.core.push(
+                            sid, f, "grpc", self.core.deadline(context.time_remaining())))
+                    except BaseException:  # ... which is gone again unless its update is sent
                         if opened:
                             self.core.abandon_session(sid)
                             sid = current = ""
                         raise
-                    yield await self._update(update)
+                    yield update
                 except SattnError as err:
                     yield await self._refused(sid, t, pb.Error(
                         code=err.code, message=err.message, field=err.field or "",
@@ -319,17 +319,14 @@ def _one_message(method: Callable[[Any, grpc.aio.ServicerContext], Awaitable[T]]
                  ) -> Callable[[AsyncIterator[Any], grpc.aio.ServicerContext], Awaitable[T]]:
     """A unary method as a client-streaming one (the same on the wire) that reads its one
     message itself: grpcio's asyncio server never answers a unary call half-closed without a
-    whole message (no status, no reset; each held about 18 KB until the client left), and
-    ignores a second one. Here both are INVALID_ARGUMENT."""
+    whole message (no status, no reset; each held about 18 KB until the client left). Here it
+    is INVALID_ARGUMENT. The call is answered on its first message, as a unary one is, without
+    waiting for the client to half-close (a second message is not read)."""
     async def handle(requests: AsyncIterator[Any], context: grpc.aio.ServicerContext) -> T:
-        it = aiter(requests)
-        request = await anext(it, None)
+        request = await anext(aiter(requests), None)
         if request is None:
             request = _Malformed(InvalidArgument("request: no message (the call was "
                                                  "half-closed without one)", "request"))
-        elif await anext(it, None) is not None:
-            request = _Malformed(InvalidArgument("request: more than one message on a unary "
-                                                 "method", "request"))
         return await method(request, context)
     return handle
 

@@ -8,7 +8,8 @@ logged thousands of accept errors a second). Here:
   keep-alive one is;
 - a request's headers must be complete within HEADER_TIMEOUT_S of its first byte (and the rest
   of a body answered before it was read, within as long);
-- beyond max_connections open at once, a new connection gets 503 and is closed;
+- beyond max_connections open at once, a new connection gets 503 and is closed at once;
+- a client that reads none of a pending answer for SEND_TIMEOUT_S is cut off;
 - the process's soft descriptor limit is raised to its hard one at start.
 
 The body has its own deadline (rest.BodyLimit, BODY_TIMEOUT_S); behind the proxy its
@@ -20,16 +21,18 @@ import asyncio
 import json
 import logging
 import resource
+import time
 from typing import Any
 
 import h11
 from uvicorn.protocols.http.h11_impl import H11Protocol
 
-__all__ = ["HEADER_TIMEOUT_S", "GuardedH11", "raise_descriptor_limit"]
+__all__ = ["HEADER_TIMEOUT_S", "SEND_TIMEOUT_S", "GuardedH11", "raise_descriptor_limit"]
 
 log = logging.getLogger("sattn")
 
 HEADER_TIMEOUT_S = 20.0  # from a request's first byte to the end of its headers
+SEND_TIMEOUT_S = 60.0  # a client that reads none of a pending answer for this long is cut off
 
 _FULL = json.dumps({
     "type": "about:blank", "title": "Service Unavailable", "status": 503,
@@ -48,14 +51,18 @@ class GuardedH11(H11Protocol):
     def __init__(self, *args: Any, **kwargs: Any) -> None:
         super().__init__(*args, **kwargs)
         self._header_timer: asyncio.TimerHandle | None = None
+        self._send_timer: asyncio.TimerHandle | None = None
+        self._unsent = 0  # bytes waiting to be sent when the send timer was armed
 
     def connection_made(self, transport: asyncio.Transport) -> None:  # type: ignore[override]
         super().connection_made(transport)
         if len(self.connections) > self.max_connections:
-            log.warning("REST connection refused: %d open, at most %d", len(self.connections) - 1,
-                        self.max_connections)
+            _refused(len(self.connections) - 1, self.max_connections)
+            # (a plain socket's transport sends so small an answer within write(); abort() then
+            # frees the descriptor now, where close() would wait for a flush: a burst of
+            # connections ran out of descriptors anyway)
             transport.write(FULL_RESPONSE)
-            transport.close()
+            transport.abort()
             return
         # (uvicorn arms its keep-alive timer only once a response is complete)
         self.timeout_keep_alive_task = self.loop.call_later(
@@ -76,7 +83,36 @@ class GuardedH11(H11Protocol):
         elif self._header_timer is None:  # a next request has begun, or an answered body goes on
             self._header_timer = self.loop.call_later(HEADER_TIMEOUT_S, self._headers_late)
 
+    def pause_writing(self) -> None:
+        """The client reads slower than its answer is written: it is cut off once it has read
+        nothing of it for SEND_TIMEOUT_S (a client that never read held its connection, and a
+        4.6 MB answer, for ever)."""
+        super().pause_writing()
+        if self._send_timer is None:
+            self._arm_send_timer()
+
+    def resume_writing(self) -> None:
+        super().resume_writing()
+        if self._send_timer is not None:
+            self._send_timer.cancel()
+            self._send_timer = None
+
+    def _arm_send_timer(self) -> None:
+        self._unsent = self.transport.get_write_buffer_size()
+        self._send_timer = self.loop.call_later(SEND_TIMEOUT_S, self._reader_late)
+
+    def _reader_late(self) -> None:
+        if self.transport.get_write_buffer_size() < self._unsent:  # it reads, if slowly
+            self._arm_send_timer()
+            return
+        self._send_timer = None
+        log.info("REST connection closed: none of its answer read in %g s", SEND_TIMEOUT_S)
+        self.transport.abort()
+
     def connection_lost(self, exc: Exception | None) -> None:
+        if self._send_timer is not None:
+            self._send_timer.cancel()
+            self._send_timer = None
         self._stop_header_timer()
         self._unset_keepalive_if_required()  # (uvicorn's own does only when closed cleanly)
         super().connection_lost(exc)
@@ -92,6 +128,19 @@ class GuardedH11(H11Protocol):
             log.info("REST connection closed: no complete request headers within %g s",
                      HEADER_TIMEOUT_S)
             self.transport.close()
+
+
+_last_refusal = [0.0, 0]  # when the last refusal was logged, and how many since
+
+
+def _refused(open_now: int, most: int) -> None:
+    """Log refused connections at most once a second (a burst would write a line each)."""
+    now = time.monotonic()
+    _last_refusal[1] += 1
+    if now - _last_refusal[0] >= 1.0:
+        log.warning("REST connections refused: %d open, at most %d (%d refused since the last "
+                    "such line)", open_now, most, _last_refusal[1])
+        _last_refusal[0], _last_refusal[1] = now, 0
 
 
 def raise_descriptor_limit() -> int:

@@ -30,7 +30,7 @@ from ..defaults import BODY_TIMEOUT_S, MAX_TIMEOUT_S
 from .auth import Keys, RestKeys, load_keys
 from .core import Predictor
 from .logs import AccessLog
-from .predictions import heavy, off_loop
+from .predictions import check_count, heavy, off_loop
 from .schemas import CreatedOut, FrameIn, PredictionOut, SessionOut, UpdateOut, WindowIn
 
 __all__ = ["create_app"]
@@ -144,6 +144,17 @@ def _parse_json(body: bytes) -> Any:
     return json.loads(body, object_pairs_hook=_object)
 
 
+def _check_counts(parsed: Any, max_agents: int) -> None:
+    """A window's agents or a frame's detections past MAX_AGENTS are refused before any of them
+    is validated (4096 agents with 8 bad positions each made 65,536 errors, which pydantic
+    lists in one call that holds the GIL: the event loop waited 0.3 to 0.5 s), as gRPC does."""
+    if isinstance(parsed, dict):
+        for what in ("agents", "detections"):
+            items = parsed.get(what)
+            if isinstance(items, list):
+                check_count(what, len(items), max_agents)
+
+
 class ThreadParsedRoute(APIRoute):
     """A route that parses its JSON body itself: on the event loop when small, and when large
     (PARSE_IN_THREAD_BYTES) in a worker thread, which also validates it, so that neither the
@@ -160,8 +171,9 @@ class ThreadParsedRoute(APIRoute):
         if field is None:  # a route that takes no body: nothing to parse
             return handle
 
-        def checked(body: bytes) -> Any:
+        def checked(body: bytes, max_agents: int) -> Any:
             parsed = _parse_json(body)
+            _check_counts(parsed, max_agents)
             _, errors = field.validate(parsed, {}, loc=("body",))
             if errors:
                 raise RequestValidationError(errors[:1])
@@ -174,11 +186,13 @@ class ThreadParsedRoute(APIRoute):
                 raise HTTPException(400, "There was an error parsing the body") from e
             if not body:  # (FastAPI's answer: the body is required)
                 return await handle(request)
+            max_agents = request.app.state.predictor.limits.max_agents
             try:
                 if len(body) < PARSE_IN_THREAD_BYTES:
                     parsed = _parse_json(body)
+                    _check_counts(parsed, max_agents)
                 else:
-                    parsed = await asyncio.to_thread(checked, body)
+                    parsed = await asyncio.to_thread(checked, body, max_agents)
             except json.JSONDecodeError as e:  # FastAPI's own error for it
                 raise RequestValidationError([{
                     "type": "json_invalid", "loc": ("body", e.pos), "msg": "JSON decode error",
@@ -186,7 +200,7 @@ class ThreadParsedRoute(APIRoute):
             except _Refused as e:
                 raise RequestValidationError([{"type": "json_refused", "loc": ("body",),
                                                "msg": str(e), "input": None}]) from e
-            except RequestValidationError:
+            except (RequestValidationError, SattnError):
                 raise
             except Exception as e:  # not UTF-8, nested too deeply, a number too long
                 raise HTTPException(400, "There was an error parsing the body") from e

@@ -372,9 +372,14 @@ def test_too_many_agents_are_refused_before_anything_else_is_read(server):
                               timeout=10)
     assert e.value.code() == grpc.StatusCode.INVALID_ARGUMENT
     assert "129 detections, more than MAX_AGENTS = 128" in e.value.details()
-    # REST: a list longer than any server takes is refused before its items are validated
-    r = server.http.post("/v1/predict", json={"agents": [{"id": 1}] * (MAX_AGENTS_CAP + 1)})
-    assert f"at most {MAX_AGENTS_CAP}" in problem(r, 422, "agents")["detail"]
+    # REST: a list longer than the server takes is refused before its items are validated (as
+    # over gRPC: 4096 agents of 8 bad positions made 65,536 errors to list)
+    for n in (129, MAX_AGENTS_CAP + 1):
+        r = server.http.post("/v1/predict", json={"agents": [{"id": 1}] * n})
+        assert f"{n} agents, more than MAX_AGENTS = 128" in problem(r, 422, "agents")["detail"]
+    r = server.http.post("/v1/sessions/no-such-session/frames",
+                         json={"t": 0, "detections": [{"id": 1}] * 129})
+    assert "129 detections, more than" in problem(r, 422, "detections")["detail"]
 
 
 def test_max_agents_cannot_be_set_past_the_cap():

@@ -99,9 +99,9 @@ def test_a_repeated_key_or_a_flood_of_keys_is_refused(server, text, what):
 
 def test_a_large_body_with_thousands_of_errors_is_checked_off_the_event_loop(server,
                                                                              monkeypatch):
-    # 3000 agents whose 8 positions are strings: 24,000 validation errors, listed in a worker
-    # thread (on the loop, listing them held every client for about 0.6 s); the answer names
-    # the first
+    # agents whose 8 positions are strings: a validation error each, listed in a worker thread
+    # (on the loop, 24,000 of them held every client for about 0.6 s); the answer names the
+    # first
     made: list[tuple[threading.Thread, int]] = []
 
     class Recorded(rest.RequestValidationError):
@@ -110,8 +110,9 @@ def test_a_large_body_with_thousands_of_errors_is_checked_off_the_event_loop(ser
             super().__init__(errors, **kw)
 
     monkeypatch.setattr(rest, "RequestValidationError", Recorded)
-    bad = {"agents": [{"id": str(i), "positions": ["x"] * 8} for i in range(3000)]}
-    r = server.http.post("/v1/predict", json=bad)
+    bad = json.dumps({"agents": [{"id": str(i), "positions": ["x"] * 8} for i in range(128)]})
+    r = server.http.post("/v1/predict", content=bad[:-1] + " " * rest.PARSE_IN_THREAD_BYTES + "}",
+                         headers={"content-type": "application/json"})
     assert r.status_code == 422 and r.json()["field"] == "agents[0].positions[0]"
     assert len(made) == 1 and made[0][0] is not server.thread and made[0][1] == 1
 
@@ -159,6 +160,29 @@ def test_an_early_answer_closes_and_a_kept_alive_connection_outlives_the_header_
     s.sendall(request)
     assert b" 200 " in s.recv(65536).split(b"\r\n")[0]
     assert closed_within(s, 6)  # and then goes at the keep-alive time
+
+
+def test_a_client_that_does_not_read_its_answer_is_cut_off(make_server, monkeypatch):
+    monkeypatch.setattr(http_guard, "SEND_TIMEOUT_S", 1.0)
+    r = make_server()
+    window = {"agents": [{"id": str(i), "positions": [[i * 0.7, 0.0], [i * 0.7 + 0.4, 0.0]]}
+                         for i in range(128)], "samples": 20, "modes": 20}  # a 4.6 MB answer
+    body = json.dumps(window).encode()
+    s = socket.socket()
+    s.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4096)
+    s.connect(("127.0.0.1", r.service.http_port))
+    s.sendall(b"POST /v1/predict HTTP/1.1\r\nHost: x\r\nContent-Type: application/json\r\n"
+              b"Content-Length: %d\r\n\r\n" % len(body) + body)
+    connections = r.service.http.server_state.connections
+    deadline = time.monotonic() + 10
+    while not connections and time.monotonic() < deadline:  # (accepted)
+        time.sleep(0.01)
+    assert connections
+    deadline = time.monotonic() + 30  # (the answer takes a while to make, then 1 s unread)
+    while connections and time.monotonic() < deadline:
+        time.sleep(0.1)
+    assert not connections  # the server let go of the connection and its answer
+    s.close()
 
 
 def test_connections_past_max_connections_get_503_and_are_closed(make_server):

@@ -4,6 +4,8 @@ first frame that is not taken, and which session a stream's frames without an id
 
 from __future__ import annotations
 
+import threading
+
 import grpc
 import pytest
 from grpc_health.v1 import health_pb2
@@ -24,15 +26,30 @@ def _raw(server, path: str, streaming: bool = True):
 @pytest.mark.parametrize("path", ["/sattn.v1.Predictor/Predict",
                                   "/sattn.v1.Predictor/GetSession",
                                   "/grpc.health.v1.Health/Check"])
-def test_a_unary_call_with_no_message_or_two_is_invalid_argument(server, path):
+def test_a_unary_call_with_no_message_is_invalid_argument_and_one_is_answered_at_once(
+        server, path):
     # grpcio's asyncio server left a call half-closed without a message unanswered for ever
-    message = REQ.SerializeToString() if "Predict" in path else b""
-    for requests in ([], [message, message]):
-        with pytest.raises(grpc.RpcError) as e:
-            _raw(server, path)(iter(requests), timeout=10)
-        assert e.value.code() == grpc.StatusCode.INVALID_ARGUMENT, e.value.details()
-        assert "message" in e.value.details()
-    assert server.grpc.Predict(REQ, timeout=10).agents  # and a proper call is answered
+    with pytest.raises(grpc.RpcError) as e:
+        _raw(server, path)(iter([]), timeout=10)
+    assert e.value.code() == grpc.StatusCode.INVALID_ARGUMENT, e.value.details()
+    assert "no message" in e.value.details()
+    # a message that the client does not follow with its half-close is answered all the same
+    message = {"Predict": REQ.SerializeToString(), "Check": b"",
+               "GetSession": pb.GetSessionRequest(session_id="nope").SerializeToString()}[
+        path.rsplit("/", 1)[1]]
+    answered = threading.Event()
+
+    def requests():
+        yield message
+        answered.wait(10)  # (the client half-closes only once it has its answer)
+
+    call = _raw(server, path).future(requests(), timeout=10)
+    try:
+        call.result(timeout=8)
+    except grpc.RpcError as err:  # (GetSession of a session that does not exist)
+        assert err.code() == grpc.StatusCode.NOT_FOUND and "GetSession" in path
+    finally:
+        answered.set()
 
 
 def test_garbage_to_health_and_reflection_is_invalid_argument(server):
