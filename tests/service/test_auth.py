@@ -36,6 +36,11 @@ def test_rest_wants_a_known_key_and_says_no_more(make_server):
                        headers={"Authorization": "Bearer k-one"}).is_success
     assert s.http.post("/v1/predict", json=WINDOW, headers={"X-API-Key": "k-two"}).is_success
     assert s.http.post("/v1/sessions").status_code == 401
+    # a repeated key header is judged by its first value, as every other header is read
+    for first, then, ok in (("k-one", "nope", True), ("nope", "k-one", False)):
+        r = s.http.post("/v1/predict", json=WINDOW,
+                        headers=[("X-API-Key", first), ("X-API-Key", then)])
+        assert r.is_success == ok, (first, then)
     for open_path in ("/livez", "/readyz", "/metrics"):  # probes and scrapers carry no key
         assert s.http.get(open_path).is_success
 
