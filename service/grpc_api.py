@@ -245,6 +245,7 @@ class PredictorServicer:
         begun, frames, status = time.perf_counter(), 0, "OK"
         draining = asyncio.ensure_future(self.core.drain_started.wait())
         read: asyncio.Future[Any] | None = None
+        unsent = ""  # a session this stream opened, whose first update is being written
         try:
             frames_in = aiter(request_iterator)
             while True:
@@ -283,7 +284,9 @@ class PredictorServicer:
                             self.core.abandon_session(sid)
                             sid = current = ""
                         raise
+                    unsent = sid if opened else ""  # (until the write of its update is done)
                     yield update
+                    unsent = ""
                 except SattnError as err:
                     yield await self._refused(sid, t, pb.Error(
                         code=err.code, message=err.message, field=err.field or "",
@@ -296,6 +299,8 @@ class PredictorServicer:
             status = "CANCELLED"
             raise
         finally:
+            if unsent:  # the stream ended while the first update of the session it opened
+                self.core.abandon_session(unsent)  # was written: nobody knows its id
             for pending in (draining, read):
                 if pending is not None:
                     pending.cancel()

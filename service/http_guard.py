@@ -9,7 +9,7 @@ logged thousands of accept errors a second). Here:
 - a request's headers must be complete within HEADER_TIMEOUT_S of its first byte (and the rest
   of a body answered before it was read, within as long);
 - beyond max_connections open at once, a new connection gets 503 and is closed at once;
-- a client that reads none of a pending answer for SEND_TIMEOUT_S is cut off;
+- a client that takes none of a pending answer for SEND_TIMEOUT_S is cut off;
 - the process's soft descriptor limit is raised to its hard one at start.
 
 The body has its own deadline (rest.BodyLimit, BODY_TIMEOUT_S); behind the proxy its
@@ -18,16 +18,21 @@ client_header_timeout and client_body_timeout do the same for the clients."""
 from __future__ import annotations
 
 import asyncio
+import contextlib
+import fcntl
 import json
 import logging
 import resource
+import struct
+import termios
 import time
 from typing import Any
 
 import h11
 from uvicorn.protocols.http.h11_impl import H11Protocol
 
-__all__ = ["HEADER_TIMEOUT_S", "SEND_TIMEOUT_S", "GuardedH11", "raise_descriptor_limit"]
+__all__ = ["HEADER_TIMEOUT_S", "SEND_TIMEOUT_S", "GuardedH11", "quiet_accept_errors",
+           "raise_descriptor_limit"]
 
 log = logging.getLogger("sattn")
 
@@ -84,30 +89,44 @@ class GuardedH11(H11Protocol):
             self._header_timer = self.loop.call_later(HEADER_TIMEOUT_S, self._headers_late)
 
     def pause_writing(self) -> None:
-        """The client reads slower than its answer is written: it is cut off once it has read
-        nothing of it for SEND_TIMEOUT_S (a client that never read held its connection, and a
-        4.6 MB answer, for ever)."""
         super().pause_writing()
-        if self._send_timer is None:
-            self._arm_send_timer()
+        self._watch_sending()
 
-    def resume_writing(self) -> None:
-        super().resume_writing()
-        if self._send_timer is not None:
-            self._send_timer.cancel()
-            self._send_timer = None
+    def on_response_complete(self) -> None:
+        super().on_response_complete()
+        self._watch_sending()
 
-    def _arm_send_timer(self) -> None:
-        self._unsent = self.transport.get_write_buffer_size()
-        self._send_timer = self.loop.call_later(SEND_TIMEOUT_S, self._reader_late)
+    def _watch_sending(self) -> None:
+        """An answer not all sent yet (in the transport or the socket's own buffer) is watched:
+        the client is cut off once none of it has gone for SEND_TIMEOUT_S. A client that never
+        read held its connection, and its answer, for ever: close() waits for a flush."""
+        if self._send_timer is None:  # (closing too: close() waits for the flush)
+            self._unsent = self._pending()
+            if self._unsent:
+                self._send_timer = self.loop.call_later(SEND_TIMEOUT_S, self._reader_late)
+
+    def _pending(self) -> int:
+        """Bytes written but not yet taken by the client: the transport's buffer, and the
+        socket's send queue (Linux: sent but not acknowledged, or not sent)."""
+        queued = 0
+        sock = self.transport.get_extra_info("socket")
+        if sock is not None:
+            with contextlib.suppress(OSError, ValueError, AttributeError):
+                queued = struct.unpack("i", fcntl.ioctl(sock.fileno(), termios.TIOCOUTQ,
+                                                        b"\0\0\0\0"))[0]
+        return self.transport.get_write_buffer_size() + queued
 
     def _reader_late(self) -> None:
-        if self.transport.get_write_buffer_size() < self._unsent:  # it reads, if slowly
-            self._arm_send_timer()
-            return
         self._send_timer = None
-        log.info("REST connection closed: none of its answer read in %g s", SEND_TIMEOUT_S)
-        self.transport.abort()
+        if self.transport.is_closing() and self.transport.get_write_buffer_size() == 0:
+            return
+        pending = self._pending()
+        if pending and pending >= self._unsent:
+            log.info("REST connection closed: none of its answer taken in %g s", SEND_TIMEOUT_S)
+            self.transport.abort()
+        elif pending:  # it reads, if slowly
+            self._unsent = pending
+            self._send_timer = self.loop.call_later(SEND_TIMEOUT_S, self._reader_late)
 
     def connection_lost(self, exc: Exception | None) -> None:
         if self._send_timer is not None:
@@ -141,6 +160,29 @@ def _refused(open_now: int, most: int) -> None:
         log.warning("REST connections refused: %d open, at most %d (%d refused since the last "
                     "such line)", open_now, most, _last_refusal[1])
         _last_refusal[0], _last_refusal[1] = now, 0
+
+
+def quiet_accept_errors(loop: asyncio.AbstractEventLoop) -> None:
+    """Out of descriptors, asyncio logs a traceback for every socket it then fails to accept
+    (a burst of connections wrote thousands a second): at most one a second here, with the
+    count. Every other error goes to the loop's handler as before."""
+    last, since = [0.0], [0]
+    before = loop.get_exception_handler()
+
+    def handle(loop: asyncio.AbstractEventLoop, context: dict[str, Any]) -> None:
+        if not str(context.get("message", "")).startswith("socket.accept() out of system"):
+            if before is not None:
+                before(loop, context)
+            else:
+                loop.default_exception_handler(context)
+            return
+        since[0] += 1
+        if time.monotonic() - last[0] >= 1.0:
+            log.error("out of open files: connections not accepted (%d since the last such "
+                      "line; ulimit -n, MAX_CONNECTIONS)", since[0])
+            last[0], since[0] = time.monotonic(), 0
+
+    loop.set_exception_handler(handle)
 
 
 def raise_descriptor_limit() -> int:

@@ -21,7 +21,7 @@ from .auth import GrpcKeys, Keys, load_keys
 from .core import Predictor
 from .engine import Engine
 from .grpc_api import TRANSPORT_LIMIT, add_services, set_serving
-from .http_guard import GuardedH11, raise_descriptor_limit
+from .http_guard import GuardedH11, quiet_accept_errors, raise_descriptor_limit
 from .rest import create_app
 from .settings import Settings, unknown_variables
 
@@ -127,6 +127,7 @@ class Service:
         sock.bind((s.host, s.http_port))
         self.http_port = sock.getsockname()[1]
         descriptors = raise_descriptor_limit()
+        quiet_accept_errors(asyncio.get_running_loop())
         if 2 * s.max_connections + RESERVED_DESCRIPTORS > descriptors:  # (on each port)
             log.warning("max_connections %d on each of 2 ports with %d open files allowed "
                         "(ulimit -n): connections beyond about %d in all will fail",

@@ -162,11 +162,15 @@ def test_an_early_answer_closes_and_a_kept_alive_connection_outlives_the_header_
     assert closed_within(s, 6)  # and then goes at the keep-alive time
 
 
-def test_a_client_that_does_not_read_its_answer_is_cut_off(make_server, monkeypatch):
+@pytest.mark.parametrize(("samples", "modes"), [(20, 20), (5, 0)])  # 4.6 MB, 0.5 MB
+def test_a_client_that_does_not_read_its_answer_is_cut_off(make_server, monkeypatch, samples,
+                                                           modes):
+    # (the smaller answer fits in the sockets' buffers: it was never watched, and a close()
+    # at the keep-alive time would have waited for the flush)
     monkeypatch.setattr(http_guard, "SEND_TIMEOUT_S", 1.0)
     r = make_server()
     window = {"agents": [{"id": str(i), "positions": [[i * 0.7, 0.0], [i * 0.7 + 0.4, 0.0]]}
-                         for i in range(128)], "samples": 20, "modes": 20}  # a 4.6 MB answer
+                         for i in range(128)], "samples": samples, "modes": modes}
     body = json.dumps(window).encode()
     s = socket.socket()
     s.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4096)
@@ -304,3 +308,20 @@ def test_a_deadline_already_past_changes_nothing_even_without_a_model_step(serve
     assert server.http.post("/v1/predict", json={"agents": []}, headers=late).status_code == 504
     with pytest.raises(DeadlineExceeded):
         server.run(server.core.push(sid, Frame(0.0, ()), deadline=0.0))
+
+
+def test_accept_errors_when_out_of_descriptors_are_logged_once_a_second(caplog):
+    # asyncio logs a traceback for every socket it then fails to accept: thousands a second
+    loop = asyncio.new_event_loop()
+    try:
+        http_guard.quiet_accept_errors(loop)
+        with caplog.at_level("ERROR"):
+            for _ in range(500):
+                loop.call_exception_handler({"message": "socket.accept() out of system "
+                                             "resource", "exception": OSError(24, "Too many")})
+            loop.call_exception_handler({"message": "something else"})
+    finally:
+        loop.close()
+    lines = [r.getMessage() for r in caplog.records]
+    assert sum("out of open files" in m for m in lines) == 1
+    assert sum("something else" in m for m in lines) == 1  # (the loop's own handler)
