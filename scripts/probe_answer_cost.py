@@ -17,10 +17,6 @@ from __future__ import annotations
 
 import argparse
 import gc
-import os
-import socket
-import subprocess
-import sys
 import threading
 import time
 from collections.abc import Callable
@@ -28,6 +24,7 @@ from pathlib import Path
 
 import grpc
 import httpx
+from probe_stall import served  # (scripts/: the same server start)
 from sattn_client.proto import predictor_pb2 as pb
 from sattn_client.proto import predictor_pb2_grpc as pb_grpc
 
@@ -81,12 +78,6 @@ def _timed(fn: Callable[[], object]) -> float:
     return 1000 * (time.perf_counter() - start)
 
 
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
-
 def loads(http: str, stub: pb_grpc.PredictorStub) -> dict[str, Callable[[float], object]]:
     window = {"agents": [{"id": i, "positions": [[x + 0.4 * k, y] for k in range(8)]}
                          for i, x, y in crowd()], "samples": K, "modes": M}
@@ -137,25 +128,9 @@ def small_latency(http: str, stub: pb_grpc.PredictorStub, seconds: float,
     return sorted(live), sorted(predict)
 
 
-def served(src: Path, seconds: float) -> None:
-    http_port, grpc_port = free_port(), free_port()
-    env = {**os.environ, "SATTN_HOST": "127.0.0.1", "SATTN_HTTP_PORT": str(http_port),
-           "SATTN_GRPC_PORT": str(grpc_port), "SATTN_DEVICE": "cpu", "SATTN_LOG_LEVEL": "warning",
-           "SATTN_DRAIN_DELAY_S": "0", "PYTHONPATH": str(src)}
-    proc = subprocess.Popen([sys.executable, "-m", "sattn.cli", "serve"], env=env, cwd=src)
-    http = f"http://127.0.0.1:{http_port}"
-    try:
-        end = time.monotonic() + 120
-        while True:
-            try:
-                if httpx.get(http + "/readyz", timeout=1).is_success:
-                    break
-            except httpx.HTTPError:
-                pass
-            if time.monotonic() > end or proc.poll() is not None:
-                raise SystemExit("the server did not get ready")
-            time.sleep(0.3)
-        stub = pb_grpc.PredictorStub(grpc.insecure_channel(f"127.0.0.1:{grpc_port}"))
+def measured(src: Path, seconds: float) -> None:
+    with served(src) as (http, target):
+        stub = pb_grpc.PredictorStub(grpc.insecure_channel(target))
         rows = [("nothing", small_latency(http, stub, seconds, None))]
         for name, load in loads(http, stub).items():
             rows.append((name, small_latency(http, stub, seconds, load)))
@@ -167,9 +142,6 @@ def served(src: Path, seconds: float) -> None:
             print(f"| {name} | {live[len(live) // 2]:.0f} | {live[-1]:.0f} | "
                   f"{predict[len(predict) // 2]:.0f} | {predict[-1]:.0f} |")
         print()
-    finally:
-        proc.terminate()
-        proc.wait(30)
 
 
 def main() -> None:
@@ -181,7 +153,7 @@ def main() -> None:
     a = ap.parse_args()
     if not a.no_conversion:
         conversion_costs()
-    served(a.src.resolve(), a.seconds)
+    measured(a.src.resolve(), a.seconds)
 
 
 if __name__ == "__main__":

@@ -7,13 +7,15 @@ and the robot's frame latency is printed per kind, against the robot alone (a ta
 
 from __future__ import annotations
 
+import contextlib
 import os
 import socket
 import subprocess
 import sys
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
+from pathlib import Path
 
 import grpc
 import httpx
@@ -96,12 +98,17 @@ def robot_latency(stub: pb_grpc.PredictorStub, sid: str, t0: float, frames: int,
     return sorted(lat)
 
 
-def main() -> None:
+@contextlib.contextmanager
+def served(src: Path | None = None, **settings: str) -> Iterator[tuple[str, str]]:
+    """`sattn serve` on free ports, ready (from the checkout src, default this one's package;
+    settings: more SATTN_* variables): its REST URL and gRPC target; stopped after."""
     http_port, grpc_port = free_port(), free_port()
     env = {**os.environ, "SATTN_HOST": "127.0.0.1", "SATTN_HTTP_PORT": str(http_port),
-           "SATTN_GRPC_PORT": str(grpc_port), "SATTN_THREADS": "1", "SATTN_DEVICE": "cpu",
-           "SATTN_LOG_LEVEL": "warning", "SATTN_DRAIN_DELAY_S": "0"}
-    proc = subprocess.Popen([sys.executable, "-m", "sattn.cli", "serve"], env=env)
+           "SATTN_GRPC_PORT": str(grpc_port), "SATTN_DEVICE": "cpu",
+           "SATTN_LOG_LEVEL": "warning", "SATTN_DRAIN_DELAY_S": "0",
+           **{f"SATTN_{k.upper()}": v for k, v in settings.items()},
+           **({"PYTHONPATH": str(src)} if src is not None else {})}
+    proc = subprocess.Popen([sys.executable, "-m", "sattn.cli", "serve"], env=env, cwd=src)
     http = f"http://127.0.0.1:{http_port}"
     try:
         end = time.monotonic() + 120
@@ -114,7 +121,14 @@ def main() -> None:
             if time.monotonic() > end or proc.poll() is not None:
                 raise SystemExit("the server did not get ready")
             time.sleep(0.3)
-        target = f"127.0.0.1:{grpc_port}"
+        yield http, f"127.0.0.1:{grpc_port}"
+    finally:
+        proc.terminate()
+        proc.wait(30)
+
+
+def main() -> None:
+    with served(threads="1") as (http, target):
         stub = pb_grpc.PredictorStub(grpc.insecure_channel(target))
         sid = stub.CreateSession(pb.CreateSessionRequest(session_id="robot")).session_id
         rows = [("the robot alone", robot_latency(stub, sid, 0.0, 20, None))]
@@ -125,9 +139,6 @@ def main() -> None:
         print("| while | robot PushFrame median ms | max ms |\n|---|---:|---:|")
         for name, lat in rows:
             print(f"| {name} | {lat[len(lat) // 2]:.0f} | {lat[-1]:.0f} |")
-    finally:
-        proc.terminate()
-        proc.wait(30)
 
 
 if __name__ == "__main__":
