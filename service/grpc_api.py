@@ -357,11 +357,12 @@ def _handler(servicer: PredictorServicer) -> grpc.GenericRpcHandler:
     return grpc.method_handlers_generic_handler(SERVICE, methods)
 
 
-def _checked(method: Callable[..., Any], server_streaming: bool) -> Callable[..., Any]:
-    """A health or reflection method whose request (or, in a stream, any request) that is not
-    a message is INVALID_ARGUMENT (grpcio's own parse answered UNKNOWN, naming a Python
-    exception, and logged a traceback at ERROR for every such call)."""
-    if server_streaming:  # (reflection: a stream of requests, a stream of answers)
+def _checked(method: Callable[..., Any], client_streaming: bool) -> Callable[..., Any]:
+    """A health or reflection method whose request (in a stream of them, any request) that is
+    not a message is INVALID_ARGUMENT (grpcio's own parse answered UNKNOWN, naming a Python
+    exception, and logged a traceback at ERROR for every such call). A method of one request
+    reads it as _one_message does."""
+    if client_streaming:  # (reflection: a stream of requests, a stream of answers)
         async def stream(requests: AsyncIterator[Any], context: grpc.aio.ServicerContext,
                          ) -> AsyncIterator[Any]:
             async def good() -> AsyncIterator[Any]:
@@ -372,12 +373,10 @@ def _checked(method: Callable[..., Any], server_streaming: bool) -> Callable[...
                 yield answer
         return stream
 
-    async def unary(requests: AsyncIterator[Any], context: grpc.aio.ServicerContext) -> Any:
-        async def one(request: Any, context: grpc.aio.ServicerContext) -> Any:
-            await _refuse(request, context)
-            return await method(request, context)
-        return await _one_message(one)(requests, context)
-    return unary
+    async def one(request: Any, context: grpc.aio.ServicerContext) -> Any:
+        await _refuse(request, context)
+        return await method(request, context)  # (health Watch writes its answers itself)
+    return _one_message(one)
 
 
 async def _refuse(request: Any, context: grpc.aio.ServicerContext) -> None:
@@ -386,15 +385,15 @@ async def _refuse(request: Any, context: grpc.aio.ServicerContext) -> None:
         await context.abort(getattr(grpc.StatusCode, request.error.code), request.error.message)
 
 
-def _checked_handlers(name: str, methods: dict[str, tuple[Any, Any, Any, bool]],
+def _checked_handlers(name: str, methods: dict[str, tuple[Any, Any, Any, bool, bool]],
                       core: Predictor) -> grpc.GenericRpcHandler:
-    """name's methods {method: (handler, request class, response class, server streaming)},
-    every one reading its requests as a stream (see _one_message, _checked)."""
+    """name's methods {method: (handler, request class, response class, client streaming,
+    server streaming)}, every one reading its requests as a stream (see _checked)."""
     handlers = {}
-    for method, (handle, request, response, streaming) in methods.items():
-        make = (grpc.stream_stream_rpc_method_handler if streaming
+    for method, (handle, request, response, streams_in, streams_out) in methods.items():
+        make = (grpc.stream_stream_rpc_method_handler if streams_out
                 else grpc.stream_unary_rpc_method_handler)
-        handlers[method] = make(_checked(handle, streaming),
+        handlers[method] = make(_checked(handle, streams_in),
                                 request_deserializer=_parser(request, 64 << 10, core),
                                 response_serializer=response.SerializeToString)
     return grpc.method_handlers_generic_handler(name, handlers)
@@ -440,22 +439,11 @@ def add_services(server: grpc.aio.Server, core: Predictor) -> health.aio.HealthS
     server.add_generic_rpc_handlers((_handler(PredictorServicer(core)),))
     checks = _Health()
     request, answer = health_pb2.HealthCheckRequest, health_pb2.HealthCheckResponse
-
-    async def watch(requests: AsyncIterator[Any], context: grpc.aio.ServicerContext) -> None:
-        first = await anext(aiter(requests), None)
-        if first is None:
-            await context.abort(grpc.StatusCode.INVALID_ARGUMENT, "request: no message")
-        await _refuse(first, context)
-        await checks.Watch(first, context)  # (it writes its answers itself)
-
-    handlers = _checked_handlers(HEALTH, {
-        "Check": (checks.Check, request, answer, False),
+    server.add_generic_rpc_handlers((_checked_handlers(HEALTH, {
+        "Check": (checks.Check, request, answer, False, False),
+        "Watch": (checks.Watch, request, answer, False, True),
         "List": (checks.List, health_pb2.HealthListRequest, health_pb2.HealthListResponse,
-                 False)}, core)
-    server.add_generic_rpc_handlers((handlers, grpc.method_handlers_generic_handler(HEALTH, {
-        "Watch": grpc.stream_stream_rpc_method_handler(
-            watch, request_deserializer=_parser(request, 64 << 10, core),
-            response_serializer=answer.SerializeToString)}),))
+                 False, False)}, core),))
     # Reflection v1 (what current grpcurl and Postman ask for) has the messages of v1alpha
     # under another package name: one servicer answers both. It lists only the services it can
     # describe: grpcio-reflection has no v1 descriptor, and a listed name that does not resolve
@@ -465,7 +453,7 @@ def add_services(server: grpc.aio.Server, core: Predictor) -> health.aio.HealthS
     for name in (reflection.SERVICE_NAME, REFLECTION_V1):
         server.add_generic_rpc_handlers((_checked_handlers(name, {"ServerReflectionInfo": (
             reflecting.ServerReflectionInfo, reflection_pb2.ServerReflectionRequest,
-            reflection_pb2.ServerReflectionResponse, True)}, core),))
+            reflection_pb2.ServerReflectionResponse, True, True)}, core),))
     return checks
 
 

@@ -149,25 +149,36 @@ class GuardedH11(H11Protocol):
             self.transport.close()
 
 
-_last_refusal = [0.0, 0]  # when the last refusal was logged, and how many since
+class _OncePerSecond:
+    """Counts events; says how many since it last said, at most once a second (a burst of
+    connections would write a log line for each)."""
+
+    def __init__(self) -> None:
+        self.last, self.since = 0.0, 0
+
+    def __call__(self) -> int:
+        """0, or the events since the last non-zero answer (this one included)."""
+        self.since += 1
+        if time.monotonic() - self.last < 1.0:
+            return 0
+        self.last, n, self.since = time.monotonic(), self.since, 0
+        return n
+
+
+_refusals = _OncePerSecond()
 
 
 def _refused(open_now: int, most: int) -> None:
-    """Log refused connections at most once a second (a burst would write a line each)."""
-    now = time.monotonic()
-    _last_refusal[1] += 1
-    if now - _last_refusal[0] >= 1.0:
+    if n := _refusals():
         log.warning("REST connections refused: %d open, at most %d (%d refused since the last "
-                    "such line)", open_now, most, _last_refusal[1])
-        _last_refusal[0], _last_refusal[1] = now, 0
+                    "such line)", open_now, most, n)
 
 
 def quiet_accept_errors(loop: asyncio.AbstractEventLoop) -> None:
     """Out of descriptors, asyncio logs a traceback for every socket it then fails to accept
-    (a burst of connections wrote thousands a second): at most one a second here, with the
-    count. Every other error goes to the loop's handler as before."""
-    last, since = [0.0], [0]
-    before = loop.get_exception_handler()
+    (a burst of connections wrote thousands a second): at most one line a second here, with
+    the count. Every other error goes to the loop's handler as before."""
+    before, failures = loop.get_exception_handler(), _OncePerSecond()
 
     def handle(loop: asyncio.AbstractEventLoop, context: dict[str, Any]) -> None:
         if not str(context.get("message", "")).startswith("socket.accept() out of system"):
@@ -175,12 +186,9 @@ def quiet_accept_errors(loop: asyncio.AbstractEventLoop) -> None:
                 before(loop, context)
             else:
                 loop.default_exception_handler(context)
-            return
-        since[0] += 1
-        if time.monotonic() - last[0] >= 1.0:
+        elif n := failures():
             log.error("out of open files: connections not accepted (%d since the last such "
-                      "line; ulimit -n, MAX_CONNECTIONS)", since[0])
-            last[0], since[0] = time.monotonic(), 0
+                      "line; ulimit -n, MAX_CONNECTIONS)", n)
 
     loop.set_exception_handler(handle)
 

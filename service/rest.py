@@ -80,10 +80,7 @@ def _timeout(request: Request) -> float | None:
     raw = request.headers.get(TIMEOUT_HEADER)
     if raw is None:
         return None
-    try:
-        value = float(raw) if _DECIMAL.fullmatch(raw) else math.nan
-    except ValueError:
-        value = math.nan
+    value = float(raw) if _DECIMAL.fullmatch(raw) else math.nan
     if not (math.isfinite(value) and 0 < value <= MAX_TIMEOUT_S):
         raise InvalidArgument(f"{TIMEOUT_HEADER}: must be seconds, more than 0 and at most "
                               f"{MAX_TIMEOUT_S:g}, not {raw[:40]!r}", TIMEOUT_HEADER)
@@ -215,8 +212,14 @@ sessions = APIRouter(prefix="/v1/sessions", tags=["sessions"], route_class=Threa
 health = APIRouter(tags=["health"])
 
 
-def _prediction_json(p: Prediction) -> bytes:
-    return orjson.dumps(prediction_to_json(p))
+def _agents_json(p: Prediction) -> bytes:
+    """The JSON of a prediction's agents (nearly all of its size): encoded once per session step
+    (Predictor.encoded), and put whole into each answer that carries it (orjson.Fragment)."""
+    return orjson.dumps(prediction_to_json(p)["agents"])
+
+
+def _prediction(p: Prediction, agents: bytes) -> dict[str, Any]:
+    return {"t0": p.t0, "dt": p.dt, "agents": orjson.Fragment(agents)}
 
 
 def _json(body: bytes) -> Response:
@@ -232,7 +235,7 @@ async def post_predict(body: WindowIn, core: Core, request: Request) -> Response
     p = await _while_connected(request, core.predict(window, "rest", deadline))
     if p is None:
         return Response(status_code=CLIENT_GONE)
-    return _json(await off_loop(heavy(p), _prediction_json, p))
+    return _json(orjson.dumps(_prediction(p, await off_loop(heavy(p), _agents_json, p))))
 
 
 @sessions.post("", status_code=201, response_model=CreatedOut, responses=_ERRORS)
@@ -256,11 +259,11 @@ async def put_session(session_id: str, core: Core, heals: str | None = None) -> 
 async def get_session(session_id: str, core: Core) -> Response:
     """The session's tracks and latest prediction."""
     info = core.get_session(session_id)
-    head = orjson.dumps(session_to_json(replace(info, prediction=None)))
-    if info.prediction is None:
-        return _json(head)
-    body = await core.encoded(session_id, info.prediction, "json", _prediction_json)
-    return _json(head[:head.rindex(b',"prediction":null}')] + b',"prediction":' + body + b"}")
+    out = session_to_json(replace(info, prediction=None))
+    if info.prediction is not None:
+        agents = await core.encoded(session_id, info.prediction, "json", _agents_json)
+        out["prediction"] = _prediction(info.prediction, agents)
+    return _json(orjson.dumps(out))
 
 
 @sessions.delete("/{session_id}", status_code=204, responses=_ERRORS)
@@ -279,10 +282,9 @@ async def post_frame(session_id: str, body: FrameIn, core: Core, request: Reques
     u = await _while_connected(request, core.push(session_id, frame, "rest", deadline))
     if u is None:
         return Response(status_code=CLIENT_GONE)
-    head = orjson.dumps({"session_id": u.session_id, "t": u.t, "steps": u.steps})
-    # the latest prediction's JSON, encoded once for the frames until the next step, spliced
-    prediction = await core.encoded(u.session_id, u.prediction, "json", _prediction_json)
-    return _json(head[:-1] + b"," + prediction[1:])
+    agents = await core.encoded(u.session_id, u.prediction, "json", _agents_json)
+    return _json(orjson.dumps({"session_id": u.session_id, "t": u.t, "steps": u.steps,
+                               **_prediction(u.prediction, agents)}))
 
 
 @health.get("/livez")
@@ -372,7 +374,7 @@ def _is_json(content_type: bytes) -> bool:
                                            and kind.endswith(b"+json"))
 
 
-_UNREAD = {"Connection": "close"}  # an answer before the body was read: the rest is not read
+_UNREAD = {"Connection": "close"}  # an answer before the body was read (all of it): not read
 
 
 class BodyLimit:
@@ -393,7 +395,7 @@ class BodyLimit:
                 or (b"content-length" in names and b"transfer-encoding" in names)):
             r = problem(400, "headers: Content-Type or Content-Length repeated, or both "
                         "Content-Length and Transfer-Encoding", "INVALID_ARGUMENT", "headers",
-                        headers={"Connection": "close"})
+                        headers=_UNREAD)
             return await r(scope, receive, send)
         headers = dict(scope["headers"])
         length = headers.get(b"content-length")
@@ -418,7 +420,7 @@ class BodyLimit:
                         return await self._reject(scope, receive, send)
         except TimeoutError:
             r = problem(408, f"body: not received within {BODY_TIMEOUT_S:g} s", "DEADLINE_EXCEEDED",
-                        "body", headers={"Connection": "close"})
+                        "body", headers=_UNREAD)
             return await r(scope, receive, send)
         body, done = b"".join(chunks), False
 

@@ -96,7 +96,7 @@ class Service:
         # What start-up made (torch, the model, the modules: over a million objects) is kept for
         # good, out of the collector's sight: each full collection walked all of it, and the
         # conversion of a large answer, which makes tuples by the hundred thousand, ran several
-        # (128 pedestrians with 20 samples and 20 modes: 215 ms to convert, 124 ms frozen)
+        # (frozen, it takes about half as long: scripts/probe_answer_cost.py)
         gc.collect()
         gc.freeze()
 

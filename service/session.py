@@ -96,8 +96,9 @@ class Session:
         return Draft(self.crowd, frame, self.limits)
 
     def commit(self, draft: Draft) -> None:
+        before = self.crowd.prediction
         self.crowd = draft.finish()
-        if self.encoded and next(iter(self.encoded.values()))[0] is not self.crowd.prediction:
+        if self.crowd.prediction is not before:  # (a frame between two steps keeps it)
             self.encoded = {}
 
     def info(self) -> SessionInfo:

@@ -42,6 +42,19 @@ def answer(s: socket.socket) -> tuple[int, bytes]:
     return int(head.split(b" ")[1]), body
 
 
+def one_answer(s: socket.socket) -> int:
+    """The status of the next answer on a kept-alive connection, read to its end."""
+    got = b""
+    while b"\r\n\r\n" not in got:
+        got += s.recv(65536)
+    head, _, body = got.partition(b"\r\n\r\n")
+    length = next(int(line.split(b":")[1]) for line in head.split(b"\r\n")
+                  if line.lower().startswith(b"content-length:"))
+    while len(body) < length:
+        body += s.recv(65536)
+    return int(head.split(b" ")[1])
+
+
 def closed_within(s: socket.socket, seconds: float) -> bool:
     s.settimeout(seconds)
     try:
@@ -155,10 +168,10 @@ def test_an_early_answer_closes_and_a_kept_alive_connection_outlives_the_header_
     request = (b"POST /v1/predict HTTP/1.1\r\nHost: x\r\nContent-Type: application/json\r\n"
                b"Content-Length: %d\r\n\r\n" % len(body) + body)
     s = connect(r, request)
-    assert b" 200 " in s.recv(65536).split(b"\r\n")[0]
+    assert one_answer(s) == 200
     assert not closed_within(s, 1.5)  # (3 x the header time)
     s.sendall(request)
-    assert b" 200 " in s.recv(65536).split(b"\r\n")[0]
+    assert one_answer(s) == 200
     assert closed_within(s, 6)  # and then goes at the keep-alive time
 
 
