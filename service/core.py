@@ -195,11 +195,16 @@ class Predictor:
     async def push(self, session_id: str, frame: Frame, api: str = "rest",
                    deadline: float | None = None) -> SessionUpdate:
         """Apply one frame: every grid step it completes, then the latest prediction. A frame
-        whose deadline passes before its last step ran changes nothing (DeadlineExceeded)."""
+        whose deadline passes before its last step ran changes nothing (DeadlineExceeded); the
+        latest frame taken, sent again, changes nothing either and is answered again."""
         with self._counted():
             s = self.store.get(session_id)
             async with s.lock:
                 self._still(session_id, s)  # after waiting for the lock
+                if s.repeats(frame):  # a retry of a frame taken already: its answer again
+                    s.last_used = self.store.clock()
+                    self.metrics.frames.labels(api=api).inc()
+                    return s.update()
                 draft = s.draft(frame)
                 before = s.tracks
                 while (job := draft.next_job()) is not None:

@@ -85,6 +85,7 @@ class Session:
         self.crowd = _Crowd()
         # the latest prediction as each wire encodes it (Predictor.encoded), kept until the next
         self.encoded: dict[str, tuple[Prediction, Any]] = {}
+        self.last_frame: Frame | None = None  # the latest frame taken (repeats answers it again)
 
     def draft(self, frame: Frame) -> Draft:
         """Check the frame against the session; raises with the field at fault."""
@@ -95,9 +96,16 @@ class Session:
                 f"t: {frame.t} s is not after the session's latest frame at {last} s", "t")
         return Draft(self.crowd, frame, self.limits)
 
+    def repeats(self, frame: Frame) -> bool:
+        """True for the latest frame taken, sent again: a client that lost its answer (a deadline
+        that passed as it was sent, a broken connection) retries, and gets that answer again
+        instead of a refusal for a time not after the latest frame's."""
+        return frame == self.last_frame
+
     def commit(self, draft: Draft) -> None:
         before = self.crowd.prediction
         self.crowd = draft.finish()
+        self.last_frame = draft.frame
         if self.crowd.prediction is not before:  # (a frame between two steps keeps it)
             self.encoded = {}
 

@@ -280,3 +280,34 @@ def test_every_answer_names_its_replica(make_server):
     stream = s.grpc.StreamFrames(iter([pb.Frame(t=0.0)]), timeout=10)
     assert ("x-sattn-replica", "replica-a") in stream.initial_metadata()
     list(stream)
+
+
+def test_the_latest_frame_sent_again_is_answered_again_and_changes_nothing(server):
+    """A client whose answer was lost (a deadline that passed while it was sent, a connection
+    broken) resends the frame: it gets the same answer, not a refusal, and the session is as
+    it was; another frame at that time is still refused, over either wire."""
+    sid = new_session(server)
+    for k in range(5):
+        push(server, sid, 0.4 * k, {"a": (0.4 * k, 0.0), "b": (3.0, 0.3 * k)})
+    body = frame(2.0, {"a": (2.0, 0.0), "b": (3.0, 1.5)}, samples=3)
+    first = server.http.post(f"/v1/sessions/{sid}/frames", json=body)
+    assert first.status_code == 200
+    before = server.http.get(f"/v1/sessions/{sid}").json()
+    again = server.http.post(f"/v1/sessions/{sid}/frames", json=body)
+    assert again.status_code == 200 and again.json() == first.json()  # samples included
+    assert server.http.get(f"/v1/sessions/{sid}").json() == before
+    moved = frame(2.0, {"a": (2.1, 0.0), "b": (3.0, 1.5)}, samples=3)
+    r = server.http.post(f"/v1/sessions/{sid}/frames", json=moved)
+    assert r.status_code == 409 and r.json()["field"] == "t"
+    # over gRPC: its own latest frame, sent twice, the same update twice
+    f = pb.Frame(session_id=sid, t=2.4, detections=[pb.Detection(id="a", x=2.4, y=0.0)])
+    u1, u2 = server.grpc.PushFrame(f, timeout=10), server.grpc.PushFrame(f, timeout=10)
+    assert u1 == u2 and u1.steps == before["steps"] + 1
+    f.detections[0].x = 2.5
+    try:
+        server.grpc.PushFrame(f, timeout=10)
+        raise AssertionError("a different frame at the same time was taken")
+    except grpc.RpcError as e:
+        assert e.code() == grpc.StatusCode.FAILED_PRECONDITION
+    # the REST frame of before is no longer the latest: refused now
+    assert server.http.post(f"/v1/sessions/{sid}/frames", json=body).status_code == 409

@@ -55,7 +55,10 @@ class Unavailable(SattnError):
 
 
 class DeadlineExceeded(SattnError):
-    """The request's deadline passed before the model answered it; it changed nothing."""
+    """The request's deadline passed before its answer came. A server that answered so changed
+    nothing; but a deadline that passed while the answer was on its way may hide a frame that
+    was taken. Sending the same frame again is safe: the session answers its latest frame
+    again."""
 
     code, http_status = "DEADLINE_EXCEEDED", 504
 
