@@ -330,6 +330,9 @@ data:
         location / {
           grpc_pass grpc://sattn_grpc;
           grpc_set_header x-request-id $sattn_request_id;
+          # the key this call was hashed by: a session opened without an id takes it, so that its
+          # later calls (x-sattn-session) come back here; a session call without it is refused
+          grpc_set_header x-sattn-route $sattn_grpc_session;
           grpc_next_upstream error timeout;
           grpc_connect_timeout 2s;
           grpc_read_timeout 1h;

@@ -38,6 +38,7 @@ from sattn_client.types import (
 from . import logs
 from .core import DRAINING, Predictor
 from .predictions import TOO_MANY_POSITIONS, heavy, off_loop
+from .store import check_session_id
 
 __all__ = ["SERVICE", "add_services", "rich_status", "set_serving"]
 
@@ -46,6 +47,9 @@ SERVICE = _SERVICE.full_name  # "sattn.v1.Predictor"
 DOMAIN = "sattn"
 REFLECTION_V1 = "grpc.reflection.v1.ServerReflection"
 HEALTH = health_pb2.DESCRIPTOR.services_by_name["Health"].full_name  # "grpc.health.v1.Health"
+# gRPC metadata the proxy sets on every call (deploy/nginx.conf): the key it hashed the call by,
+# x-sattn-session when the call has it, else a random one of its own
+ROUTE_KEY = "x-sattn-route"
 
 T = TypeVar("T")
 
@@ -159,13 +163,40 @@ class PredictorServicer:
     def _check_routed(self, context: grpc.aio.ServicerContext, session_id: str) -> None:
         """A call routed by the metadata x-sattn-session (the proxy hashes it) must be about
         that session: one that names another in its message may have reached the wrong
-        replica."""
+        replica. Through the proxy (ROUTE_KEY), a call about a session without that metadata
+        reached a replica at random: refused, every time, rather than NOT_FOUND on most
+        replicas and taken on one."""
         routed = _metadata(context, SESSION_HEADER)
-        if routed and session_id and routed != session_id:
+        if not session_id:
+            return
+        if routed and routed != session_id:
             self.core.metrics.errors.labels(kind="INVALID_ARGUMENT").inc()
             raise InvalidArgument(f"session_id: {_brief(session_id)!r} is not the session the "
                                   f"metadata {SESSION_HEADER} names ({_brief(routed)!r}), which "
                                   "routes the call", "session_id")
+        route = _metadata(context, ROUTE_KEY)  # (the session's own id when it routed the call)
+        if not routed and route and route != session_id:
+            self.core.metrics.errors.labels(kind="INVALID_ARGUMENT").inc()
+            raise InvalidArgument(
+                f"{SESSION_HEADER}: this call about session {_brief(session_id)!r} came through "
+                f"a proxy that sends each session's calls to its replica by the gRPC metadata "
+                f"{SESSION_HEADER}, and it has none, so it would reach a replica at random: send "
+                f"{SESSION_HEADER}: <the session id> with every session call and stream",
+                SESSION_HEADER)
+
+    def _home_id(self, context: grpc.aio.ServicerContext) -> str | None:
+        """The id for a session opened by a call that names none: the key the proxy routed the
+        call by, so that the later calls naming it (in their metadata) reach this replica, as
+        REST's POST /v1/sessions does; None (a server-made id) for a call that came straight,
+        or when that key is taken or not a valid id."""
+        home = _metadata(context, ROUTE_KEY)
+        if not home or self.core.peek_session(home) is not None:
+            return None
+        try:
+            check_session_id(home)
+        except SattnError:
+            return None
+        return home
 
     async def _update(self, u: SessionUpdate) -> pb.SessionUpdate:
         m = pb.SessionUpdate(session_id=u.session_id, t=u.t, steps=u.steps)
@@ -207,8 +238,9 @@ class PredictorServicer:
     async def CreateSession(self, request: pb.CreateSessionRequest,
                             context: grpc.aio.ServicerContext) -> pb.Session:
         async def call() -> pb.Session:
-            return session_to_pb(self.core.create_session(
-                request.session_id or None, _metadata(context, HEALS_KEY)))
+            sid = request.session_id or _metadata(context, SESSION_HEADER) or self._home_id(
+                context)
+            return session_to_pb(self.core.create_session(sid, _metadata(context, HEALS_KEY)))
         return await self._answer("CreateSession", context, request, call)
 
     async def GetSession(self, request: pb.GetSessionRequest,
@@ -246,6 +278,7 @@ class PredictorServicer:
         draining = asyncio.ensure_future(self.core.drain_started.wait())
         read: asyncio.Future[Any] | None = None
         unsent = ""  # a session this stream opened, whose first update is being written
+        opened_by_stream = ""
         try:
             frames_in = aiter(request_iterator)
             while True:
@@ -268,21 +301,23 @@ class PredictorServicer:
                 try:
                     if malformed:
                         raise frame.error
-                    self._check_routed(context, sid)
+                    if sid != opened_by_stream:  # (the stream was routed to it: it opened it)
+                        self._check_routed(context, sid)
                     self.core.check_frame_head(frame.t, frame.samples, frame.modes,
                                                len(frame.detections))
                     f = frame_from_pb(frame)
                     opened = not sid  # the stream's first good frame opens a session ...
                     if opened:
                         self.core.check_frame(f)
-                        sid = current = self.core.create_session().session_id
+                        sid = current = opened_by_stream = self.core.create_session(
+                            self._home_id(context)).session_id
                     try:
                         update = await self._update(await self.core.push(
                             sid, f, "grpc", self.core.deadline(context.time_remaining())))
                     except BaseException:  # ... which is gone again unless its update is sent
                         if opened:
                             self.core.abandon_session(sid)
-                            sid = current = ""
+                            sid = current = opened_by_stream = ""
                         raise
                     unsent = sid if opened else ""  # (until the write of its update is done)
                     yield update

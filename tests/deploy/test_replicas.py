@@ -65,7 +65,8 @@ def nginx_conf(replicas: list[Replica], http: int, grpc_port: int, tmp: Path) ->
     for i, r in enumerate(replicas):
         text = text.replace(f"server sattn-{i}:8000", f"server 127.0.0.1:{r.http}")
         text = text.replace(f"server sattn-{i}:50051", f"server 127.0.0.1:{r.grpc}")
-    assert "sattn-" not in re.sub(r"#.*", "", text), "a replica of the file was not replaced"
+    assert not re.search(r"server sattn-", re.sub(r"#.*", "", text)), \
+        "a replica of the file was not replaced"
     text = text.replace("listen 8000;", f"listen 127.0.0.1:{http};")
     text = text.replace("listen 50051 http2;", f"listen 127.0.0.1:{grpc_port} http2;")
     temp = " ".join(f"{k}_temp_path {tmp / k};" for k in
@@ -203,6 +204,32 @@ def test_sessions_keep_their_replica_and_survive_a_kill_and_a_drain(cluster):
                    headers={"content-type": "application/json"}, timeout=10)
     assert (r.status_code, r.headers["content-type"]) == (413, "application/problem+json")
     assert r.json()["code"] == "RESOURCE_EXHAUSTED"
+
+    # 1e. gRPC: a CreateSession without an id, and a stream whose first frame names no
+    # session, open their session where its id hashes (the proxy's key, x-sattn-route), so the
+    # calls that then name it in their metadata reach it; a session call without that metadata
+    # is refused every time, not sent to a replica at random
+    with grpc.insecure_channel(c["grpc"]) as ch:
+        stub = pb_grpc.PredictorStub(ch)
+        for _ in range(6):
+            made, call = stub.CreateSession.with_call(pb.CreateSessionRequest(), timeout=5)
+            sid = made.session_id
+            home = dict(call.initial_metadata())["x-sattn-replica"]
+            for k in range(3):
+                u, call = stub.PushFrame.with_call(
+                    pb.Frame(session_id=sid, t=0.4 * k, detections=[pb.Detection(id="a")]),
+                    metadata=(("x-sattn-session", sid),), timeout=5)
+                assert dict(call.initial_metadata())["x-sattn-replica"] == home
+            assert u.steps == 3
+            with pytest.raises(grpc.RpcError) as e:
+                stub.GetSession(pb.GetSessionRequest(session_id=sid), timeout=5)
+            assert e.value.code() == grpc.StatusCode.INVALID_ARGUMENT
+            assert "x-sattn-session" in e.value.details()
+        for _ in range(6):
+            ups = list(stub.StreamFrames(iter([pb.Frame(t=0.0, detections=[pb.Detection(
+                id="a")])]), timeout=10))
+            assert not ups[0].error.code
+            assert replica_of(c, ups[0].session_id, "grpc")  # (NOT_FOUND raises)
 
     # 2. the replica holding most sessions is killed: nobody sees an error, and those sessions
     # heal on another replica (their predictions at once: the SDK replays their history)

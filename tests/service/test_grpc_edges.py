@@ -142,3 +142,42 @@ def test_frames_without_an_id_go_to_the_first_session_the_stream_named(server):
         pb.Frame(t=2.0, detections=det)]), timeout=10))
     assert [u.session_id for u in ups] == ["first-named", "named-later", "first-named"]
     assert not any(u.error.code for u in ups)
+
+
+def test_behind_the_proxy_a_session_without_an_id_opens_where_it_was_routed(server):
+    """The proxy sends the key it hashed a call by as x-sattn-route (deploy/nginx.conf): a
+    session opened without an id takes it, and a session call without x-sattn-session, which
+    the proxy could only send to a replica at random, is refused every time; straight to a
+    replica (no x-sattn-route) both work as before."""
+    g = server.grpc
+    made = g.CreateSession(pb.CreateSessionRequest(), metadata=(("x-sattn-route", "k1"),),
+                           timeout=10)
+    assert made.session_id == "k1"
+    named = g.CreateSession(pb.CreateSessionRequest(), metadata=((SESSION_HEADER, "h1"),
+                                                                 ("x-sattn-route", "h1")),
+                            timeout=10)
+    assert named.session_id == "h1"
+    for sid in ("k1", "h1"):
+        with pytest.raises(grpc.RpcError) as e:
+            g.GetSession(pb.GetSessionRequest(session_id=sid),
+                         metadata=(("x-sattn-route", "other"),), timeout=10)
+        assert e.value.code() == grpc.StatusCode.INVALID_ARGUMENT
+        assert SESSION_HEADER in e.value.details()
+        assert g.GetSession(pb.GetSessionRequest(session_id=sid), metadata=(
+            (SESSION_HEADER, sid), ("x-sattn-route", sid)), timeout=10).session_id == sid
+        assert g.GetSession(pb.GetSessionRequest(session_id=sid), timeout=10).session_id == sid
+    # a key taken already, or not a valid id, is not used: a server-made id
+    again = g.CreateSession(pb.CreateSessionRequest(), metadata=(("x-sattn-route", "k1"),),
+                            timeout=10)
+    assert again.session_id not in ("k1", "")
+    odd = g.CreateSession(pb.CreateSessionRequest(), metadata=(("x-sattn-route", "a b"),),
+                          timeout=10)
+    assert odd.session_id not in ("a b", "")
+    # a stream: its first frame without an id opens the session under the stream's key, and
+    # its later frames reach it; a frame naming another session is refused in its update
+    frames = [pb.Frame(t=0.4 * k, detections=[pb.Detection(id="a", x=0.4 * k)]) for k in range(3)]
+    frames.append(pb.Frame(session_id="k1", t=5.0))
+    ups = list(g.StreamFrames(iter(frames), metadata=(("x-sattn-route", "s1"),), timeout=10))
+    assert [u.session_id for u in ups[:3]] == ["s1"] * 3 and ups[2].steps == 3
+    assert not any(u.error.code for u in ups[:3])
+    assert ups[3].error.code == "INVALID_ARGUMENT" and ups[3].error.field == SESSION_HEADER
