@@ -286,6 +286,10 @@ data:
         error_page 413 = @too_large;
         error_page 502 503 = @unavailable;
         error_page 504 = @timeout;
+        # a request nginx cannot parse, or one over its header or URI limits (these go to a
+        # location by URI: a named one has no URI to go by when the request line is bad)
+        error_page 400 494 /_sattn/400;
+        error_page 414 /_sattn/414;
         location / {
           proxy_pass http://sattn_http;
           proxy_http_version 1.1;
@@ -306,6 +310,16 @@ data:
           proxy_next_upstream error timeout;
           proxy_connect_timeout 2s;
           proxy_read_timeout 1h;
+        }
+        location = /_sattn/400 {  # (the status stays the error's)
+          internal;
+          default_type application/problem+json;
+          return 200 '{"type":"about:blank","title":"Bad Request","status":400,"detail":"request: not valid HTTP/1.1, or its headers over the proxy limit","code":"INVALID_ARGUMENT","field":null}';
+        }
+        location = /_sattn/414 {
+          internal;
+          default_type application/problem+json;
+          return 200 '{"type":"about:blank","title":"URI Too Long","status":414,"detail":"request: its URI over the proxy limit","code":"INVALID_ARGUMENT","field":null}';
         }
         location @too_large {
           default_type application/problem+json;

@@ -88,6 +88,20 @@ class GuardedH11(H11Protocol):
         elif self._header_timer is None:  # a next request has begun, or an answered body goes on
             self._header_timer = self.loop.call_later(HEADER_TIMEOUT_S, self._headers_late)
 
+    def send_400_response(self, msg: str) -> None:
+        """uvicorn's answer to bytes that are not HTTP/1.1 (h11 cannot parse them), as
+        problem+json like every other refusal (uvicorn's own is text/plain)."""
+        body = json.dumps({
+            "type": "about:blank", "title": "Bad Request", "status": 400,
+            "detail": f"request: not valid HTTP/1.1 ({msg.rstrip('.').lower()})",
+            "code": "INVALID_ARGUMENT", "field": None}).encode()
+        headers = [(b"content-type", b"application/problem+json"), (b"connection", b"close"),
+                   (b"content-length", str(len(body)).encode())]
+        for event in (h11.Response(status_code=400, headers=headers, reason=b"Bad Request"),
+                      h11.Data(data=body), h11.EndOfMessage()):
+            self.transport.write(self.conn.send(event) or b"")
+        self.transport.close()
+
     def pause_writing(self) -> None:
         super().pause_writing()
         self._watch_sending()

@@ -5,6 +5,7 @@ stopped (SIGTERM) drains and exits within its grace period, and its sessions mov
 
 from __future__ import annotations
 
+import json
 import os
 import queue
 import re
@@ -204,6 +205,18 @@ def test_sessions_keep_their_replica_and_survive_a_kill_and_a_drain(cluster):
                    headers={"content-type": "application/json"}, timeout=10)
     assert (r.status_code, r.headers["content-type"]) == (413, "application/problem+json")
     assert r.json()["code"] == "RESOURCE_EXHAUSTED"
+    host, port = c["http"].rsplit("/", 1)[1].split(":")
+    for junk, status in ((b"NOT HTTP\r\n\r\n", 400), (b"GET /x HTTP/1.1\r\nHost x\r\n\r\n", 400),
+                         (b"GET /" + b"a" * 20000 + b" HTTP/1.1\r\nHost: a\r\n\r\n", 414)):
+        with socket.create_connection((host, int(port)), timeout=5) as sock:
+            sock.sendall(junk)
+            got = b""
+            while chunk := sock.recv(65536):
+                got += chunk
+        head, _, body = got.partition(b"\r\n\r\n")
+        assert head.startswith(b"HTTP/1.1 %d " % status), got[:200]
+        assert b"content-type: application/problem+json" in head.lower()
+        assert json.loads(body)["status"] == status
 
     # 1e. gRPC: a CreateSession without an id, and a stream whose first frame names no
     # session, open their session where its id hashes (the proxy's key, x-sattn-route), so the

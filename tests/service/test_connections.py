@@ -97,6 +97,22 @@ def test_a_repeated_content_type_is_400(server):
         assert status == 400 and json.loads(got)["field"] == "headers", got
 
 
+def test_bytes_that_are_not_http_get_a_problem_too(server):
+    # uvicorn's own answer to what h11 cannot parse was text/plain, unlike every other refusal
+    for junk in (b"NOT HTTP AT ALL\r\n\r\n", b"GET / HTTP/1.1\r\nHost x\r\n\r\n",
+                 b"GET / HTTP/1.1\r\nHost: x\r\nContent-Length: -1\r\n\r\n"):
+        s = connect(server, junk)
+        got = b""
+        while chunk := s.recv(65536):
+            got += chunk
+        head, _, body = got.partition(b"\r\n\r\n")
+        assert head.startswith(b"HTTP/1.1 400 "), got
+        assert b"content-type: application/problem+json" in head.lower()
+        problem = json.loads(body)
+        assert (problem["status"], problem["code"]) == (400, "INVALID_ARGUMENT"), problem
+    assert server.http.post("/v1/predict", json=WINDOW).status_code == 200
+
+
 @pytest.mark.parametrize(("text", "what"), [
     ('{"agents": [{"id": "a", "id": "b", "positions": [[0, 0]]}]}', "'id' appears twice"),
     ('{"agents": [{"id": "a", "positions": [[0, 0]]}], "agents": []}', "'agents' appears twice"),
