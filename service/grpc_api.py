@@ -141,10 +141,14 @@ DEADLINE_SLACK_S = 0.05
 def _ended(context: grpc.aio.ServicerContext, status: str, stream: bool = False) -> str:
     """How a call ended, for its log line: a call whose deadline passed, or that the client
     cancelled, may look to the handler like a task cancelled or (a stream) like frames that
-    ended."""
-    if status not in ("OK", "CANCELLED") or (status == "OK" and not stream):
+    ended; a unary call answered after its deadline got DEADLINE_EXCEEDED. (A unary call
+    answered just as its client cancelled it still reads OK: grpcio tells the handler nothing
+    of its answer's delivery.)"""
+    if status not in ("OK", "CANCELLED"):
         return status
     left = context.time_remaining()
+    if status == "OK" and not stream:  # answered, but after the deadline the client has too
+        return "DEADLINE_EXCEEDED" if left is not None and left <= 0 else status
     if left is not None and left <= DEADLINE_SLACK_S:
         return "DEADLINE_EXCEEDED"
     return "CANCELLED" if status == "CANCELLED" or context.cancelled() else "OK"

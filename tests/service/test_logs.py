@@ -102,3 +102,25 @@ def test_a_stream_the_client_left_is_not_logged_as_ok(server: Running, caplog, e
         logged = _stream_log(caplog, sid)
     frames.put(None)
     assert logged["status"] == want
+
+
+def test_a_unary_call_answered_after_its_deadline_is_not_logged_ok(server: Running, caplog,
+                                                                   monkeypatch):
+    """Its handler ran to the end (the event loop held past the deadline, so nothing cancelled
+    it), but the client had given up: DEADLINE_EXCEEDED, as the client saw it."""
+    from sattn.service import grpc_api
+
+    convert = grpc_api.session_to_pb
+    monkeypatch.setattr(grpc_api, "session_to_pb",
+                        lambda info: (time.sleep(0.4), convert(info))[1])
+    server.grpc.CreateSession(pb.CreateSessionRequest(session_id="late-1"), timeout=10)
+    with caplog.at_level(logging.INFO):
+        with pytest.raises(grpc.RpcError) as e:
+            server.grpc.GetSession(pb.GetSessionRequest(session_id="late-1"), timeout=0.15)
+        assert e.value.code() == grpc.StatusCode.DEADLINE_EXCEEDED
+        end = time.monotonic() + 5
+        while not (got := [x for x in lines(caplog, "sattn.requests")
+                           if x["method"] == "GetSession"]):
+            assert time.monotonic() < end, "the call was not logged"
+            time.sleep(0.05)
+    assert got[0]["status"] == "DEADLINE_EXCEEDED", got
