@@ -32,7 +32,7 @@ import h11
 from uvicorn.protocols.http.h11_impl import H11Protocol
 
 __all__ = ["HEADER_TIMEOUT_S", "SEND_TIMEOUT_S", "GuardedH11", "quiet_accept_errors",
-           "raise_descriptor_limit"]
+           "connections_allowed", "raise_descriptor_limit"]
 
 log = logging.getLogger("sattn")
 
@@ -208,12 +208,23 @@ def quiet_accept_errors(loop: asyncio.AbstractEventLoop) -> None:
 
 
 def raise_descriptor_limit() -> int:
-    """Raise the soft limit on open files to the hard one; the limit now in force."""
+    """Raise the soft limit on open files to the hard one (an unlimited hard one: to 2^20,
+    Linux's default most); the limit now in force."""
     soft, hard = resource.getrlimit(resource.RLIMIT_NOFILE)
-    if soft != hard:
-        try:
-            resource.setrlimit(resource.RLIMIT_NOFILE, (hard, hard))
-            soft = hard
-        except (ValueError, OSError):  # (hard may be RLIM_INFINITY, which Linux refuses as soft)
-            pass
+    want = 2**20 if hard == resource.RLIM_INFINITY else hard
+    if soft != want:
+        with contextlib.suppress(ValueError, OSError):
+            resource.setrlimit(resource.RLIMIT_NOFILE, (want, hard))
+            soft = want
     return soft
+
+
+MIN_CONNECTIONS = 16
+
+
+def connections_allowed(wanted: int, descriptors: int, reserved: int) -> int:
+    """Connections to take on each of the two ports: MAX_CONNECTIONS, or fewer when the
+    open-files limit has no room for that many on both with `reserved` to spare. Past the cap
+    a connection is refused with a 503 (gRPC: closed); past the descriptors, accepts fail and
+    the client is left hanging."""
+    return min(wanted, max(MIN_CONNECTIONS, (descriptors - reserved) // 2))

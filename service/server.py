@@ -21,7 +21,12 @@ from .auth import GrpcKeys, Keys, load_keys
 from .core import Predictor
 from .engine import Engine
 from .grpc_api import TRANSPORT_LIMIT, add_services, set_serving
-from .http_guard import GuardedH11, quiet_accept_errors, raise_descriptor_limit
+from .http_guard import (
+    GuardedH11,
+    connections_allowed,
+    quiet_accept_errors,
+    raise_descriptor_limit,
+)
 from .rest import create_app
 from .settings import Settings, unknown_variables
 
@@ -43,7 +48,8 @@ class _Uvicorn(uvicorn.Server):
 # which made a 64-session batch 2 to 4 times slower than the engine alone (sattn bench load).
 GIL_SWITCH_S = 0.001
 
-# Open files kept for everything but REST connections (gRPC's, the model's, the logs')
+# Open files kept for all but the two ports' connections: the model's, the logs', and a burst of
+# connections accepted before they are refused
 RESERVED_DESCRIPTORS = 256
 
 
@@ -100,10 +106,17 @@ class Service:
         gc.collect()
         gc.freeze()
 
+        descriptors = raise_descriptor_limit()
+        connections = connections_allowed(s.max_connections, descriptors, RESERVED_DESCRIPTORS)
+        if connections < s.max_connections:
+            log.warning("MAX_CONNECTIONS %d lowered to %d on each of the 2 ports: %d open files "
+                        "allowed (ulimit -n), %d kept for the rest; a connection past it is "
+                        "refused rather than left hanging for want of a descriptor",
+                        s.max_connections, connections, descriptors, RESERVED_DESCRIPTORS)
         receive = min(TRANSPORT_LIMIT * s.max_body_bytes, 2**31 - 1)  # (gRPC takes an int32)
         opts = [("grpc.max_receive_message_length", receive),
                 ("grpc.max_concurrent_streams", max(256, 2 * s.max_sessions)),  # per connection
-                ("grpc.max_allowed_incoming_connections", s.max_connections),
+                ("grpc.max_allowed_incoming_connections", connections),
                 ("grpc.max_connection_idle_ms", GRPC_IDLE_MS),
                 ("grpc.so_reuseport", 0), *KEEPALIVE]
         keys = Keys(load_keys(s), s.auth_health)  # read once, for gRPC and REST
@@ -126,13 +139,8 @@ class Service:
         sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
         sock.bind((s.host, s.http_port))
         self.http_port = sock.getsockname()[1]
-        descriptors = raise_descriptor_limit()
         quiet_accept_errors(asyncio.get_running_loop())
-        if 2 * s.max_connections + RESERVED_DESCRIPTORS > descriptors:  # (on each port)
-            log.warning("max_connections %d on each of 2 ports with %d open files allowed "
-                        "(ulimit -n): connections beyond about %d in all will fail",
-                        s.max_connections, descriptors, descriptors - RESERVED_DESCRIPTORS)
-        protocol = type("GuardedH11", (GuardedH11,), {"max_connections": s.max_connections})
+        protocol = type("GuardedH11", (GuardedH11,), {"max_connections": connections})
         config = uvicorn.Config(
             create_app(self.core, keys), http=protocol, log_level=s.log_level, lifespan="off",
             access_log=False,

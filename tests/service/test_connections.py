@@ -354,3 +354,54 @@ def test_accept_errors_when_out_of_descriptors_are_logged_once_a_second(caplog):
     lines = [r.getMessage() for r in caplog.records]
     assert sum("out of open files" in m for m in lines) == 1
     assert sum("something else" in m for m in lines) == 1  # (the loop's own handler)
+
+
+def test_a_low_open_files_limit_lowers_max_connections_so_that_past_it_they_are_refused(
+        tmp_path):
+    """With room for fewer than MAX_CONNECTIONS on both ports, the server takes what the limit
+    allows and refuses the rest with 503: before, past the descriptors, accepts failed and
+    clients hung."""
+    import os
+    import resource
+    import subprocess
+    import sys
+
+    from sattn.service.server import RESERVED_DESCRIPTORS
+
+    limit = RESERVED_DESCRIPTORS + 2 * 40
+    http = socket.socket()
+    http.bind(("127.0.0.1", 0))
+    port = http.getsockname()[1]
+    http.close()
+    env = {**os.environ, "SATTN_HOST": "127.0.0.1", "SATTN_HTTP_PORT": str(port),
+           "SATTN_GRPC_PORT": "0", "SATTN_THREADS": "1", "SATTN_DEVICE": "cpu"}
+    log = (tmp_path / "serve.log").open("w")
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "sattn.cli", "serve"], env=env, stdout=log,
+        stderr=subprocess.STDOUT,
+        preexec_fn=lambda: resource.setrlimit(resource.RLIMIT_NOFILE, (limit, limit)))
+    held: list[socket.socket] = []
+    try:
+        end = time.monotonic() + 90
+        while True:
+            assert proc.poll() is None and time.monotonic() < end, (tmp_path / "serve.log")
+            with contextlib.suppress(httpx.HTTPError):
+                if httpx.get(f"http://127.0.0.1:{port}/readyz", timeout=1).is_success:
+                    break
+            time.sleep(0.3)
+        for _ in range(40):  # the cap: (limit - reserved) / 2, each held open, silent
+            held.append(socket.create_connection(("127.0.0.1", port), timeout=10))
+        time.sleep(0.5)
+        extra = socket.create_connection(("127.0.0.1", port), timeout=10)
+        status, body = answer(extra)
+        assert status == 503 and json.loads(body)["code"] == "UNAVAILABLE"
+        for s in held[:5]:
+            s.close()
+        time.sleep(0.5)
+        assert httpx.get(f"http://127.0.0.1:{port}/livez", timeout=5).status_code == 200
+    finally:
+        for s in held:
+            s.close()
+        proc.terminate()
+        proc.wait(30)
+    assert "MAX_CONNECTIONS 4096 lowered to 40" in (tmp_path / "serve.log").read_text()
