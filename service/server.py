@@ -5,6 +5,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import gc
+import json
 import logging
 import os
 import signal
@@ -183,6 +184,13 @@ def _exit_now(code: int, why: str) -> None:
     try:  # (from a signal handler: the log may fail, the exit must not)
         log.error("%s: exiting now", why)
         logging.shutdown()
+    except BaseException:  # noqa: BLE001
+        # A signal taken while stderr's buffer was being flushed (Python runs the handler
+        # there) makes every write to it a reentrant call that raises: the line goes straight
+        # to the descriptor instead (the test of SIGTERM during the model's load lost it so)
+        with contextlib.suppress(BaseException):
+            os.write(2, (json.dumps({"level": "error", "logger": log.name,
+                                     "msg": f"{why}: exiting now"}) + "\n").encode())
     finally:
         os._exit(code)
 

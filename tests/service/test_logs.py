@@ -124,3 +124,26 @@ def test_a_unary_call_answered_after_its_deadline_is_not_logged_ok(server: Runni
             assert time.monotonic() < end, "the call was not logged"
             time.sleep(0.05)
     assert got[0]["status"] == "DEADLINE_EXCEEDED", got
+
+
+def test_the_exit_line_of_a_signal_is_written_even_when_the_log_stream_is_busy():
+    """A signal handler runs inside the flush of stderr's buffer if the signal comes then, and
+    every write to that stream raises (reentrant call): the process still says why it exits."""
+    import subprocess
+    import sys
+
+    code = (
+        "import logging\n"
+        "from sattn.service import server\n"
+        "class Busy(logging.Handler):\n"
+        "    def emit(self, record):\n"
+        "        raise RuntimeError('reentrant call inside <_io.BufferedWriter>')\n"
+        "    def handleError(self, record):\n"
+        "        raise\n"
+        "logging.getLogger().handlers[:] = [Busy()]\n"
+        "server._exit_now(143, 'signal 15 while starting')\n")
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                          timeout=60)
+    assert done.returncode == 143
+    line = json.loads(done.stderr.strip().splitlines()[-1])
+    assert line["msg"] == "signal 15 while starting: exiting now" and line["level"] == "error"
