@@ -36,6 +36,7 @@ __all__ = [
     "load_split",
     "make_windows",
     "packaged_dir",
+    "regrid_scene",
     "resample_scene",
     "scene_text",
     "split_windows",
@@ -159,18 +160,66 @@ class Scene:
 
 
 def load_scene(path: str | os.PathLike[str], root: Root = None) -> Scene:
-    """Parse a tab-separated `frame ped x y` file (every column as float). Without root, path is
-    a file; with root (an ETH/UCY root of either layout), a path in it like "eth/test/biwi_eth.txt".
-    """
+    """Parse a `frame ped x y` file (every column as float), its columns apart by tabs or
+    spaces (ETH/UCY) or by commas, a header line of names allowed. Without root, path is a
+    file; with root (an ETH/UCY root of either layout), a path in it like
+    "eth/test/biwi_eth.txt". Each distinct frame id is one 0.4 s step (as the ETH/UCY files
+    and the Social-GAN loader have it; regrid_scene puts other files on that grid)."""
     text = Path(path).read_text() if root is None else DataRoot.open(root).read(os.fspath(path))
-    rows = np.loadtxt(io.StringIO(text), delimiter="\t", dtype=np.float64, ndmin=2)
+    text = text.lstrip()
+    lines = text.splitlines()
+    comma = bool(lines) and "," in lines[0]
+    header = bool(lines) and not _numbers(lines[0].replace(",", " ").split())
+    try:
+        rows = np.loadtxt(io.StringIO(text), delimiter="," if comma else None,
+                          dtype=np.float64, ndmin=2, skiprows=int(header))
+    except ValueError as err:
+        raise ValueError(f"{path}: not a file of `frame ped x y` numbers ({err})") from None
+    if rows.size == 0:
+        raise ValueError(f"{path}: no rows")
     if rows.shape[1] != 4:
-        raise ValueError(f"{path}: expected 4 columns, got {rows.shape[1]}")
+        raise ValueError(f"{path}: expected 4 columns (frame ped x y), got {rows.shape[1]}")
+    if not np.isfinite(rows).all():
+        raise ValueError(f"{path}: a value that is not a finite number")
     frames, t_idx = np.unique(rows[:, 0], return_inverse=True)
     peds, p_idx = np.unique(rows[:, 1], return_inverse=True)
     pos = np.full((len(frames), len(peds), 2), np.nan)
     pos[t_idx, p_idx] = rows[:, 2:4]
     return Scene(Path(path).stem, frames, peds, pos)
+
+
+def _numbers(fields: list[str]) -> bool:
+    try:
+        [float(f) for f in fields]
+    except ValueError:
+        return False
+    return bool(fields)
+
+
+def regrid_scene(scene: Scene, frame_s: float, max_gap_s: float = 2 * STEP_S) -> Scene:
+    """A scene whose frame ids count `frame_s` seconds each (a 25 fps video's frame numbers:
+    0.04; ETH/UCY's ids are such numbers too), on the model's grid of 0.4 s steps from its
+    first frame: each pedestrian's position at a step is interpolated linearly between its two
+    annotations around it, when those are at most max_gap_s apart (an annotation on the step:
+    that one); absent otherwise. Time gaps with nobody annotated stay gaps, where load_scene
+    alone would join the frames on both sides as consecutive steps."""
+    if not (frame_s > 0 and np.isfinite(frame_s)):
+        raise ValueError(f"frame_s must be a positive number of seconds, got {frame_s}")
+    t = (scene.frames - scene.frames[0]) * frame_s
+    grid = np.arange(0.0, t[-1] + 1e-6, STEP_S)
+    pos = np.full((len(grid), len(scene.ped_ids), 2), np.nan)
+    for p in range(len(scene.ped_ids)):
+        seen = scene.present[:, p]
+        tp, xy = t[seen], scene.positions[seen, p]
+        hi = np.clip(np.searchsorted(tp, grid - 1e-6), 0, len(tp) - 1)
+        lo = np.clip(hi - 1, 0, len(tp) - 1)
+        exact = np.abs(tp[hi] - grid) <= 1e-6
+        inside = (tp[lo] <= grid) & (grid <= tp[hi]) & (tp[hi] - tp[lo] <= max_gap_s + 1e-6)
+        ok = exact | inside
+        for d in range(2):
+            pos[ok, p, d] = np.interp(grid[ok], tp, xy[:, d])
+    seen = ~np.isnan(pos[..., 0]).all(axis=0)
+    return Scene(scene.name, 10.0 * np.arange(len(grid)), scene.ped_ids[seen], pos[:, seen])
 
 
 def load_split(fold: str, split: Split, root: Root = None) -> list[Scene]:

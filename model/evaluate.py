@@ -17,7 +17,19 @@ import torch
 from tqdm import tqdm
 
 from .checkpoint import default_checkpoint, load_model
-from .data import FOLDS, OBS_LEN, PRED_LEN, STEP_S, Protocol, Window, collate, split_windows
+from .data import (
+    FOLDS,
+    OBS_LEN,
+    PRED_LEN,
+    STEP_S,
+    Protocol,
+    Window,
+    collate,
+    load_scene,
+    make_windows,
+    regrid_scene,
+    split_windows,
+)
 from .metrics import (
     ELLIPSE_CALIBRATED,
     ade_fde,
@@ -30,7 +42,8 @@ from .metrics import (
 )
 from .network import ARCHS, CrowdModel
 
-__all__ = ["evaluate_folds", "evaluate_windows", "format_table", "size_batches"]
+__all__ = ["evaluate_folds", "evaluate_scenes", "evaluate_windows", "format_table",
+           "size_batches"]
 
 
 def size_batches(windows: Sequence[Window], max_edges: int) -> Iterator[list[Window]]:
@@ -233,16 +246,16 @@ def fold_mean(folds: dict[str, dict[str, dict[str, float]]]) -> dict[str, dict[s
     return out
 
 
-def format_table(result: dict[str, Any]) -> str:
+def format_table(result: dict[str, Any], mean_label: str = "mean", row: str = "fold") -> str:
     """A Markdown table: one row per fold and model (each architecture, cv), and the fold mean.
     best-of-K: least ADE, and the FDE of that future (ours); FDE (field): the least FDE; NLL:
     nats per step of the true future; 1-sigma 4.8 s: the share of true positions inside the
     1-sigma ellipse 4.8 s ahead (0.393 when calibrated)."""
     k = result["samples"] or "K"
-    head = (f"| fold | model | ADE | FDE | best-of-{k} ADE | best-of-{k} FDE | FDE (field) | "
+    head = (f"| {row} | model | ADE | FDE | best-of-{k} ADE | best-of-{k} FDE | FDE (field) | "
             "NLL | 1-sigma 4.8 s | scored |")
     lines = [head, "|---|---|---:|---:|---:|---:|---:|---:|---:|---:|"]
-    rows = [*result["folds"].items(), ("mean", result["mean"])]
+    rows = [*result["folds"].items(), (mean_label, result["mean"])]
     keys = ("ade", "fde", "min_ade", "min_fde", "min_fde_field", "nll", "in1_4.8s")
     for fold, r in rows:
         for who, m in r.items():
@@ -296,6 +309,53 @@ def evaluate_folds(
         result["folds"][fold] = {**entry, "cv": cv}
     result["mean"] = fold_mean(result["folds"])
     print(format_table(result))
+    if json_path:
+        Path(json_path).write_text(json.dumps(result, indent=2) + "\n")
+    return result
+
+
+def evaluate_scenes(
+    paths: Sequence[str | os.PathLike[str]],
+    model_path: str | os.PathLike[str] | None = None,
+    protocol: Protocol = "sgan",
+    samples: int = 20,
+    frame_s: float | None = None,
+    seed: int = 0,
+    device: str = "cpu",
+    json_path: str | os.PathLike[str] | None = None,
+    stride: int = 1,
+) -> dict[str, Any]:
+    """Any crowd's `frame ped x y` files (load_scene), each as a test scene: one checkpoint
+    (default the served all.pt) against constant velocity, per file and over all files'
+    windows together. frame_s: seconds per frame id, for files not at one frame per 0.4 s
+    step (regrid_scene); None takes each distinct frame as a step, as ETH/UCY's files are."""
+    path = Path(model_path) if model_path else default_checkpoint("all")
+    model = load_model(path, device)
+    result: dict[str, Any] = {"protocol": protocol, "samples": samples, "stride": stride,
+                              "model": str(path), "frame_s": frame_s, "scenes": {}}
+    everything: list[Window] = []
+    for f in paths:
+        scene = load_scene(f)
+        if frame_s is not None:
+            scene = regrid_scene(scene, frame_s)
+        windows = make_windows(scene, protocol, stride)
+        if not windows:
+            print(f"[{f}] no window of 20 steps with the protocol's pedestrians: skipped",
+                  file=sys.stderr)
+            continue
+        print(f"[{f}] {len(windows)} windows, checkpoint {path}", file=sys.stderr)
+        r = evaluate_windows(model, windows, samples, seed, progress=True)
+        result["scenes"][Path(f).name] = {model.cfg.arch: r["model"], "cv": r["cv"]}
+        everything += windows
+    if not everything:
+        raise ValueError("no file has a window to score (20 steps of 0.4 s; see --frame-s)")
+    if len(result["scenes"]) > 1:
+        r = evaluate_windows(model, everything, samples, seed)
+        result["all"] = {model.cfg.arch: r["model"], "cv": r["cv"]}
+    else:
+        result["all"] = next(iter(result["scenes"].values()))
+    print(format_table({"samples": samples, "folds": result["scenes"], "mean": result["all"]},
+                       "all files", "file"))
     if json_path:
         Path(json_path).write_text(json.dumps(result, indent=2) + "\n")
     return result

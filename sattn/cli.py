@@ -56,6 +56,14 @@ def _evaluate(a: argparse.Namespace) -> int:
     archs = a.arch or [
         load_checkpoint(a.model)["config"].get("arch", "social-attention") if a.model
         else "social-attention"]
+    if a.scenes:
+        from .model.evaluate import evaluate_scenes
+
+        evaluate_scenes(a.scenes, a.model, a.protocol, a.samples, a.frame_s, a.seed, a.device,
+                        a.json, a.stride)
+        return 0
+    if a.frame_s is not None:
+        raise SystemExit("sattn evaluate: --frame-s goes with --scenes")
     evaluate_folds(parse_folds(a.fold), archs, a.protocol, a.samples, a.model, a.data, a.seed,
                    a.bf16, a.device, a.json, a.stride, a.sampling, a.split, a.head)
     return 0
@@ -262,6 +270,14 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--device", default="cpu")
     e.add_argument("--data", help=DATA_HELP)
     e.add_argument("--json", help="also write the results as JSON here")
+    e.add_argument("--scenes", nargs="+", metavar="FILE",
+                   help="score these `frame ped x y` files (any crowd; tabs, spaces or commas) "
+                   "with --model, default the served model/checkpoints/all.pt, instead of the "
+                   "folds")
+    e.add_argument("--frame-s", type=float,
+                   help="with --scenes: seconds per frame id (0.04 for a 25 fps video's frame "
+                   "numbers, as ETH/UCY's), to put the files on the 0.4 s grid by time; "
+                   "default: each distinct frame is one 0.4 s step")
     e.set_defaults(fn=_evaluate)
 
     pa = sub.add_parser("plot-attention",

@@ -17,6 +17,8 @@ from sattn.model.data import (
     load_split,
     make_windows,
     packaged_dir,
+    regrid_scene,
+    scene_text,
     split_windows,
 )
 from sattn.model.download import expected_files
@@ -139,3 +141,51 @@ def test_compact_and_standard_layouts_give_identical_scenes(standard_copy: Path)
 def test_a_scene_file_on_disk_loads_as_the_same_path_in_a_root(standard_copy: Path) -> None:
     rel = "univ/test/students003.txt"
     _assert_same_scenes([load_scene(standard_copy / rel)], [load_scene(rel, data_dir())])
+
+
+def test_scene_files_of_other_crowds_load_with_spaces_commas_or_a_header(tmp_path: Path) -> None:
+    hotel = load_scene("hotel/test/biwi_hotel.txt", data_dir())
+    text = scene_text(hotel)
+    for name, variant in (("spaces.txt", text.replace("\t", "  ")),
+                          ("commas.csv", "frame,ped,x,y\n" + text.replace("\t", ","))):
+        (tmp_path / name).write_text(variant)
+        again = load_scene(tmp_path / name)
+        np.testing.assert_array_equal(again.frames, hotel.frames)
+        np.testing.assert_allclose(again.positions, hotel.positions, atol=1e-4)
+    (tmp_path / "bad.txt").write_text("0 1 2.0\n")
+    with pytest.raises(ValueError, match="4 columns"):
+        load_scene(tmp_path / "bad.txt")
+    (tmp_path / "nan.txt").write_text("0 1 nan 2\n")
+    with pytest.raises(ValueError, match="finite"):
+        load_scene(tmp_path / "nan.txt")
+
+
+def test_a_25_fps_file_regridded_by_time_gives_back_the_04_s_steps() -> None:
+    """Hotel's 0.4 s annotations, interpolated to every frame id (0.04 s, a 25 fps video),
+    come back on the model's grid by their time; taken frame by frame they would be 0.04 s
+    steps read as 0.4 s ones. Empty frames between annotations stay empty steps."""
+    hotel = load_scene("hotel/test/biwi_hotel.txt", data_dir())
+    start = next(i for i in range(len(hotel.frames))  # 120 frames with no gap between
+                 if (np.diff(hotel.frames[i:i + 120]) == 10).all())
+    sub = Scene(hotel.name, hotel.frames[start:start + 120], hotel.ped_ids,
+                hotel.positions[start:start + 120])
+    fine_frames = np.arange(sub.frames[0], sub.frames[-1] + 1)
+    fine = np.full((len(fine_frames), len(sub.ped_ids), 2), np.nan)
+    for k in range(len(sub.frames) - 1):
+        a, b = sub.positions[k], sub.positions[k + 1]
+        fine[10 * k] = a
+        for j in range(1, 10):  # linear between two annotations, where both are there
+            fine[10 * k + j] = a + (b - a) * j / 10
+    fine[-1] = sub.positions[-1]
+    seen = ~np.isnan(fine[..., 0]).all(axis=0)
+    grid = regrid_scene(Scene("fine", fine_frames, sub.ped_ids[seen], fine[:, seen]), 0.04)
+    keep = ~np.isnan(sub.positions[..., 0]).all(axis=0)
+    assert len(grid.frames) == len(sub.frames)
+    want = sub.positions[:, keep]
+    present = ~np.isnan(want[..., 0])
+    np.testing.assert_allclose(grid.positions[present], want[present], atol=1e-9)
+    bridged = grid.present & ~present  # a step missed between two annotations 0.8 s apart
+    assert bridged.sum() < 0.01 * present.sum()
+    gap = regrid_scene(Scene("gap", np.array([0.0, 10.0, 50.0]), np.array([1.0]),
+                             np.array([[[0.0, 0.0]], [[0.4, 0.0]], [[2.0, 0.0]]])), 0.04)
+    assert len(gap.frames) == 6 and int(gap.present.sum()) == 3  # 0, 0.4 and 2.0 s

@@ -137,3 +137,29 @@ def test_missing_checkpoint_is_a_clear_error(tmp_path: Path, capsys: pytest.Capt
     rc = main(["evaluate", "--fold", "eth", "--model", str(tmp_path / "none.pt")])
     assert rc == 2
     assert "no checkpoint" in capsys.readouterr().err
+
+
+def test_evaluate_scores_any_crowd_file_as_it_scores_a_fold(tmp_path: Path) -> None:
+    """`sattn evaluate --scenes`: a file from elsewhere (here ETH's test file written with
+    spaces, and twice under two names) scores as the fold does, per file and pooled."""
+    torch.manual_seed(0)
+    ckpt = tmp_path / "m.pt"
+    save_checkpoint(ckpt, SocialAttention(TINY), fold="eth")
+    text = DataRoot.open(None).read("eth/test/biwi_eth.txt").replace("\t", " ")
+    files = [tmp_path / "a.txt", tmp_path / "b.txt"]
+    for f in files:
+        f.write_text(text)
+    fold, scenes = tmp_path / "fold.json", tmp_path / "scenes.json"
+    assert main(["evaluate", "--fold", "eth", "--model", str(ckpt), "--samples", "0",
+                 "--json", str(fold)]) == 0
+    assert main(["evaluate", "--scenes", *map(str, files), "--model", str(ckpt), "--samples",
+                 "0", "--json", str(scenes)]) == 0
+    want = json.loads(fold.read_text())["folds"]["eth"]
+    got = json.loads(scenes.read_text())
+    assert list(got["scenes"]) == ["a.txt", "b.txt"]
+    for who in ("social-attention", "cv"):
+        for part in (got["scenes"]["a.txt"], got["all"]):
+            assert part[who]["ade"] == pytest.approx(want[who]["ade"], abs=1e-6)
+    assert got["all"]["cv"]["n_peds"] == 2 * want["cv"]["n_peds"]
+    with pytest.raises(SystemExit):
+        main(["evaluate", "--fold", "eth", "--frame-s", "0.04"])
