@@ -290,6 +290,8 @@ data:
         # location by URI: a named one has no URI to go by when the request line is bad)
         error_page 400 494 /_sattn/400;
         error_page 414 /_sattn/414;
+        error_page 501 /_sattn/501;
+        error_page 505 /_sattn/505;
         location / {
           proxy_pass http://sattn_http;
           proxy_http_version 1.1;
@@ -320,6 +322,16 @@ data:
           internal;
           default_type application/problem+json;
           return 200 '{"type":"about:blank","title":"URI Too Long","status":414,"detail":"request: its URI over the proxy limit","code":"INVALID_ARGUMENT","field":null}';
+        }
+        location = /_sattn/501 {
+          internal;
+          default_type application/problem+json;
+          return 200 '{"type":"about:blank","title":"Not Implemented","status":501,"detail":"request: a transfer encoding the proxy does not take","code":"INVALID_ARGUMENT","field":null}';
+        }
+        location = /_sattn/505 {
+          internal;
+          default_type application/problem+json;
+          return 200 '{"type":"about:blank","title":"HTTP Version Not Supported","status":505,"detail":"request: HTTP/1.0 or 1.1 only on this port","code":"INVALID_ARGUMENT","field":null}';
         }
         location @too_large {
           default_type application/problem+json;

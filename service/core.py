@@ -202,8 +202,9 @@ class Predictor:
             async with s.lock:
                 self._still(session_id, s)  # after waiting for the lock
                 if s.repeats(frame):  # a retry of a frame taken already: its answer again
+                    _in_time(deadline)
                     s.last_used = self.store.clock()
-                    self.metrics.frames.labels(api=api).inc()
+                    self.metrics.frames_repeated.labels(api=api).inc()
                     return s.update()
                 draft = s.draft(frame)
                 before = s.tracks

@@ -164,13 +164,21 @@ class PredictorServicer:
     def __init__(self, core: Predictor) -> None:
         self.core = core
 
-    def _check_routed(self, context: grpc.aio.ServicerContext, session_id: str) -> None:
+    def _check_routed(self, context: grpc.aio.ServicerContext, session_id: str,
+                      opens: bool = False) -> None:
         """A call routed by the metadata x-sattn-session (the proxy hashes it) must be about
         that session: one that names another in its message may have reached the wrong
         replica. Through the proxy (ROUTE_KEY), a call about a session without that metadata
         reached a replica at random: refused, every time, rather than NOT_FOUND on most
-        replicas and taken on one."""
+        replicas and taken on one; so is one whose key differs from its metadata (given twice:
+        nginx from 1.23 hashes the values joined, the replica reads the first)."""
         routed = _metadata(context, SESSION_HEADER)
+        route = _metadata(context, ROUTE_KEY)  # (the session's own id when it routed the call)
+        if (session_id or opens) and routed and route and route != routed:
+            self.core.metrics.errors.labels(kind="INVALID_ARGUMENT").inc()
+            raise InvalidArgument(f"{SESSION_HEADER}: the proxy routed this call by "
+                                  f"{_brief(route)!r}, not by the session this metadata names "
+                                  f"({_brief(routed)!r}): give it once", SESSION_HEADER)
         if not session_id:
             return
         if routed and routed != session_id:
@@ -178,7 +186,6 @@ class PredictorServicer:
             raise InvalidArgument(f"session_id: {_brief(session_id)!r} is not the session the "
                                   f"metadata {SESSION_HEADER} names ({_brief(routed)!r}), which "
                                   "routes the call", "session_id")
-        route = _metadata(context, ROUTE_KEY)  # (the session's own id when it routed the call)
         if not routed and route and route != session_id:
             self.core.metrics.errors.labels(kind="INVALID_ARGUMENT").inc()
             raise InvalidArgument(
@@ -213,12 +220,14 @@ class PredictorServicer:
         """The call's answer; a SattnError (or a malformed request) aborts with its status.
         One log line per call."""
         await context.send_initial_metadata(((REPLICA_KEY, self.core.settings.replica),))
-        start, status = time.perf_counter(), "OK"
+        start, status, answer = time.perf_counter(), "OK", None
         try:
             if isinstance(request, _Malformed):
                 raise request.error
-            self._check_routed(context, getattr(request, "session_id", ""))
-            return await call()
+            self._check_routed(context, getattr(request, "session_id", ""),
+                               opens=method == "CreateSession")
+            answer = await call()
+            return answer
         except SattnError as err:
             status = err.code
             await context.abort_with_status(rich_status(err))
@@ -228,7 +237,8 @@ class PredictorServicer:
             raise
         finally:
             _log_call(method, _ended(context, status), start, _metadata(context, "x-request-id"),
-                      getattr(request, "session_id", None) or None)
+                      getattr(request, "session_id", None) or getattr(answer, "session_id", None)
+                      or None)  # (a session opened without an id in the message: the new one)
 
     async def Predict(self, request: pb.PredictRequest, context: grpc.aio.ServicerContext,
                       ) -> pb.Prediction:

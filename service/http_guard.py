@@ -32,7 +32,7 @@ import h11
 from uvicorn.protocols.http.h11_impl import H11Protocol
 
 __all__ = ["HEADER_TIMEOUT_S", "SEND_TIMEOUT_S", "GuardedH11", "quiet_accept_errors",
-           "connections_allowed", "raise_descriptor_limit"]
+           "accept_backlog", "connections_allowed", "raise_descriptor_limit"]
 
 log = logging.getLogger("sattn")
 
@@ -90,7 +90,13 @@ class GuardedH11(H11Protocol):
 
     def send_400_response(self, msg: str) -> None:
         """uvicorn's answer to bytes that are not HTTP/1.1 (h11 cannot parse them), as
-        problem+json like every other refusal (uvicorn's own is text/plain)."""
+        problem+json like every other refusal (uvicorn's own is text/plain). Once an answer has
+        begun (or was sent, as a 401 before its body came), none can follow: the connection
+        is closed (uvicorn's own raised out of data_received, a traceback a client could
+        make once per connection)."""
+        if self.conn.our_state not in (h11.IDLE, h11.SEND_RESPONSE):
+            self.transport.close()
+            return
         body = json.dumps({
             "type": "about:blank", "title": "Bad Request", "status": 400,
             "detail": f"request: not valid HTTP/1.1 ({msg.rstrip('.').lower()})",
@@ -228,3 +234,12 @@ def connections_allowed(wanted: int, descriptors: int, reserved: int) -> int:
     a connection is refused with a 503 (gRPC: closed); past the descriptors, accepts fail and
     the client is left hanging."""
     return min(wanted, max(MIN_CONNECTIONS, (descriptors - reserved) // 2))
+
+
+def accept_backlog(descriptors: int, connections: int) -> int:
+    """The REST port's listen backlog, uvicorn's 2048 at most. asyncio accepts up to that many
+    connections in one turn of the loop, each holding a descriptor before any is refused, and
+    those it aborts are closed a turn later: a quarter of the descriptors the two ports' caps
+    leave, a turn. (A 1,500-connection burst under a lowered cap with 2048 ran out of
+    descriptors, and its 503s took up to 3 s.)"""
+    return max(MIN_CONNECTIONS, min(2048, (descriptors - 2 * connections) // 4))

@@ -33,6 +33,8 @@ class Metrics:
         self.errors = Counter("sattn_errors", "Rejected requests and failures by kind",
                               ["kind"], registry=r)
         self.frames = Counter("sattn_frames", "Frames accepted", ["api"], registry=r)
+        self.frames_repeated = Counter("sattn_frames_repeated", "A session's latest frame sent "
+                                       "again (a retry), answered again", ["api"], registry=r)
         self.steps = Counter("sattn_steps", "Session steps taken (0.4 s each)", registry=r)
         self.windows = Counter("sattn_windows", "Window predictions", ["api"], registry=r)
 

@@ -24,6 +24,7 @@ from .engine import Engine
 from .grpc_api import TRANSPORT_LIMIT, add_services, set_serving
 from .http_guard import (
     GuardedH11,
+    accept_backlog,
     connections_allowed,
     quiet_accept_errors,
     raise_descriptor_limit,
@@ -147,6 +148,7 @@ class Service:
             access_log=False,
             log_config=None,  # (its loggers go to ours: JSON lines, logs.configure)
             timeout_graceful_shutdown=int(s.grace_s), timeout_keep_alive=HTTP_KEEP_ALIVE_S,
+            backlog=accept_backlog(descriptors, connections),
             ssl_certfile=None if s.tls_cert is None else str(s.tls_cert),
             ssl_keyfile=None if s.tls_key is None else str(s.tls_key))
         self.http = _Uvicorn(config)

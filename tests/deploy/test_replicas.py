@@ -207,7 +207,10 @@ def test_sessions_keep_their_replica_and_survive_a_kill_and_a_drain(cluster):
     assert r.json()["code"] == "RESOURCE_EXHAUSTED"
     host, port = c["http"].rsplit("/", 1)[1].split(":")
     for junk, status in ((b"NOT HTTP\r\n\r\n", 400), (b"GET /x HTTP/1.1\r\nHost x\r\n\r\n", 400),
-                         (b"GET /" + b"a" * 20000 + b" HTTP/1.1\r\nHost: a\r\n\r\n", 414)):
+                         (b"GET /" + b"a" * 20000 + b" HTTP/1.1\r\nHost: a\r\n\r\n", 414),
+                         (b"GET /livez HTTP/2.0\r\nHost: a\r\n\r\n", 505),
+                         (b"POST /v1/predict HTTP/1.1\r\nHost: a\r\nTransfer-Encoding: gzip\r\n"
+                          b"\r\n", 501)):
         with socket.create_connection((host, int(port)), timeout=5) as sock:
             sock.sendall(junk)
             got = b""

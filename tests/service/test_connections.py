@@ -7,6 +7,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import json
+import logging
 import socket
 import threading
 import time
@@ -363,6 +364,7 @@ def test_a_low_open_files_limit_lowers_max_connections_so_that_past_it_they_are_
     clients hung."""
     import os
     import resource
+    import shutil
     import subprocess
     import sys
 
@@ -399,9 +401,32 @@ def test_a_low_open_files_limit_lowers_max_connections_so_that_past_it_they_are_
             s.close()
         time.sleep(0.5)
         assert httpx.get(f"http://127.0.0.1:{port}/livez", timeout=5).status_code == 200
+        # the listen backlog fits the descriptors left too: asyncio accepts a backlog's worth
+        # in one turn before any is refused (uvicorn's 2048 ran a burst out of descriptors)
+        if shutil.which("ss"):  # (its Send-Q of a listening socket: the backlog)
+            out = subprocess.run(["ss", "-ltnH", f"sport = :{port}"], capture_output=True,
+                                 text=True, check=True).stdout.split()
+            assert int(out[2]) == http_guard.accept_backlog(limit, 40) == 64
     finally:
         for s in held:
             s.close()
         proc.terminate()
         proc.wait(30)
     assert "MAX_CONNECTIONS 4096 lowered to 40" in (tmp_path / "serve.log").read_text()
+
+
+def test_bytes_that_are_not_http_after_an_early_answer_close_the_connection_quietly(
+        make_server, caplog):
+    """A keyless request is answered 401 before its body is read; a body that then does not
+    parse left no answer possible, and uvicorn's 400 raised out of data_received (asyncio
+    logged a fatal error with a traceback)."""
+    r = make_server(api_keys="k1")
+    with caplog.at_level(logging.ERROR):
+        s = connect(r, b"POST /v1/predict HTTP/1.1\r\nHost: x\r\nContent-Type: application/json"
+                    b"\r\nTransfer-Encoding: chunked\r\n\r\n5\r\n{\"a\":")
+        time.sleep(0.3)
+        s.sendall(b"\r\nzz\r\n\r\n")
+        status, _ = answer(s)  # (the 401, then the end: answer reads to it)
+        assert status == 401
+        assert httpx.get(f"{r.url}/livez").status_code == 200
+    assert not [x for x in caplog.records if x.levelno >= logging.ERROR], caplog.text

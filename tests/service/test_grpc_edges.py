@@ -173,6 +173,14 @@ def test_behind_the_proxy_a_session_without_an_id_opens_where_it_was_routed(serv
     odd = g.CreateSession(pb.CreateSessionRequest(), metadata=(("x-sattn-route", "a b"),),
                           timeout=10)
     assert odd.session_id not in ("a b", "")
+    # the metadata given twice: nginx (from 1.23) hashes the values joined, the replica would
+    # read the first; refused, with or without an id in the message
+    for req in (pb.CreateSessionRequest(), pb.CreateSessionRequest(session_id="h1")):
+        with pytest.raises(grpc.RpcError) as e:
+            g.CreateSession(req, metadata=((SESSION_HEADER, "h1"), ("x-sattn-route", "h1, h1")),
+                            timeout=10)
+        assert e.value.code() == grpc.StatusCode.INVALID_ARGUMENT
+        assert "give it once" in e.value.details()
     # a stream: its first frame without an id opens the session under the stream's key, and
     # its later frames reach it; a frame naming another session is refused in its update
     frames = [pb.Frame(t=0.4 * k, detections=[pb.Detection(id="a", x=0.4 * k)]) for k in range(3)]

@@ -46,10 +46,14 @@ def test_grpc_calls_and_streams_are_logged(server: Running, caplog):
                                   metadata=(("x-request-id", "g-7"),))
         list(server.grpc.StreamFrames(iter([pb.Frame(session_id="log-g", t=0.0)] * 1),
                                       timeout=10))
+        made = server.grpc.CreateSession(pb.CreateSessionRequest(), timeout=10)
     got = lines(caplog, "sattn.requests")
     create = next(x for x in got if x["method"] == "CreateSession")
     assert create["api"] == "grpc" and create["status"] == "OK"
     assert create["request_id"] == "g-7"
+    # a session opened without an id in the message is logged by the id it was given
+    assert [x["session_id"] for x in got if x["method"] == "CreateSession"][-1] == \
+        made.session_id
     stream = next(x for x in got if x["method"] == "StreamFrames")
     assert stream["session_id"] == "log-g" and stream["frames"] == 1
 

@@ -296,6 +296,9 @@ def test_the_latest_frame_sent_again_is_answered_again_and_changes_nothing(serve
     again = server.http.post(f"/v1/sessions/{sid}/frames", json=body)
     assert again.status_code == 200 and again.json() == first.json()  # samples included
     assert server.http.get(f"/v1/sessions/{sid}").json() == before
+    late = server.http.post(f"/v1/sessions/{sid}/frames", json=body,
+                            headers={"X-Request-Timeout": "0.000000001"})
+    assert late.status_code == 504  # a retry meets its deadline too
     moved = frame(2.0, {"a": (2.1, 0.0), "b": (3.0, 1.5)}, samples=3)
     r = server.http.post(f"/v1/sessions/{sid}/frames", json=moved)
     assert r.status_code == 409 and r.json()["field"] == "t"
