@@ -247,6 +247,17 @@ def test_sessions_keep_their_replica_and_survive_a_kill_and_a_drain(cluster):
             assert not ups[0].error.code
             assert replica_of(c, ups[0].session_id, "grpc")  # (NOT_FOUND raises)
 
+    # 1f. a client in another language (Node's grpc-js, tests/client/node) through the proxy:
+    # its session calls carry x-sattn-session, so its session keeps one replica
+    node_dir = ROOT / "tests" / "client" / "node"
+    if shutil.which("node") and (node_dir / "node_modules" / "@grpc" / "grpc-js").is_dir():
+        done = subprocess.run(["node", "client.js", c["grpc"], str(ROOT / "proto")],
+                              cwd=node_dir, capture_output=True, text=True, timeout=120)
+        assert done.returncode == 0, done.stderr
+        seen = json.loads(done.stdout)
+        assert seen["stream"]["n"] == 11 and seen["push"]["steps"] == 3, seen
+        assert seen["get"]["steps"] == 3 and seen["deleted"] == {}
+
     # 2. the replica holding most sessions is killed: nobody sees an error, and those sessions
     # heal on another replica (their predictions at once: the SDK replays their history)
     names = [r.name for r in c["replicas"]]
