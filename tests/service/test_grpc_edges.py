@@ -4,7 +4,9 @@ first frame that is not taken, and which session a stream's frames without an id
 
 from __future__ import annotations
 
+import logging
 import threading
+import time
 
 import grpc
 import pytest
@@ -82,15 +84,23 @@ def test_garbage_to_health_and_reflection_is_invalid_argument(server):
     assert listed[0].list_services_response.service
 
 
-def test_a_routed_call_with_a_huge_id_is_refused_in_a_short_message(server):
+def test_a_routed_call_with_a_huge_id_is_refused_in_a_short_message(server, caplog):
     # the refusal quoted both ids whole: 5000 characters made its trailers too large for the
-    # client (RESOURCE_EXHAUSTED), and a megabyte of id in a stream ended the stream
+    # client (RESOURCE_EXHAUSTED), and a megabyte of id in a stream ended the stream; the
+    # request log, whole too
     huge = "x" * 5000
-    with pytest.raises(grpc.RpcError) as e:
-        server.grpc.GetSession(pb.GetSessionRequest(session_id=huge), timeout=10,
-                               metadata=((SESSION_HEADER, "abc"),))
+    with caplog.at_level(logging.INFO):
+        with pytest.raises(grpc.RpcError) as e:
+            server.grpc.GetSession(pb.GetSessionRequest(session_id=huge), timeout=10,
+                                   metadata=((SESSION_HEADER, "abc"),))
+        end = time.monotonic() + 5  # (the line is written once the call has ended)
+        while not (logged := [r for r in caplog.records if r.name == "sattn.requests"
+                              and getattr(r, "method", "") == "GetSession"]):
+            assert time.monotonic() < end, "the call was not logged"
+            time.sleep(0.05)
     assert e.value.code() == grpc.StatusCode.INVALID_ARGUMENT
     assert len(e.value.details()) < 600
+    assert all(len(r.session_id) <= 131 for r in logged)  # type: ignore[attr-defined]  (128 + ...)
     ups = list(server.grpc.StreamFrames(iter([pb.Frame(session_id="\0" * (1 << 19), t=0.0),
                                               pb.Frame(session_id="abc", t=0.0)]),
                                         timeout=10, metadata=((SESSION_HEADER, "abc"),)))
