@@ -127,7 +127,8 @@ class PredictorServicer:
     def PushFrame(self, request, context):
         """One frame of detections into a session; the latest prediction back. A bad frame is
         rejected (INVALID_ARGUMENT, FAILED_PRECONDITION for time going backwards,
-        RESOURCE_EXHAUSTED for too many tracks) and leaves the session exactly as it was.
+        RESOURCE_EXHAUSTED for too many tracks) and leaves the session exactly as it was. The
+        session's latest frame sent again unchanged is answered again (a safe retry).
         """
         context.set_code(grpc.StatusCode.UNIMPLEMENTED)
         context.set_details('Method not implemented!')
@@ -148,7 +149,10 @@ class PredictorServicer:
 
         Every session call and stream may carry the metadata x-sattn-session, the session id a
         proxy routes it by (deploy/README.md); a message that names another session than it is
-        refused, INVALID_ARGUMENT (a stream's frame: in its update).
+        refused, INVALID_ARGUMENT (a stream's frame: in its update). Through deploy/'s proxy it
+        must: a session call without it is refused, INVALID_ARGUMENT (field x-sattn-session),
+        since it would reach a replica at random; a CreateSession without an id, or a stream
+        whose first frame names none, opens its session where the proxy routed it.
         """
         context.set_code(grpc.StatusCode.UNIMPLEMENTED)
         context.set_details('Method not implemented!')
