@@ -3,25 +3,38 @@ transport, answers and errors back to domain types, the replay history of a sess
 
 from __future__ import annotations
 
+import contextlib
+import contextvars
 import json
+import math
+import numbers
+import operator
 import random
 import secrets
 import ssl
 import time
 from collections import deque
-from collections.abc import Iterable, Mapping, Sequence
+from collections.abc import Iterable, Iterator, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 from urllib.parse import urlsplit
 
 import grpc
+import httpcore
 import httpx
 from google.protobuf.message import DecodeError
 from google.rpc import error_details_pb2, status_pb2
 
 from . import convert_json as js
 from . import convert_pb as cv
-from .errors import DeadlineExceeded, SattnError, Unavailable, error_for_code
+from .errors import (
+    DeadlineExceeded,
+    InvalidArgument,
+    SattnError,
+    Unavailable,
+    error_for_code,
+    is_known_code,
+)
 from .proto import predictor_pb2 as pb
 from .types import (
     DT,
@@ -53,10 +66,11 @@ def new_session_id() -> str:
 HEADER_MARGIN_S = 0.1
 
 
-def http_headers(timeout: float, api_key: str | None = None) -> dict[str, str]:
+def http_headers(timeout: float | None, api_key: str | None = None) -> dict[str, str]:
     """Headers of every REST request: the client's timeout less HEADER_MARGIN_S, so the server
-    drops work that nobody will read; and the API key, if any."""
-    out = {TIMEOUT_HEADER: f"{timeout - min(HEADER_MARGIN_S, timeout / 4):g}"}
+    drops work that nobody will read (none without a timeout); and the API key, if any."""
+    out = {} if timeout is None else {
+        TIMEOUT_HEADER: f"{timeout - min(HEADER_MARGIN_S, timeout / 4):g}"}
     if api_key is not None:
         out["Authorization"] = f"Bearer {api_key}"
     return out
@@ -64,9 +78,12 @@ def http_headers(timeout: float, api_key: str | None = None) -> dict[str, str]:
 
 def http_transport_error(err: Exception) -> SattnError:
     """An httpx transport failure: waiting past the timeout for an answer is DeadlineExceeded
-    (the server dropped the work, or will); anything else (refused, reset, no connection in
-    time) is Unavailable, which is retried."""
+    (the server dropped the work, or will); a body that cannot be decoded (a bad gzip) is not
+    sattn's answer; anything else (refused, reset, no connection in time) is Unavailable,
+    which is retried."""
     text = f"{type(err).__name__}: {err}"
+    if isinstance(err, httpx.DecodingError):
+        return SattnError(f"not an answer of sattn's: {text}")
     if isinstance(err, httpx.TimeoutException) and not isinstance(err, httpx.ConnectTimeout):
         return DeadlineExceeded(text)
     return Unavailable(text)
@@ -119,6 +136,75 @@ def close_watched(channel: grpc.Channel, callback: Any) -> None:
     channel.close()
 
 
+# The deadline of the sync REST call under way on this thread (monotonic seconds; None: none).
+# httpx's timeout bounds each read, so a server that trickles its answer a byte at a time held
+# a call for ever: every read and write of the call's connection is bounded by what is left.
+_DEADLINE: contextvars.ContextVar[float | None] = contextvars.ContextVar("_DEADLINE",
+                                                                          default=None)
+
+
+def _left(timeout: float | None) -> float | None:
+    end = _DEADLINE.get()
+    if end is None:
+        return timeout
+    left = end - time.monotonic()
+    if left <= 0:
+        raise httpcore.ReadTimeout("the call's deadline passed")
+    return left if timeout is None else min(timeout, left)
+
+
+class _DeadlineStream(httpcore.NetworkStream):
+    def __init__(self, stream: httpcore.NetworkStream) -> None:
+        self._stream = stream
+
+    def read(self, max_bytes: int, timeout: float | None = None) -> bytes:
+        return self._stream.read(max_bytes, _left(timeout))
+
+    def write(self, buffer: bytes, timeout: float | None = None) -> None:
+        self._stream.write(buffer, _left(timeout))
+
+    def close(self) -> None:
+        self._stream.close()
+
+    def start_tls(self, ssl_context: ssl.SSLContext, server_hostname: str | None = None,
+                  timeout: float | None = None) -> httpcore.NetworkStream:
+        return _DeadlineStream(self._stream.start_tls(ssl_context, server_hostname,
+                                                      _left(timeout)))
+
+    def get_extra_info(self, info: str) -> Any:
+        return self._stream.get_extra_info(info)
+
+
+class _DeadlineBackend(httpcore.SyncBackend):
+    def connect_tcp(self, host: str, port: int, timeout: float | None = None,
+                    local_address: str | None = None,
+                    socket_options: Iterable[Any] | None = None) -> httpcore.NetworkStream:
+        return _DeadlineStream(super().connect_tcp(host, port, _left(timeout), local_address,
+                                                   socket_options))
+
+
+def http_transport(ca: str | None) -> httpx.HTTPTransport:
+    """The sync client's transport, whose connections honour the call's whole deadline
+    (call_deadline), not only httpx's per-read timeout."""
+    verify = http_verify(ca)
+    transport = httpx.HTTPTransport(verify=verify)
+    transport._pool = httpcore.ConnectionPool(  # (httpx's own pool and limits, our backend)
+        ssl_context=httpx.create_ssl_context(verify=verify), max_connections=100,
+        max_keepalive_connections=20, keepalive_expiry=5.0, network_backend=_DeadlineBackend())
+    return transport
+
+
+@contextlib.contextmanager
+def call_deadline(timeout: float | None) -> Iterator[None]:
+    """Within: the sync REST call under way ends by `timeout` seconds from now, whatever the
+    server trickles (a read past it is a ReadTimeout: DeadlineExceeded)."""
+    token = _DEADLINE.set(None if timeout is None else time.monotonic() + timeout)
+    try:
+        yield
+    finally:
+        _DEADLINE.reset(token)
+
+
 def http_verify(ca: str | None) -> ssl.SSLContext | bool:
     """httpx's verify: a context trusting the CA certificate file `ca`, or the system's roots."""
     return True if ca is None else ssl.create_default_context(cafile=ca)
@@ -129,28 +215,97 @@ def auth_metadata(api_key: str | None) -> tuple[tuple[str, str], ...]:
     return () if api_key is None else (("authorization", f"Bearer {api_key}"),)
 
 
+def _number(v: Any, field: str) -> float:
+    """A coordinate or a time as a float: any real number (numpy's too), not a bool or a
+    string, which the server refuses over REST (and protobuf would take as 1.0 or fail on)."""
+    if isinstance(v, bool) or not isinstance(v, numbers.Real):
+        raise InvalidArgument(f"{field}: must be a number, not {type(v).__name__} {v!r}", field)
+    return float(v)
+
+
+def _count(v: Any, field: str) -> int:
+    """samples or modes: a whole number (numpy's too), not a bool, a float or a string."""
+    if isinstance(v, bool):
+        raise InvalidArgument(f"{field}: must be a whole number, not {v!r}", field)
+    try:
+        return operator.index(v)
+    except TypeError:
+        raise InvalidArgument(f"{field}: must be a whole number, not {type(v).__name__} "
+                              f"{v!r}", field) from None
+
+
+def _id(v: Any, field: str) -> str:
+    """A track id: a string, or a tracker's whole number."""
+    if isinstance(v, str):
+        return v
+    if isinstance(v, numbers.Integral) and not isinstance(v, bool):
+        return str(int(v))
+    raise InvalidArgument(f"{field}: must be a string (or a whole number), not "
+                          f"{type(v).__name__} {v!r}", field)
+
+
+def _point(p: Any, field: str) -> tuple[float, float]:
+    try:
+        x, y = p
+    except (TypeError, ValueError):
+        raise InvalidArgument(f"{field}: must be [x, y] or None, not {p!r}", field) from None
+    return _number(x, f"{field}.x"), _number(y, f"{field}.y")
+
+
 def to_window(window: WindowLike, samples: int = 0, modes: int = 0) -> Window:
-    """{"p1": [[x, y], None, ...], ...} (or a Window) as a Window."""
+    """{"p1": [[x, y], None, ...], ...} (or a Window) as a Window; a malformed one is
+    InvalidArgument here, naming the field as the server would."""
     if isinstance(window, Window):
         return window
-    return Window(tuple(AgentWindow(str(i), tuple(
-        None if p is None else (float(p[0]), float(p[1])) for p in ps))
-        for i, ps in window.items()), samples, modes)
+    if not isinstance(window, Mapping):
+        raise InvalidArgument("window: must be {id: [[x, y] or None, ...]}, not "
+                              f"{type(window).__name__}", "agents")
+    agents = []
+    for k, (i, ps) in enumerate(window.items()):
+        field = f"agents[{k}]"
+        if isinstance(ps, str | bytes) or not isinstance(ps, Iterable):
+            raise InvalidArgument(f"{field}.positions: must be a list of [x, y] or None",
+                                  f"{field}.positions")
+        agents.append(AgentWindow(_id(i, f"{field}.id"), tuple(
+            None if p is None else _point(p, f"{field}.positions[{j}]")
+            for j, p in enumerate(ps))))
+    return Window(tuple(agents), _count(samples, "samples"), _count(modes, "modes"))
 
 
-def _detection(d: DetectionLike) -> Detection:
+def _detection(d: Any, field: str) -> Detection:
     if isinstance(d, Detection):
-        return d
+        if type(d.id) is str and type(d.x) is float and type(d.y) is float:
+            return d
+        return Detection(_id(d.id, f"{field}.id"), _number(d.x, f"{field}.x"),
+                         _number(d.y, f"{field}.y"))
     if isinstance(d, Mapping):
-        return Detection(str(d["id"]), float(d["x"]), float(d["y"]))
-    i, x, y = d
-    return Detection(str(i), float(x), float(y))
+        missing = [k for k in ("id", "x", "y") if k not in d]
+        if missing:
+            raise InvalidArgument(f"{field}: no {', '.join(missing)}", f"{field}.{missing[0]}")
+        return Detection(_id(d["id"], f"{field}.id"), _number(d["x"], f"{field}.x"),
+                         _number(d["y"], f"{field}.y"))
+    try:
+        i, x, y = d
+    except (TypeError, ValueError):
+        raise InvalidArgument(f"{field}: must be (id, x, y), {{'id', 'x', 'y'}} or a "
+                              f"Detection, not {d!r}", field) from None
+    return Detection(_id(i, f"{field}.id"), _number(x, f"{field}.x"), _number(y, f"{field}.y"))
 
 
-def to_frame(t: float, detections: Iterable[DetectionLike], samples: int = 0,
-             modes: int = 0) -> Frame:
-    """A frame at t seconds from Detection objects, {"id", "x", "y"} dicts or (id, x, y)."""
-    return Frame(float(t), tuple(_detection(d) for d in detections), samples, modes)
+def to_frame(t: float, detections: Iterable[DetectionLike] | Mapping[Any, Any],
+             samples: int = 0, modes: int = 0) -> Frame:
+    """A frame at t seconds from Detection objects, {"id", "x", "y"} dicts, (id, x, y)
+    tuples, or one {id: (x, y)} mapping; a malformed one is InvalidArgument here."""
+    if isinstance(detections, Mapping):  # {id: (x, y)}: not its keys, read as detections
+        items: list[Any] = [(i, *_point(p, f"detections[{k}]"))
+                            for k, (i, p) in enumerate(detections.items())]
+    elif isinstance(detections, str | bytes) or not isinstance(detections, Iterable):
+        raise InvalidArgument("detections: must be a list of detections", "detections")
+    else:
+        items = list(detections)
+    return Frame(_number(t, "t"), tuple(_detection(d, f"detections[{k}]")
+                                        for k, d in enumerate(items)),
+                 _count(samples, "samples"), _count(modes, "modes"))
 
 
 # -- REST ------------------------------------------------------------------------------------
@@ -187,20 +342,56 @@ PROXY_ERRORS: dict[int, type[SattnError]] = {
     DeadlineExceeded.http_status: DeadlineExceeded}
 
 
-def http_decode(op: str, status: int, content: bytes) -> Any:
-    """The call's answer, or the typed error of a problem+json body."""
-    if status >= 400:
-        try:
-            body = json.loads(content)
-            raise error_for_code(body.get("code", ""), body.get("detail", ""), body.get("field"))
-        except (ValueError, AttributeError):  # not ours: a proxy's page
-            raise PROXY_ERRORS.get(status, SattnError)(f"HTTP {status}: {content[:200]!r}"
-                                                      ) from None
+MAX_RETRY_AFTER_S = 3600.0
+
+
+def sane_retry_after(seconds: Any) -> float | None:
+    """A server's retry delay as seconds the caller may wait, or None: not a number, negative,
+    not finite (an HTTP-date, a typo), or capped at MAX_RETRY_AFTER_S."""
+    try:
+        value = float(seconds)
+    except (TypeError, ValueError):
+        return None
+    if not math.isfinite(value) or value < 0:
+        return None
+    return min(value, MAX_RETRY_AFTER_S)
+
+
+def http_error(status: int, content: bytes, retry_after: str | None = None) -> SattnError:
+    """The typed error of a failed REST call: ours (problem+json with a known code), else by
+    its status, as a proxy's page (its gateway statuses mean what ours do)."""
+    retry = sane_retry_after(retry_after) if retry_after is not None else None
+    try:
+        body = json.loads(content)
+    except ValueError:
+        body = None
+    if isinstance(body, dict) and is_known_code(body.get("code")):
+        field = body.get("field")
+        return error_for_code(body["code"], str(body.get("detail") or body["code"]),
+                              field if isinstance(field, str) else None, retry)
+    return PROXY_ERRORS.get(status, SattnError)(f"HTTP {status}: {content[:200]!r}", None,
+                                                retry)
+
+
+def http_decode(op: str, status: int, content: bytes, retry_after: str | None = None) -> Any:
+    """The call's answer; the typed error of any status but 2xx (a redirect too: none is
+    followed); an answer that is not sattn's (a captive portal's page, a truncated or
+    foreign body) is a SattnError saying so, never a parser's own exception."""
+    if not 200 <= status < 300:
+        raise http_error(status, content, retry_after)
     if op == "delete":
         return None
-    body = json.loads(content)
-    return {"predict": js.prediction_from_json, "create": lambda d: d["session_id"],
-            "get": js.session_from_json, "push": js.update_from_json}[op](body)
+    try:
+        body = json.loads(content)
+        if op == "create":
+            if not isinstance(body, dict) or not isinstance(body.get("session_id"), str):
+                raise ValueError("no session_id")
+            return body["session_id"]
+        return {"predict": js.prediction_from_json, "get": js.session_from_json,
+                "push": js.update_from_json}[op](body)
+    except (ValueError, KeyError, TypeError, AttributeError, IndexError) as err:
+        raise SattnError(f"HTTP {status}: not an answer of sattn's ({type(err).__name__}: "
+                         f"{err}): {content[:200]!r}") from None
 
 
 # -- gRPC ------------------------------------------------------------------------------------
@@ -238,17 +429,18 @@ def _rich_details(err: grpc.RpcError) -> tuple[str | None, float | None]:
     field, retry = None, None
     try:
         status = status_pb2.Status.FromString(blob)
-    except DecodeError:
+        for d in status.details:
+            if d.Is(error_details_pb2.BadRequest.DESCRIPTOR):
+                bad = error_details_pb2.BadRequest()
+                d.Unpack(bad)
+                field = bad.field_violations[0].field if bad.field_violations else field
+            elif d.Is(error_details_pb2.RetryInfo.DESCRIPTOR):
+                info = error_details_pb2.RetryInfo()
+                d.Unpack(info)
+                retry = sane_retry_after(info.retry_delay.seconds
+                                         + info.retry_delay.nanos / 1e9)
+    except DecodeError:  # (a blob, or a detail in it, that does not parse: none of it used)
         return None, None
-    for d in status.details:
-        if d.Is(error_details_pb2.BadRequest.DESCRIPTOR):
-            bad = error_details_pb2.BadRequest()
-            d.Unpack(bad)
-            field = bad.field_violations[0].field if bad.field_violations else field
-        elif d.Is(error_details_pb2.RetryInfo.DESCRIPTOR):
-            info = error_details_pb2.RetryInfo()
-            d.Unpack(info)
-            retry = info.retry_delay.seconds + info.retry_delay.nanos / 1e9
     return field, retry
 
 

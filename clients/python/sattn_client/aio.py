@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import time
 from collections import deque
 from collections.abc import AsyncIterable, AsyncIterator, Iterable
 from typing import Any
@@ -13,7 +14,7 @@ import httpx
 
 from . import _wire as w
 from .convert_pb import frame_to_pb, update_from_pb
-from .errors import FailedPrecondition, NotFound, SattnError, Unavailable
+from .errors import DeadlineExceeded, FailedPrecondition, NotFound, SattnError, Unavailable
 from .proto import predictor_pb2_grpc as pb_grpc
 from .types import Frame, Prediction, SessionInfo, SessionUpdate
 
@@ -23,7 +24,7 @@ __all__ = ["AsyncClient", "AsyncSession"]
 class AsyncClient:
     """`AsyncClient("http://host:8000")` or `AsyncClient("grpc://host:50051")`; see Client."""
 
-    def __init__(self, url: str, timeout: float = 10.0, reconnect_s: float = 30.0,
+    def __init__(self, url: str, timeout: float | None = 10.0, reconnect_s: float = 30.0,
                  backoff_s: float = 0.1, api_key: str | None = None,
                  ca: str | None = None, keepalive_s: float = w.KEEPALIVE_S) -> None:
         self.target = w.Target(url)
@@ -55,10 +56,14 @@ class AsyncClient:
         if self._http is not None:
             method, path, body = w.http_request(op, **kw)
             try:
-                r = await self._http.request(method, path, **w.http_body(body))
-            except httpx.TransportError as err:
+                # (the whole call: httpx's timeout bounds each read, not a trickled answer)
+                r = await asyncio.wait_for(self._http.request(method, path, **w.http_body(body)),
+                                           self.timeout)
+            except TimeoutError as err:
+                raise DeadlineExceeded(f"no whole answer within {self.timeout:g} s") from err
+            except (httpx.TransportError, httpx.DecodingError) as err:
                 raise w.http_transport_error(err) from err
-            return w.http_decode(op, r.status_code, r.content)
+            return w.http_decode(op, r.status_code, r.content, r.headers.get("retry-after"))
         name, req, meta = w.grpc_request(op, **kw)
         try:
             m = await getattr(self._stub, name)(req, timeout=self.timeout,
@@ -128,8 +133,9 @@ class AsyncSession:
         await self.close()
 
     async def close(self) -> None:
-        with contextlib.suppress(NotFound, Unavailable):
-            await self.client.delete_session(self.session_id)
+        """As Session.close: one try."""
+        with contextlib.suppress(SattnError):
+            await self.client._once("delete", session_id=self.session_id)
 
     async def info(self) -> SessionInfo:
         return await self.client.get_session(self.session_id)
@@ -144,7 +150,11 @@ class AsyncSession:
                 "push", session_id=self.session_id, frame=frame)
         except NotFound:
             await self._heal()
-            u = await self.client._call("push", session_id=self.session_id, frame=frame)
+            try:
+                u = await self.client._call("push", session_id=self.session_id, frame=frame)
+            except NotFound:  # (as Session._push)
+                await self.close()
+                raise
         self._history.add(frame)
         return u
 
@@ -177,10 +187,15 @@ class AsyncSession:
             return
         feed = _AsyncFeed(_aiter(frames))
         budget = w.Budget(self.client.reconnect_s, self.client.backoff_s)
+        timeout = self.client.timeout
         while True:
             call = self.client._stub.StreamFrames(
                 feed.requests(self.session_id),
                 metadata=((w.SESSION_HEADER, self.session_id), *self.client._auth))
+            fired: list[bool] = []
+            watchdog = None if timeout is None else asyncio.ensure_future(
+                _watch(call, feed, timeout, fired))
+            refused: list[Frame] = []
             lost: list[Frame] = []
             try:
                 async for m in call:
@@ -191,35 +206,55 @@ class AsyncSession:
                         self._history.add(f)
                         yield update_from_pb(m)
                     elif isinstance(err, NotFound | Unavailable):
-                        lost = [f]
+                        refused = [f]
                         break
                     else:
                         raise err
                 else:
-                    return
-            except grpc.RpcError as rpc:
+                    if feed.error is not None:
+                        raise feed.error
+                    if feed.finished and feed.waiting_since() is None:
+                        return
+                    await self.client._wait(budget, Unavailable("the stream ended early"))
+            except (grpc.RpcError, asyncio.CancelledError) as rpc:
+                if fired:  # (grpc.aio ends a cancelled call's iteration with CancelledError)
+                    raise DeadlineExceeded(f"no update for a frame within {timeout:g} s"
+                                           ) from rpc
+                if isinstance(rpc, asyncio.CancelledError):
+                    raise
+                if feed.error is not None:
+                    raise feed.error from None
                 e = w.stream_error(rpc)
                 if not isinstance(e, Unavailable):
                     raise e from rpc
                 await self.client._wait(budget, e)
             finally:
+                if watchdog is not None:
+                    watchdog.cancel()
                 lost += feed.close()
                 call.cancel()
+            for f in refused:
+                yield await self._push(f)
             for f in lost:
                 yield await self._resend(f)
+            if refused or lost:
+                budget.reset()
 
 
 class _AsyncFeed:
     """As client._Feed, for one event loop: a frame pulled for a closed call waits for the
-    next one, so that no frame reaches a session before older ones."""
+    next one, so that no frame reaches a session before older ones; an exception of the
+    caller's frames ends the requests and is kept in `error`."""
 
     def __init__(self, frames: AsyncIterator[Frame]) -> None:
         self._frames = frames
         self._pull = asyncio.Lock()
         self._epoch = 0
-        self._sent: deque[Frame] = deque()
+        self._sent: deque[tuple[Frame, float]] = deque()
         self._kept: deque[Frame] = deque()
         self._pulling: asyncio.Future[Frame | None] | None = None
+        self.finished = False
+        self.error: Exception | None = None
 
     async def requests(self, session_id: str) -> AsyncIterator[Any]:
         epoch = self._epoch
@@ -236,26 +271,50 @@ class _AsyncFeed:
                     if epoch != self._epoch:
                         self._kept.appendleft(f)
                         return
-                self._sent.append(f)
+                self._sent.append((f, time.monotonic()))
             yield frame_to_pb(f, session_id)
 
     async def _next(self) -> Frame | None:
-        """The next frame (None at the end). A call cancelled while it waits leaves the pull
-        running, for the next call to take its frame."""
+        """The next frame (None at the end, or when the caller's frames raised). A call
+        cancelled while it waits leaves the pull running, for the next call to take its
+        frame."""
         if self._pulling is None:
             self._pulling = asyncio.ensure_future(anext(self._frames, None))
-        f = await asyncio.shield(self._pulling)  # (cancelled: the pull, done or not, stays)
+        try:
+            f = await asyncio.shield(self._pulling)  # (cancelled: the pull, done or not, stays)
+        except Exception as err:  # noqa: BLE001  (the caller's, raised by stream)
+            self._pulling = None
+            self.error, self.finished = err, True
+            return None
         self._pulling = None
+        if f is None:
+            self.finished = True
         return f
 
     def answered(self) -> Frame:
-        return self._sent.popleft()
+        if not self._sent:
+            raise SattnError("the server sent an update that answers no frame")
+        return self._sent.popleft()[0]
+
+    def waiting_since(self) -> float | None:
+        return self._sent[0][1] if self._sent else None
 
     def close(self) -> list[Frame]:
         self._epoch += 1
-        lost = list(self._sent)
+        lost = [f for f, _ in self._sent]
         self._sent.clear()
         return lost
+
+
+async def _watch(call: Any, feed: _AsyncFeed, timeout: float, fired: list[bool]) -> None:
+    """As client._Watchdog: cancels the call once a frame has waited `timeout` s."""
+    while True:
+        await asyncio.sleep(min(0.05, timeout / 4))
+        since = feed.waiting_since()
+        if since is not None and time.monotonic() - since > timeout:
+            fired.append(True)
+            call.cancel()
+            return
 
 
 async def _aiter(frames: AsyncIterable[Frame] | Iterable[Frame]) -> AsyncIterator[Frame]:

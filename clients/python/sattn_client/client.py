@@ -15,7 +15,7 @@ import httpx
 
 from . import _wire as w
 from .convert_pb import frame_to_pb, update_from_pb
-from .errors import FailedPrecondition, NotFound, SattnError, Unavailable
+from .errors import DeadlineExceeded, FailedPrecondition, NotFound, SattnError, Unavailable
 from .proto import predictor_pb2_grpc as pb_grpc
 from .types import Frame, Prediction, SessionInfo, SessionUpdate
 
@@ -34,7 +34,7 @@ class Client:
     connection went silent, and the call is retried on a new one (0: no pings).
     """
 
-    def __init__(self, url: str, timeout: float = 10.0, reconnect_s: float = 30.0,
+    def __init__(self, url: str, timeout: float | None = 10.0, reconnect_s: float = 30.0,
                  backoff_s: float = 0.1, api_key: str | None = None,
                  ca: str | None = None, keepalive_s: float = w.KEEPALIVE_S) -> None:
         self.target = w.Target(url)
@@ -50,7 +50,7 @@ class Client:
         else:
             self._http = httpx.Client(base_url=self.target.url, timeout=timeout,
                                       headers=w.http_headers(timeout, api_key),
-                                    verify=w.http_verify(ca))
+                                      transport=w.http_transport(ca))
 
     def __enter__(self) -> Client:
         return self
@@ -71,10 +71,11 @@ class Client:
         if self._http is not None:
             method, path, body = w.http_request(op, **kw)
             try:
-                r = self._http.request(method, path, **w.http_body(body))
-            except httpx.TransportError as err:
+                with w.call_deadline(self.timeout):  # (the whole call, not each read)
+                    r = self._http.request(method, path, **w.http_body(body))
+            except (httpx.TransportError, httpx.DecodingError) as err:
                 raise w.http_transport_error(err) from err
-            return w.http_decode(op, r.status_code, r.content)
+            return w.http_decode(op, r.status_code, r.content, r.headers.get("retry-after"))
         name, req, meta = w.grpc_request(op, **kw)
         try:
             return w.grpc_decode(op, getattr(self._stub, name)(req, timeout=self.timeout,
@@ -91,8 +92,11 @@ class Client:
         if self._channel is None or self._state == grpc.ChannelConnectivity.READY:
             time.sleep(delay)  # (connected: the server itself asked us to wait)
             return
-        with contextlib.suppress(grpc.FutureTimeoutError):
-            grpc.channel_ready_future(self._channel).result(timeout=delay)
+        ready = grpc.channel_ready_future(self._channel)
+        try:
+            ready.result(timeout=delay)
+        except grpc.FutureTimeoutError:
+            ready.cancel()  # (else it stays subscribed to the channel, one per retry)
 
     def _call(self, op: str, **kw: Any) -> Any:
         """One call, retried with backoff while the server is unavailable, for reconnect_s."""
@@ -141,15 +145,19 @@ class _Feed:
 
     grpc pulls a call's requests on its own thread. `close` ends the current call's requests
     and hands back the frames it sent that were not answered; a frame pulled after that is
-    kept for the next call, so that no frame reaches a session before older ones."""
+    kept for the next call, so that no frame reaches a session before older ones. An exception
+    of the caller's frames ends the requests and is kept in `error`, for the stream to raise
+    (grpc would report it as its own "Exception iterating requests!")."""
 
     def __init__(self, frames: Iterator[Frame]) -> None:
         self._frames = frames
         self._lock = threading.Lock()  # guards the fields below
         self._pull = threading.Lock()  # one reader of `frames` at a time
         self._epoch = 0  # the current call
-        self._sent: deque[Frame] = deque()  # sent in this call, not answered yet
+        self._sent: deque[tuple[Frame, float]] = deque()  # sent in this call, unanswered, when
         self._kept: deque[Frame] = deque()  # pulled for a closed call, not sent
+        self.finished = False  # every frame pulled
+        self.error: Exception | None = None
 
     def requests(self, session_id: str) -> Iterator[Any]:
         with self._lock:
@@ -160,26 +168,64 @@ class _Feed:
                     if epoch != self._epoch:
                         return
                     f = self._kept.popleft() if self._kept else None
-                if f is None and (f := next(self._frames, None)) is None:
-                    return
+                if f is None:
+                    try:
+                        f = next(self._frames, None)
+                    except Exception as err:  # noqa: BLE001  (the caller's, raised by stream)
+                        self.error, self.finished = err, True
+                        return
+                    if f is None:
+                        self.finished = True
+                        return
                 with self._lock:
                     if epoch != self._epoch:
                         self._kept.appendleft(f)
                         return
-                    self._sent.append(f)
+                    self._sent.append((f, time.monotonic()))
             yield frame_to_pb(f, session_id)
 
     def answered(self) -> Frame:
+        """The oldest frame sent and not yet answered, which an update answers."""
         with self._lock:
-            return self._sent.popleft()
+            if not self._sent:
+                raise SattnError("the server sent an update that answers no frame")
+            return self._sent.popleft()[0]
+
+    def waiting_since(self) -> float | None:
+        """When the oldest frame not yet answered was sent (None: none waits)."""
+        with self._lock:
+            return self._sent[0][1] if self._sent else None
 
     def close(self) -> list[Frame]:
         """End the current call's requests; its unanswered frames, oldest first."""
         with self._lock:
             self._epoch += 1
-            lost = list(self._sent)
+            lost = [f for f, _ in self._sent]
             self._sent.clear()
         return lost
+
+
+class _Watchdog:
+    """Cancels a stream call whose oldest unanswered frame has waited `timeout` seconds for its
+    update: a server that takes frames and never answers held a stream for ever (its pings
+    still answered, so keepalive saw nothing)."""
+
+    def __init__(self, call: Any, feed: _Feed, timeout: float | None) -> None:
+        self.fired = False
+        self._stop = threading.Event()
+        if timeout is not None:
+            threading.Thread(target=self._run, args=(call, feed, timeout), daemon=True).start()
+
+    def _run(self, call: Any, feed: _Feed, timeout: float) -> None:
+        while not self._stop.wait(min(0.05, timeout / 4)):
+            since = feed.waiting_since()
+            if since is not None and time.monotonic() - since > timeout:
+                self.fired = True
+                call.cancel()
+                return
+
+    def stop(self) -> None:
+        self._stop.set()
 
 
 class Session:
@@ -200,9 +246,11 @@ class Session:
         self.close()
 
     def close(self) -> None:
-        """Delete the session on the server (already gone is fine)."""
-        with contextlib.suppress(NotFound, Unavailable):
-            self.client.delete_session(self.session_id)
+        """Delete the session on the server: one try, whatever comes of it (already gone, or
+        the server away: it expires by itself after its idle time), so that leaving a `with`
+        block neither waits out a retry budget nor hides the error that ended the block."""
+        with contextlib.suppress(SattnError):
+            self.client._once("delete", session_id=self.session_id)
 
     def info(self) -> SessionInfo:
         return self.client.get_session(self.session_id)
@@ -217,7 +265,11 @@ class Session:
             u: SessionUpdate = self.client._call("push", session_id=self.session_id, frame=frame)
         except NotFound:
             self._heal()
-            u = self.client._call("push", session_id=self.session_id, frame=frame)
+            try:
+                u = self.client._call("push", session_id=self.session_id, frame=frame)
+            except NotFound:  # unknown as soon as made: the calls do not reach where it was
+                self.close()  # made (a proxy that routes them elsewhere); not one per frame
+                raise
         self._history.add(frame)
         return u
 
@@ -255,11 +307,14 @@ class Session:
     def _grpc_stream(self, items: Iterator[Frame]) -> Iterator[SessionUpdate]:
         feed = _Feed(items)
         budget = w.Budget(self.client.reconnect_s, self.client.backoff_s)
+        timeout = self.client.timeout
         while True:
             call = self.client._stub.StreamFrames(
                 feed.requests(self.session_id),
                 metadata=((w.SESSION_HEADER, self.session_id), *self.client._auth))
-            lost: list[Frame] = []
+            watchdog = _Watchdog(call, feed, timeout)
+            refused: list[Frame] = []  # refused, retryably: not taken
+            lost: list[Frame] = []  # sent, never answered: taken or not
             try:
                 for m in call:
                     f = feed.answered()
@@ -269,19 +324,34 @@ class Session:
                         self._history.add(f)
                         yield update_from_pb(m)
                     elif isinstance(err, NotFound | Unavailable):  # heal, or retry
-                        lost = [f]
+                        refused = [f]
                         break
                     else:
                         raise err
                 else:
-                    return  # every frame sent and answered
+                    if feed.error is not None:
+                        raise feed.error
+                    if feed.finished and feed.waiting_since() is None:
+                        return  # every frame sent and answered
+                    # the server ended the stream with frames unsent or unanswered: reopen
+                    self.client._wait(budget, Unavailable("the stream ended early"))
             except grpc.RpcError as rpc:
+                if watchdog.fired:
+                    raise DeadlineExceeded(f"no update for a frame within {timeout:g} s"
+                                           ) from rpc
+                if feed.error is not None:
+                    raise feed.error from None
                 e = w.stream_error(rpc)
                 if not isinstance(e, Unavailable):
                     raise e from rpc
                 self.client._wait(budget, e)
             finally:
+                watchdog.stop()
                 lost += feed.close()  # this call sends nothing more; a new one takes over
                 call.cancel()
-            for f in lost:  # in order, before any newer frame (healing first if need be)
+            for f in refused:  # in order, before any newer frame (healing first if need be)
+                yield self._push(f)
+            for f in lost:
                 yield self._resend(f)
+            if refused or lost:
+                budget.reset()  # (they went through: the stream is making progress)

@@ -7,6 +7,7 @@ from typing import ClassVar
 __all__ = [
     "DeadlineExceeded", "FailedPrecondition", "InvalidArgument", "NotFound",
     "ResourceExhausted", "SattnError", "Unauthenticated", "Unavailable", "error_for_code",
+    "is_known_code",
 ]
 
 
@@ -75,7 +76,18 @@ _BY_CODE: dict[str, type[SattnError]] = {
 }
 
 
+def is_known_code(code: object) -> bool:
+    """True for a status name the SDK has an error class of (INTERNAL: SattnError's own)."""
+    return isinstance(code, str) and (code in _BY_CODE or code == SattnError.code)
+
+
 def error_for_code(code: str, message: str, field: str | None = None,
                    retry_after_s: float | None = None) -> SattnError:
-    """The typed error of a status name (SattnError itself for any other)."""
-    return _BY_CODE.get(code, SattnError)(message, field, retry_after_s)
+    """The typed error of a status name (SattnError itself for any other, the name then at the
+    head of its message, since its `code` says INTERNAL)."""
+    cls = _BY_CODE.get(code)
+    if cls is None:
+        if code != SattnError.code and not message.startswith(code):
+            message = f"{code}: {message}"
+        return SattnError(message, field, retry_after_s)
+    return cls(message, field, retry_after_s)
