@@ -137,6 +137,12 @@ class Fake(pb_grpc.PredictorServicer):
     def __init__(self, mode: str) -> None:
         self.mode, self.streams = mode, 0
 
+    def Predict(self, request: Any, context: Any) -> pb.Prediction:
+        # 5 MB: past grpc's default receive limit, as a server with MAX_AGENTS raised answers
+        return pb.Prediction(dt=0.4, agents=[pb.AgentPrediction(
+            id=f"p{k}", rho=[0.5] * 12, samples=[pb.Trajectory(points=[pb.Point(x=1.0, y=2.0)] * 12)
+                                                 for _ in range(20)]) for k in range(1000)])
+
     def CreateSession(self, request: Any, context: Any) -> pb.Session:
         return pb.Session(session_id=request.session_id or "s")
 
@@ -288,3 +294,11 @@ def test_leaving_a_session_while_the_server_is_away_does_not_wait_out_a_retry_bu
             assert time.monotonic() - began < 1.0  # (one delete, not 2 s of retries)
     finally:
         fake.close()
+
+
+@pytest.mark.parametrize("fake_grpc", ["ok"], indirect=True)
+def test_an_answer_past_grpcs_default_receive_limit_is_taken(fake_grpc):
+    url, _ = fake_grpc
+    with Client(url, timeout=10) as c:
+        p = c.predict(WINDOW)
+    assert len(p.agents) == 1000 and len(p.agents[0].samples) == 20

@@ -491,13 +491,19 @@ MAX_BACKOFF_S = 1.0
 KEEPALIVE_S = 20.0
 
 
+MAX_ANSWER_BYTES = 64 * 2**20
+
+
 def channel_options(keepalive_s: float) -> tuple[tuple[str, int], ...]:
     """gRPC's own reconnect backoff starts at 1 s and grows to 120 s: a restarted server would
     be found late, so it reconnects within a second; and keepalive pings during calls every
     keepalive_s seconds (0: none)."""
     options = [("grpc.initial_reconnect_backoff_ms", 100),
                ("grpc.min_reconnect_backoff_ms", 100),
-               ("grpc.max_reconnect_backoff_ms", int(MAX_BACKOFF_S * 1000))]
+               ("grpc.max_reconnect_backoff_ms", int(MAX_BACKOFF_S * 1000)),
+               # grpc's own 4 MiB would refuse, after the server's work, the answer of a server
+               # whose MAX_AGENTS is raised (an answer grows with pedestrians, samples, modes)
+               ("grpc.max_receive_message_length", MAX_ANSWER_BYTES)]
     if keepalive_s > 0:
         ms = max(int(keepalive_s * 1000), 1)
         options += [("grpc.keepalive_time_ms", ms), ("grpc.keepalive_timeout_ms", ms),
