@@ -166,26 +166,44 @@ def load_scene(path: str | os.PathLike[str], root: Root = None) -> Scene:
     "eth/test/biwi_eth.txt". Each distinct frame id is one 0.4 s step (as the ETH/UCY files
     and the Social-GAN loader have it; regrid_scene puts other files on that grid)."""
     text = Path(path).read_text() if root is None else DataRoot.open(root).read(os.fspath(path))
-    text = text.lstrip()
+    text = text.lstrip("\ufeff \t\r\n")  # (a spreadsheet's byte-order mark too)
     lines = text.splitlines()
     comma = bool(lines) and "," in lines[0]
     header = bool(lines) and not _numbers(lines[0].replace(",", " ").split())
+    if not any(line.strip() for line in lines[int(header):]):
+        raise ValueError(f"{path}: no rows")
     try:
         rows = np.loadtxt(io.StringIO(text), delimiter="," if comma else None,
                           dtype=np.float64, ndmin=2, skiprows=int(header))
     except ValueError as err:
         raise ValueError(f"{path}: not a file of `frame ped x y` numbers ({err})") from None
-    if rows.size == 0:
-        raise ValueError(f"{path}: no rows")
     if rows.shape[1] != 4:
         raise ValueError(f"{path}: expected 4 columns (frame ped x y), got {rows.shape[1]}")
-    if not np.isfinite(rows).all():
-        raise ValueError(f"{path}: a value that is not a finite number")
+    bad = ~np.isfinite(rows).all(axis=1)
+    if bad.any():
+        raise ValueError(f"{path}: data row {int(np.argmax(bad)) + 1} holds a value that is not "
+                         f"a finite number: {rows[np.argmax(bad)].tolist()}")
+    if np.abs(rows[:, :2]).max() >= 2.0**53:  # (64-bit tracker ids would merge)
+        raise ValueError(f"{path}: a frame or pedestrian id of 2^53 or more, which float64 "
+                         "cannot tell from its neighbours; renumber them")
     frames, t_idx = np.unique(rows[:, 0], return_inverse=True)
     peds, p_idx = np.unique(rows[:, 1], return_inverse=True)
+    cell = t_idx * len(peds) + p_idx
+    uniq, first, count = np.unique(cell, return_index=True, return_counts=True)
+    if len(uniq) < len(rows):
+        f, p = rows[first[np.argmax(count > 1)], :2]
+        raise ValueError(f"{path}: frame {f:g} has pedestrian {p:g} more than once")
     pos = np.full((len(frames), len(peds), 2), np.nan)
     pos[t_idx, p_idx] = rows[:, 2:4]
     return Scene(Path(path).stem, frames, peds, pos)
+
+
+def centred(scene: Scene) -> Scene:
+    """The scene moved so that its mean position is the origin (in float64), for a model that
+    reads displacements alone: windows are float32, which at map coordinates (millions of
+    metres) would round positions to half a metre."""
+    return Scene(scene.name, scene.frames, scene.ped_ids,
+                 scene.positions - np.nanmean(scene.positions, axis=(0, 1)))
 
 
 def _numbers(fields: list[str]) -> bool:
@@ -277,8 +295,9 @@ def make_windows(scene: Scene, protocol: Protocol = "sgan", stride: int = 1) -> 
     """Windows of SEQ_LEN steps every `stride` steps, filtered by the protocol.
 
     sgan: only pedestrians present in all 20 steps, windows with at least 2 of them.
-    paper: every pedestrian present in the window; those seen at least once in the
-    observed 8 steps and once in the 12 future steps are scored.
+    paper: every pedestrian present in the window; those present at the last observed step
+    (the present, from which a prediction starts) and seen at least once in the 12 future
+    steps are scored.
     """
     present = scene.present
     out: list[Window] = []
@@ -292,7 +311,7 @@ def make_windows(scene: Scene, protocol: Protocol = "sgan", stride: int = 1) -> 
         else:
             keep = p.any(axis=0)
             sub = p[:, keep]
-            scored = np.asarray(sub[:OBS_LEN].any(axis=0) & sub[OBS_LEN:].any(axis=0))
+            scored = np.asarray(sub[OBS_LEN - 1] & sub[OBS_LEN:].any(axis=0))
             if not scored.any():
                 continue
         pos = np.nan_to_num(scene.positions[s : s + SEQ_LEN, keep]).astype(np.float32)

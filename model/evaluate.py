@@ -24,6 +24,7 @@ from .data import (
     STEP_S,
     Protocol,
     Window,
+    centred,
     collate,
     load_scene,
     make_windows,
@@ -324,33 +325,44 @@ def evaluate_scenes(
     device: str = "cpu",
     json_path: str | os.PathLike[str] | None = None,
     stride: int = 1,
+    bf16: bool = False,
+    sampling: Literal["marginal", "feedback"] = "marginal",
+    head: str = "modes",
 ) -> dict[str, Any]:
     """Any crowd's `frame ped x y` files (load_scene), each as a test scene: one checkpoint
-    (default the served all.pt) against constant velocity, per file and over all files'
-    windows together. frame_s: seconds per frame id, for files not at one frame per 0.4 s
-    step (regrid_scene); None takes each distinct frame as a step, as ETH/UCY's files are."""
-    path = Path(model_path) if model_path else default_checkpoint("all")
+    (default the served all.pt of that head) against constant velocity, per file (by name, or
+    by the path given where two names are the same) and over all files' windows together.
+    frame_s: seconds per frame id, for files not at one frame per 0.4 s step (regrid_scene);
+    None takes each distinct frame as a step, as ETH/UCY's files are. A model that reads
+    displacements (not absolute positions) sees each file about its own mean position, so that
+    map coordinates (UTM: millions of metres) lose nothing to float32."""
+    path = Path(model_path) if model_path else default_checkpoint("all", head=head)
     model = load_model(path, device)
     result: dict[str, Any] = {"protocol": protocol, "samples": samples, "stride": stride,
                               "model": str(path), "frame_s": frame_s, "scenes": {}}
+    names = [Path(f).name for f in paths]
     everything: list[Window] = []
-    for f in paths:
+    for f, name in zip(paths, names, strict=True):
         scene = load_scene(f)
         if frame_s is not None:
             scene = regrid_scene(scene, frame_s)
+        if model.cfg.node_input != "position":
+            scene = centred(scene)
         windows = make_windows(scene, protocol, stride)
         if not windows:
             print(f"[{f}] no window of 20 steps with the protocol's pedestrians: skipped",
                   file=sys.stderr)
             continue
         print(f"[{f}] {len(windows)} windows, checkpoint {path}", file=sys.stderr)
-        r = evaluate_windows(model, windows, samples, seed, progress=True)
-        result["scenes"][Path(f).name] = {model.cfg.arch: r["model"], "cv": r["cv"]}
+        r = evaluate_windows(model, windows, samples, seed, bf16, progress=True,
+                             sampling=sampling)
+        key = name if names.count(name) == 1 else os.fspath(f)
+        result["scenes"][key] = {model.cfg.arch: r["model"], "cv": r["cv"]}
         everything += windows
     if not everything:
         raise ValueError("no file has a window to score (20 steps of 0.4 s; see --frame-s)")
     if len(result["scenes"]) > 1:
-        r = evaluate_windows(model, everything, samples, seed)
+        r = evaluate_windows(model, everything, samples, seed, bf16, sampling=sampling)
         result["all"] = {model.cfg.arch: r["model"], "cv": r["cv"]}
     else:
         result["all"] = next(iter(result["scenes"].values()))

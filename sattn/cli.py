@@ -53,14 +53,21 @@ def _evaluate(a: argparse.Namespace) -> int:
     from .model.checkpoint import load_checkpoint
     from .model.evaluate import evaluate_folds, parse_folds
 
-    archs = a.arch or [
-        load_checkpoint(a.model)["config"].get("arch", "social-attention") if a.model
-        else "social-attention"]
+    own = (load_checkpoint(a.model)["config"].get("arch", "social-attention") if a.model
+           else "social-attention")
+    archs = a.arch or [own]
     if a.scenes:
         from .model.evaluate import evaluate_scenes
 
+        folds_only = [flag for flag, given in (
+            ("--fold", a.fold != "all"), ("--split", a.split != "test"),
+            ("--data", a.data is not None), ("--arch", archs != [own])) if given]
+        if folds_only:  # (the only checkpoints trained on every scene are Social Attention's)
+            raise SystemExit(f"sattn evaluate: {', '.join(folds_only)} go with the folds, not "
+                             "--scenes (which scores --model, default the served all.pt of "
+                             "--head)")
         evaluate_scenes(a.scenes, a.model, a.protocol, a.samples, a.frame_s, a.seed, a.device,
-                        a.json, a.stride)
+                        a.json, a.stride, a.bf16, a.sampling, a.head)
         return 0
     if a.frame_s is not None:
         raise SystemExit("sattn evaluate: --frame-s goes with --scenes")

@@ -1270,9 +1270,10 @@ def results_md(res: Path = RES, checkpoints: Sequence[dict[str, Any]] = ()) -> s
         out += ["## The rollout head, protocol paper", "",
                 "`sattn evaluate --fold all --head rollout --protocol paper --samples 20 --bf16 "
                 "--json results/paper.json` (per fold, as above), stride 1.", "",
-                "Every pedestrian observed in the window is an input; those seen at least once "
-                "in the 8 observed and once in the 12 future steps are scored (over the future "
-                "steps they are present), including those observed fewer than 8 steps. Constant "
+                "Every pedestrian observed in the window is an input; those seen at the "
+                "present (the last observed step) and at least once in the 12 future steps are "
+                "scored (over the future steps they are present), including those observed "
+                "fewer than 8 steps. Constant "
                 "velocity lets a pedestrian seen once stand still. Pedestrians first seen after "
                 "the present cannot be observed, so they are not inputs.", "", fold_table(paper),
                 "", verdict_line(paper), ""]

@@ -1,14 +1,23 @@
 """The model side of the service: padded batches of window and step jobs on one device.
 
 The only service module that imports torch. Jobs and forecasts carry numpy arrays; a session's
-recurrent state is an opaque value (a CrowdState of one crowd, on the device) that the session
-keeps and hands back with its next step.
+recurrent state is an opaque value (a CrowdState of one crowd, on the device, and its origin)
+that the session keeps and hands back with its next step.
+
+The model runs in float32, which resolves 1 mm only within about 8 km of the origin and whose
+velocities lose more: a crowd 9 km out was predicted up to 1.5 cm off. So positions enter the
+model relative to an origin of their own, taken in float64 (the mean of the crowd's present
+positions; a session's state is moved over to each step's), and the forecasts leave it with
+that origin added back in float64. A model that reads absolute positions (node_input
+"position") keeps origin 0.
 """
 
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import os
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -19,7 +28,8 @@ from ..model.checkpoint import load_model
 from ..model.network import CrowdModel, CrowdState, Rollout, StepOutput, draw_gaussian
 from .jobs import Forecast, Job, StepJob, WindowJob
 
-__all__ = ["Engine", "Forecast", "Job", "StepJob", "WindowJob", "WindowRun", "pick_device"]
+__all__ = ["Engine", "Forecast", "Job", "SessionState", "StepJob", "WindowJob", "WindowRun",
+           "pick_device"]
 
 
 def pick_device(name: str) -> torch.device:
@@ -31,13 +41,23 @@ def pick_device(name: str) -> torch.device:
     return torch.device(name)
 
 
+@dataclass(frozen=True)
+class SessionState:
+    """What a session keeps between steps: its crowd's recurrent state and the origin (2,)
+    float64 metres its positions are taken from."""
+
+    crowd: CrowdState
+    origin: np.ndarray
+
+
 class WindowRun:
     """Windows observed together, step by step (Engine.start_windows, advance, finish)."""
 
     def __init__(self, jobs: list[WindowJob], pos: torch.Tensor, present: torch.Tensor,
-                 state: CrowdState) -> None:
+                 state: CrowdState, origins: np.ndarray) -> None:
         self.jobs = jobs
-        self.pos, self.present = pos, present  # (B, T, N, 2), (B, T, N)
+        self.pos, self.present = pos, present  # (B, T, N, 2) about origins (B, 2), (B, T, N)
+        self.origins = origins
         self.state = state
         self.last: StepOutput | None = None
         self.t = 0  # steps observed
@@ -57,6 +77,7 @@ class Engine:
         self.device = device
         self.bf16 = bf16  # the model's matmuls in bfloat16 (autocast); states and outputs fp32
         self.generator = torch.Generator(device=device).manual_seed(seed)
+        self.relative = model.cfg.node_input != "position"  # whether it may move the origin
 
     @classmethod
     def load(cls, path: str | os.PathLike[str], device: str = "auto", threads: int = 0,
@@ -104,12 +125,17 @@ class Engine:
         n = max(j.agents for j in jobs)
         pos = np.zeros((len(jobs), t, n, 2), np.float32)
         present = np.zeros((len(jobs), t, n), bool)
+        origins = np.zeros((len(jobs), 2))
         for b, j in enumerate(jobs):  # right-aligned in time: the last step is the present
-            pos[b, t - j.positions.shape[0]:, :j.agents] = j.positions
+            xy = np.asarray(j.positions, np.float64)
+            if self.relative and j.agents and j.present[-1].any():
+                origins[b] = xy[-1, j.present[-1]].mean(axis=0)
+            rel = np.where(j.present[..., None], xy - origins[b], 0.0)
+            pos[b, t - j.positions.shape[0]:, :j.agents] = rel
             present[b, t - j.positions.shape[0]:, :j.agents] = j.present
         pos_t = self._tensor(pos)
         state = self.model.initial_state(len(jobs), n, self.device).to(pos_t.dtype)
-        return WindowRun(jobs, pos_t, self._tensor(present), state)
+        return WindowRun(jobs, pos_t, self._tensor(present), state, origins)
 
     @torch.no_grad()
     def advance(self, run: WindowRun, steps: int) -> None:
@@ -126,20 +152,27 @@ class Engine:
         self.advance(run, run.steps_left)
         assert run.last is not None
         with self._precision():
-            return self._forecasts(run.jobs, run.state, run.last, keep_state=False)
+            return self._forecasts(run.jobs, run.state, run.last, run.origins, keep_state=False)
 
     def _steps(self, jobs: list[Any]) -> list[Forecast]:
         n = max(j.agents for j in jobs)
         cfg = self.model.cfg
         states, pos = [], np.zeros((len(jobs), n, 2), np.float32)
         present = np.zeros((len(jobs), n), bool)
+        origins = np.zeros((len(jobs), 2))
         for b, j in enumerate(jobs):
-            pos[b, :j.agents] = j.positions
+            xy = np.asarray(j.positions, np.float64).reshape(-1, 2)
             present[b, :j.agents] = True
-            old = j.state
-            if old is None or old.pos.shape[1] == 0 or not (j.index >= 0).any():
+            if self.relative and j.agents:  # the origin follows the crowd, step by step
+                origins[b] = xy.mean(axis=0)
+            pos[b, :j.agents] = xy - origins[b]
+            held: SessionState | None = j.state
+            if held is None or held.crowd.pos.shape[1] == 0 or not (j.index >= 0).any():
                 states.append(CrowdState.empty(cfg, 1, n, self.device))
                 continue
+            shift = torch.as_tensor(held.origin - origins[b], dtype=held.crowd.pos.dtype,
+                                    device=self.device)  # (the last positions, moved over)
+            old = dataclasses.replace(held.crowd, pos=held.crowd.pos + shift)
             index = np.zeros(n, np.int64)
             valid = np.zeros(n, bool)
             index[:j.agents] = np.maximum(j.index, 0)
@@ -147,7 +180,7 @@ class Engine:
             states.append(old.take(self._tensor(index)[None], self._tensor(valid)[None]))
         state, last = self.model.step(
             CrowdState.cat(states), self._tensor(pos), self._tensor(present))
-        return self._forecasts(jobs, state, last, keep_state=True)
+        return self._forecasts(jobs, state, last, origins, keep_state=True)
 
     @property
     def modes_max(self) -> int:
@@ -155,10 +188,12 @@ class Engine:
         return self.model.cfg.modes if self.model.modes_head is not None else 0
 
     def _forecasts(
-        self, jobs: list[Any], state: CrowdState, last: StepOutput, keep_state: bool
+        self, jobs: list[Any], state: CrowdState, last: StepOutput, origins: np.ndarray,
+        keep_state: bool
     ) -> list[Forecast]:
+        """Each job's forecast, its positions about origins[b] (B, 2) made absolute (float64)."""
         if self.model.modes_head is not None:
-            return self._mode_forecasts(jobs, state, last, keep_state)
+            return self._mode_forecasts(jobs, state, last, origins, keep_state)
         ml = self.model.rollout(state, last, HORIZON)  # (B, S, N, ...)
         mean, sigma = ml.mean.float().cpu().numpy(), ml.sigma.float().cpu().numpy()
         rho, attn = ml.rho.float().cpu().numpy(), last.attention.float().cpu().numpy()
@@ -171,13 +206,15 @@ class Engine:
                 row = Rollout(ml.positions[r, :, :n], ml.mean[r, :, :n], ml.sigma[r, :, :n],
                               ml.rho[r, :, :n], ml.attention[r])
                 samples = row.sample(j.samples, self.generator).positions[0].float().cpu().numpy()
+            o = origins[b]
             result.append(Forecast(
-                state.crowd(b, n) if keep_state else None, mean[b, :, :n], sigma[b, :, :n],
-                rho[b, :, :n], attn[b, :n, :n], samples))
+                self._held(state, b, n, o) if keep_state else None, mean[b, :, :n] + o,
+                sigma[b, :, :n], rho[b, :, :n], attn[b, :n, :n], samples + o))
         return result
 
     def _mode_forecasts(
-        self, jobs: list[Any], state: CrowdState, last: StepOutput, keep_state: bool
+        self, jobs: list[Any], state: CrowdState, last: StepOutput, origins: np.ndarray,
+        keep_state: bool
     ) -> list[Forecast]:
         """The modes head: the most-likely future the checkpoint chose on val, with the
         mixture's Gaussian about it; modes most probable first (a checkpoint with spread_m:
@@ -205,15 +242,19 @@ class Engine:
                 z = torch.randn(j.samples, n, 1, 2, generator=self.generator,
                                 device=mm.device, dtype=mm.dtype).expand_as(mm)
                 samples = np_(draw_gaussian(mm, ss, rr, z).permute(0, 2, 1, 3))  # (K', S, n, 2)
-            top = slice(0, j.modes)
+            top, o = slice(0, j.modes), origins[b]
             result.append(Forecast(
-                state.crowd(b, n) if keep_state else None, ml_n[b, :, :n], ml_sigma_n[b, :, :n],
-                ml_rho_n[b, :, :n], attn[b, :n, :n], samples,
+                self._held(state, b, n, o) if keep_state else None, ml_n[b, :, :n] + o,
+                ml_sigma_n[b, :, :n], ml_rho_n[b, :, :n], attn[b, :n, :n], samples + o,
                 prob_n[b, top, :n] if j.modes else None,
-                mean_n[b, top, :, :n] if j.modes else None,
+                mean_n[b, top, :, :n] + o if j.modes else None,
                 sigma_n[b, top, :, :n] if j.modes else None,
                 rho_n[b, top, :, :n] if j.modes else None))
         return result
+
+    @staticmethod
+    def _held(state: CrowdState, b: int, n: int, origin: np.ndarray) -> SessionState:
+        return SessionState(state.crowd(b, n), origin.copy())
 
     def _tensor(self, a: np.ndarray) -> torch.Tensor:
         return torch.from_numpy(a).to(self.device)

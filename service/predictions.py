@@ -98,10 +98,11 @@ TOO_MANY_POSITIONS = OBS_LEN + 1
 
 
 def window_job(w: Window, max_agents: int, samples_max: int, modes_max: int = 0) -> WindowJob:
-    """The window as arrays (8, N, 2), right-aligned in time; raises naming the field at fault."""
+    """The window as arrays (8, N, 2) float64 metres (the engine takes them about an origin of
+    their own), right-aligned in time; raises naming the field at fault."""
     check_window_head(len(w.agents), w.samples, w.modes, max_agents, samples_max, modes_max)
     n = len(w.agents)
-    pos = np.zeros((OBS_LEN, n, 2), np.float32)
+    pos = np.zeros((OBS_LEN, n, 2))
     present = np.zeros((OBS_LEN, n), bool)
     ids: set[str] = set()
     for a_i, a in enumerate(w.agents):

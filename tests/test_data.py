@@ -189,3 +189,37 @@ def test_a_25_fps_file_regridded_by_time_gives_back_the_04_s_steps() -> None:
     gap = regrid_scene(Scene("gap", np.array([0.0, 10.0, 50.0]), np.array([1.0]),
                              np.array([[[0.0, 0.0]], [[0.4, 0.0]], [[2.0, 0.0]]])), 0.04)
     assert len(gap.frames) == 6 and int(gap.present.sum()) == 3  # 0, 0.4 and 2.0 s
+
+
+def test_files_from_other_tools_load_or_are_refused_naming_the_row(
+        tmp_path: Path, recwarn: pytest.WarningsRecorder) -> None:
+    """A spreadsheet's CSV (a byte-order mark, no header) keeps its first row; a (frame, ped)
+    given twice, ids past float64's integers and an empty file are refused, and say where."""
+    rows = "".join(f"{10 * k},1,{0.5 * k},0\n" for k in range(5))
+    (tmp_path / "excel.csv").write_text("\ufeff" + rows, encoding="utf-8")
+    assert load_scene(tmp_path / "excel.csv").present.sum() == 5
+    (tmp_path / "twice.txt").write_text(rows + "20,1,9,9\n")
+    with pytest.raises(ValueError, match="frame 20 has pedestrian 1 more than once"):
+        load_scene(tmp_path / "twice.txt")
+    (tmp_path / "ids.txt").write_text(f"0 {2**60} 1 1\n0 {2**60 + 1} 2 2\n")
+    with pytest.raises(ValueError, match="2\\^53"):
+        load_scene(tmp_path / "ids.txt")
+    (tmp_path / "nan.txt").write_text(rows + "50,1,nan,2\n")
+    with pytest.raises(ValueError, match="data row 6"):
+        load_scene(tmp_path / "nan.txt")
+    for text in ("", "frame ped x y\n\n"):
+        (tmp_path / "empty.txt").write_text(text)
+        with pytest.raises(ValueError, match="no rows"):
+            load_scene(tmp_path / "empty.txt")
+    assert not [w for w in recwarn if "loadtxt" in str(w.message)]
+
+
+def test_the_paper_protocol_scores_only_pedestrians_seen_at_the_present() -> None:
+    """One who leaves and comes back has no present position to predict from: not scored (the
+    evaluation asserted every scored pedestrian had one)."""
+    frames = 10.0 * np.arange(20)
+    pos = np.stack([np.stack([0.4 * np.arange(20), np.zeros(20)], -1),
+                    np.stack([0.4 * np.arange(20), np.ones(20)], -1)], 1)
+    pos[5:9, 1] = np.nan  # the second is away from step 5 to step 8 (the present is step 7)
+    (w,) = make_windows(Scene("gap", frames, np.array([1.0, 2.0]), pos), "paper")
+    assert w.scored.tolist() == [True, False]

@@ -163,3 +163,33 @@ def test_evaluate_scores_any_crowd_file_as_it_scores_a_fold(tmp_path: Path) -> N
     assert got["all"]["cv"]["n_peds"] == 2 * want["cv"]["n_peds"]
     with pytest.raises(SystemExit):
         main(["evaluate", "--fold", "eth", "--frame-s", "0.04"])
+
+
+def test_scenes_in_map_coordinates_or_of_one_name_score_as_they_should(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """A file in UTM-like coordinates (5e6 m, where float32 steps are half a metre) scores as
+    the same file at the origin; two files of one name in two folders are both scored, each
+    under its path; flags that go with the folds are refused with --scenes."""
+    torch.manual_seed(0)
+    ckpt = tmp_path / "m.pt"
+    save_checkpoint(ckpt, SocialAttention(TINY), fold="eth")
+    rows = [line.split("\t") for line in
+            DataRoot.open(None).read("hotel/test/biwi_hotel.txt").splitlines()[:1500]]
+    (tmp_path / "a").mkdir()
+    (tmp_path / "b").mkdir()
+    for where, dx, dy in (("a", 0.0, 0.0), ("b", 500_000.0, 5_000_000.0)):
+        (tmp_path / where / "crowd.txt").write_text("".join(
+            f"{f} {p} {float(x) + dx:.4f} {float(y) + dy:.4f}\n" for f, p, x, y in rows))
+    out = tmp_path / "r.json"
+    files = [str(tmp_path / w / "crowd.txt") for w in ("a", "b")]
+    assert main(["evaluate", "--scenes", *files, "--model", str(ckpt), "--samples", "0",
+                 "--json", str(out)]) == 0
+    got = json.loads(out.read_text())
+    assert list(got["scenes"]) == files
+    near, far = (got["scenes"][f] for f in files)
+    for who in ("social-attention", "cv"):
+        assert far[who]["ade"] == pytest.approx(near[who]["ade"], abs=1e-4)
+    assert got["all"]["cv"]["n_peds"] == 2 * near["cv"]["n_peds"]
+    for flags in (["--arch", "lstm"], ["--split", "val"], ["--fold", "eth"]):
+        with pytest.raises(SystemExit, match=flags[0]):
+            main(["evaluate", "--scenes", files[0], "--model", str(ckpt), *flags])

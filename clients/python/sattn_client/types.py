@@ -25,7 +25,7 @@ OBS_LEN = 8  # steps of an observation window
 HORIZON = 12  # predicted steps (4.8 s)
 
 # What the service accepts (larger values are refused, naming the field):
-MAX_COORD_M = 1e4  # |x|, |y| metres: float32 still resolves a millimetre there
+MAX_COORD_M = 1e4  # |x|, |y| metres (the server takes each crowd about an origin of its own)
 MAX_TIME_S = 4e9  # |t| seconds (Unix time until 2096): 0.4 s steps stay exact to under 1 us
 TIMEOUT_HEADER = "X-Request-Timeout"  # REST: seconds the caller waits (gRPC: its deadline)
 HEALS_KEY = "x-sattn-heals"  # gRPC metadata of a CreateSession that heals a lost session: the
