@@ -134,6 +134,27 @@ def _resume_path(out: str) -> Path:
     return Path(f"{out}.resume.pt")
 
 
+# What a resumed run may change: how long it goes on (and how its last epochs anneal), where it
+# reads the data and writes, its threads; every other flag defines the run it continues.
+RESUME_MAY_CHANGE = ("epochs", "decay_epochs", "out", "data", "threads")
+
+
+def _run_flags(args: TrainArgs) -> dict[str, Any]:
+    return {k: v for k, v in asdict(args).items() if k not in RESUME_MAY_CHANGE}
+
+
+def _check_resume(saved: dict[str, Any] | None, args: TrainArgs, path: Path) -> None:
+    """Refuse to continue a run with other flags (another fold, architecture, rate...)."""
+    if saved is None:  # (a resume file written before the flags were kept)
+        return
+    now = _run_flags(args)
+    diff = [f"--{k.replace('_', '-')} {saved.get(k)!r} there, {v!r} now"
+            for k, v in now.items() if saved.get(k) != v]
+    if diff:
+        raise ValueError(f"{path} continues another run: {'; '.join(diff)} (drop --resume to "
+                         "start afresh)")
+
+
 def train(args: TrainArgs, resume: bool = False) -> dict[str, Any]:
     """Train on the fold's train split, keep the epoch with the best val ADE; return its metrics."""
     if args.threads:
@@ -164,6 +185,7 @@ def train(args: TrainArgs, resume: bool = False) -> dict[str, Any]:
     rpath = _resume_path(args.out)
     if resume and rpath.is_file():
         r = torch.load(rpath, map_location="cpu", weights_only=False)
+        _check_resume(r.get("flags"), args, rpath)
         model.load_state_dict(r["model"])
         opt.load_state_dict(r["optimizer"])
         log, best, best_state, start, wall0, ema = (
@@ -219,7 +241,7 @@ def train(args: TrainArgs, resume: bool = False) -> dict[str, Any]:
         tmp = Path(f"{rpath}.tmp")
         torch.save({"model": model.state_dict(), "optimizer": opt.state_dict(), "log": log,
                     "best": best, "best_state": best_state, "epoch": epoch, "ema": ema,
-                    "wall_s": row["wall_s"]}, tmp)
+                    "wall_s": row["wall_s"], "flags": _run_flags(args)}, tmp)
         os.replace(tmp, rpath)
     return best
 

@@ -84,6 +84,16 @@ def test_resume_continues_where_it_stopped(tmp_path: Path) -> None:
             torch.testing.assert_close(ra[key][k], rb[key][k])
 
 
+def test_resume_refuses_to_continue_another_run(tmp_path: Path) -> None:
+    """A resume with another fold (or rate, seed...) would continue the saved run's weights
+    under the new flags, silently; it is refused, naming the flags, and changes nothing."""
+    train(args(tmp_path / "r", epochs=1))
+    saved = Path(f"{args(tmp_path / 'r').out}.resume.pt").read_bytes()
+    with pytest.raises(ValueError, match=r"--fold 'eth' there, 'hotel' now.*--lr"):
+        train(args(tmp_path / "r", epochs=2, fold="hotel", lr=5e-4), resume=True)
+    assert Path(f"{args(tmp_path / 'r').out}.resume.pt").read_bytes() == saved
+
+
 def test_fixed_seed_gives_the_same_result_twice(tmp_path: Path) -> None:
     train(args(tmp_path / "a", epochs=1))
     train(args(tmp_path / "b", epochs=1))
