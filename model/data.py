@@ -179,6 +179,8 @@ def load_scene(path: str | os.PathLike[str], root: Root = None) -> Scene:
         raise ValueError(f"{path}: not a file of `frame ped x y` numbers ({err})") from None
     if rows.shape[1] != 4:
         raise ValueError(f"{path}: expected 4 columns (frame ped x y), got {rows.shape[1]}")
+    if header:
+        rows = rows[:, _column_order(lines[0].replace(",", " ").split(), path)]
     bad = ~np.isfinite(rows).all(axis=1)
     if bad.any():
         raise ValueError(f"{path}: data row {int(np.argmax(bad)) + 1} holds a value that is not "
@@ -204,6 +206,35 @@ def centred(scene: Scene) -> Scene:
     metres) would round positions to half a metre."""
     return Scene(scene.name, scene.frames, scene.ped_ids,
                  scene.positions - np.nanmean(scene.positions, axis=(0, 1)))
+
+
+# The names a header may give each column (any case); a header of other names is taken to be
+# in the order frame ped x y.
+COLUMN_NAMES = {
+    "frame": ("frame", "frame_id", "frameid", "frame_number", "t", "time", "timestamp"),
+    "ped": ("ped", "ped_id", "pedid", "pedestrian", "pedestrian_id", "id", "agent", "agent_id",
+            "track", "track_id", "trackid"),
+    "x": ("x", "pos_x", "x_m"),
+    "y": ("y", "pos_y", "y_m"),
+}
+
+
+def _column_order(names: list[str], path: object) -> list[int]:
+    """The columns of frame, ped, x, y in a header's order: a file whose header names them in
+    another order (ped,frame,x,y) is read by its names."""
+    which = {}
+    for k, name in enumerate(names):
+        for col, aliases in COLUMN_NAMES.items():
+            if name.strip().lower() in aliases:
+                which.setdefault(col, k)
+    if not which:
+        return [0, 1, 2, 3]
+    if len(which) < 4 or len(names) != 4:
+        missing = [c for c in COLUMN_NAMES if c not in which]
+        raise ValueError(f"{path}: the header {' '.join(names)!r} names some columns but not "
+                         f"{', '.join(missing) or 'four'}; name all four (frame ped x y) or "
+                         "none")
+    return [which[c] for c in COLUMN_NAMES]
 
 
 def _numbers(fields: list[str]) -> bool:

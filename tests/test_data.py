@@ -223,3 +223,16 @@ def test_the_paper_protocol_scores_only_pedestrians_seen_at_the_present() -> Non
     pos[5:9, 1] = np.nan  # the second is away from step 5 to step 8 (the present is step 7)
     (w,) = make_windows(Scene("gap", frames, np.array([1.0, 2.0]), pos), "paper")
     assert w.scored.tolist() == [True, False]
+
+
+def test_a_header_in_another_order_is_read_by_its_names(tmp_path: Path) -> None:
+    hotel = load_scene("hotel/test/biwi_hotel.txt", data_dir())
+    swapped = "".join(f"{p}, {f}, {y}, {x}\n" for f, p, x, y in
+                      (line.split("\t") for line in scene_text(hotel).splitlines()))
+    (tmp_path / "named.csv").write_text("Track_ID, Frame, y, x\n" + swapped)
+    again = load_scene(tmp_path / "named.csv")
+    np.testing.assert_array_equal(again.frames, hotel.frames)
+    np.testing.assert_allclose(again.positions, hotel.positions, atol=1e-4)
+    (tmp_path / "half.csv").write_text("frame,id,a,b\n" + swapped)
+    with pytest.raises(ValueError, match="not x, y"):
+        load_scene(tmp_path / "half.csv")
