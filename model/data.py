@@ -222,7 +222,7 @@ COLUMN_NAMES = {
 def _column_order(names: list[str], path: object) -> list[int]:
     """The columns of frame, ped, x, y in a header's order: a file whose header names them in
     another order (ped,frame,x,y) is read by its names."""
-    which = {}
+    which: dict[str, int] = {}
     for k, name in enumerate(names):
         for col, aliases in COLUMN_NAMES.items():
             if name.strip().lower() in aliases:
