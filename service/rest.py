@@ -465,7 +465,9 @@ def create_app(core: Predictor, keys: Keys | None = None) -> FastAPI:
     settings; the server passes the set its gRPC side holds, so that both read them once)."""
     app = FastAPI(title="sattn", version="0.1.0", description=(
         "Social Attention trajectory prediction for robots in crowds. Metres in the client's "
-        "ground-plane frame, seconds; 12 predicted steps 0.4 s apart."))
+        "ground-plane frame, seconds; 12 predicted steps 0.4 s apart."),
+        redirect_slashes=False)  # (a path with a slash added is unknown: 404, not a redirect
+    # built from the client's own Host header)
     app.state.predictor = core
     for r in (predict, sessions, health):
         app.include_router(r)

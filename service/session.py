@@ -15,7 +15,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
-from sattn_client.errors import FailedPrecondition, InvalidArgument, ResourceExhausted
+from sattn_client.errors import FailedPrecondition, InvalidArgument
 from sattn_client.types import (
     DT,
     MAX_TIME_S,
@@ -203,15 +203,18 @@ class Draft:
             ids.append(i)
             xy.append(q)
         taken = set(ids)
-        for i, k in slot.items():  # missing at g: coast on the prediction, for a while
-            if i in taken or i in self.dets or g - c.seen[i].t > coast + EPS:
-                continue  # (detected now but not before g, for too long: it joins anew later)
+        coasting = [i for i in slot  # missing at g: coast on the prediction, for a while
+                    if i not in taken and i not in self.dets and g - c.seen[i].t <= coast + EPS]
+        # (detected now but not before g, for too long: it joins anew later.) Detections come
+        # first: past MAX_AGENTS the tracks missing longest leave early, or a crowd renamed by
+        # its tracker would be refused at every frame, its old names never coasting out.
+        room = max(self.limits.max_agents - len(ids), 0)
+        if len(coasting) > room:
+            stay = set(sorted(coasting, key=lambda i: -c.seen[i].t)[:room])
+            coasting = [i for i in coasting if i in stay]
+        for i in coasting:
             ids.append(i)
-            xy.append((float(c.next_pos[k, 0]), float(c.next_pos[k, 1])))
-        if len(ids) > self.limits.max_agents:
-            raise ResourceExhausted(
-                f"detections: the session would track {len(ids)} pedestrians, more than "
-                f"MAX_AGENTS = {self.limits.max_agents}", "detections")
+            xy.append((float(c.next_pos[slot[i], 0]), float(c.next_pos[slot[i], 1])))
         index = np.array([slot.get(i, -1) for i in ids], np.int64)
         positions = np.asarray(xy, np.float64).reshape(-1, 2)
         self._pending = (ids, positions, g)
@@ -248,9 +251,16 @@ class Draft:
         """The crowd after the frame: its detections remembered, old ones forgotten."""
         self.convert()
         c, t = self.c, self.frame.t
+        slots = set(c.slots)
         seen = {i: s for i, s in c.seen.items()
-                if i in c.slots or t - s.t <= self.limits.coast_s}
+                if i in slots or t - s.t <= self.limits.coast_s}
         seen.update({i: _Seen(t, p) for i, p in self.dets.items()})
+        others = [i for i in seen if i not in slots]  # seen, not yet joined (or gone)
+        if len(others) > self.limits.max_agents:  # frames between two steps, each with new
+            # ids, would grow this without end: those seen longest ago are forgotten
+            others.sort(key=lambda i: seen[i].t)
+            for i in others[:len(others) - self.limits.max_agents]:
+                del seen[i]
         c.seen, c.last_t = seen, t
         if c.prediction is None:
             c.prediction = Prediction(0.0, DT, ())

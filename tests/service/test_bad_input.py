@@ -132,11 +132,54 @@ def test_limits_on_sessions_and_tracks(make_server):
     url = f"/v1/sessions/{a}/frames"
     dets = [{"id": i, "x": float(k), "y": 0.0} for k, i in enumerate("abc")]
     assert s.http.post(url, json={"t": 0.0, "detections": dets}).status_code == 200
-    before = s.http.get(f"/v1/sessions/{a}").json()
-    # a, b, c coast while d, e, f arrive: six tracks, more than MAX_AGENTS
+    # a, b, c would coast while d, e, f arrive: six tracks, more than MAX_AGENTS. Detections
+    # come first (refusing the frame would refuse every later one too: the session could
+    # never step past 0.4 s for a, b, c to coast out); those missing leave early.
     new = [{"id": i, "x": float(k), "y": 5.0} for k, i in enumerate("def")]
-    problem(s.http.post(url, json={"t": 0.4, "detections": new}), 429, "detections")
-    assert s.http.get(f"/v1/sessions/{a}").json() == before
+    r = s.http.post(url, json={"t": 0.4, "detections": new})
+    assert r.status_code == 200 and [g["id"] for g in r.json()["agents"]] == list("def")
+    # a comes back while d, e, f coast: a and two of them (the same age: in slot order) stay
+    s.http.post(url, json={"t": 0.8, "detections": [dets[0]]})
+    tracks = s.http.get(f"/v1/sessions/{a}").json()["tracks"]
+    assert sorted(t["id"] for t in tracks) == ["a", "d", "e"]
+
+
+def test_a_crowd_renamed_by_its_tracker_is_followed_not_refused(make_server):
+    """A tracker that renames a crowd of more than half MAX_AGENTS (its old names coasting):
+    every frame was refused with 429 and the session never stepped again, even after a long
+    gap (the old tracks could not coast out of a step that was never taken)."""
+    s = make_server(max_agents=128)
+    sid = s.http.post("/v1/sessions").json()["session_id"]
+    url = f"/v1/sessions/{sid}/frames"
+
+    def crowd(name: str, t: float) -> dict:
+        return {"t": t, "detections": [{"id": f"{name}{k}", "x": 0.5 * k + 0.4 * t, "y": 0.0}
+                                       for k in range(100)]}
+
+    assert s.http.post(url, json=crowd("A", 0.0)).status_code == 200
+    for k in range(1, 18):  # 10 Hz, the same people as B*
+        r = s.http.post(url, json=crowd("B", round(0.1 * k, 9)))
+        assert r.status_code == 200, r.text
+        info = s.http.get(f"/v1/sessions/{sid}").json()
+        assert len(info["tracks"]) <= 128
+        if k == 4:  # step 0.4: the B tracks, and as many A tracks as there is room for
+            assert sorted(t["id"][0] for t in info["tracks"]) == ["A"] * 28 + ["B"] * 100
+    # step 1.6: the A tracks have coasted out (1.2 s), the session went on stepping
+    assert info["steps"] == 5 and {t["id"][0] for t in info["tracks"]} == {"B"}
+
+
+def test_frames_between_two_steps_with_new_ids_each_keep_no_more_than_a_crowd(make_server):
+    """Each frame within one grid step, with fresh ids: the ids seen were kept without bound
+    (frame by frame slower, holding the event loop; memory freed only with the session)."""
+    s = make_server(max_agents=8)
+    sid = s.http.post("/v1/sessions").json()["session_id"]
+    for k in range(40):
+        dets = [{"id": f"f{k}-{j}", "x": float(j), "y": 0.0} for j in range(8)]
+        r = s.http.post(f"/v1/sessions/{sid}/frames", json={"t": 1e-3 * k, "detections": dets})
+        assert r.status_code == 200
+    session = s.core.store.find(sid)
+    assert len(session.crowd.seen) <= 8 + len(session.crowd.slots)
+    assert {f"f39-{j}" for j in range(8)} <= session.crowd.seen.keys()  # the latest stay
 
 
 def test_bodies_over_the_limit_get_413(make_server):
@@ -537,3 +580,12 @@ def test_a_client_gone_mid_body_is_a_400_and_body_less_routes_do_not_read(server
     status, _ = server.run(call("/v1/sessions", b'{"a": 1'))  # takes no body: never read
     assert status == [201]
     assert server.metric('sattn_errors_total{kind="INTERNAL"}') == internal
+
+
+@pytest.mark.parametrize(("method", "path"), [("GET", "/v1/sessions/"), ("POST", "/v1/predict/"),
+                                              ("GET", "/livez/")])
+def test_a_path_with_a_trailing_slash_is_unknown_not_redirected(server, method, path):
+    """Starlette redirected it (307) to a URL built from the request's Host header."""
+    r = server.http.request(method, path, headers={"host": "attacker.example"})
+    problem(r, 404, None)
+    assert "location" not in r.headers
