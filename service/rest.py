@@ -299,6 +299,12 @@ async def readyz(core: Core) -> Response:
     return JSONResponse({"status": "draining" if core.started else "starting"}, 503)
 
 
+# HEAD too, for load balancers whose health checks send it (the status without the body; not
+# in the schema, where it would be a second operation of the same name)
+health.add_api_route("/livez", livez, methods=["HEAD"], include_in_schema=False)
+health.add_api_route("/readyz", readyz, methods=["HEAD"], include_in_schema=False)
+
+
 @health.get("/metrics", response_class=PlainTextResponse, responses={200: {
     "description": "Prometheus text exposition format", "content": {"text/plain": {}}}})
 async def metrics(core: Core) -> Response:

@@ -174,6 +174,9 @@ def test_a_frame_whose_processing_fails_gets_internal_and_the_stream_goes_on(
 def test_health_readiness_and_reflection(server):
     assert server.http.get("/livez").status_code == 200
     assert server.http.get("/readyz").json() == {"status": "ready"}
+    for path in ("/livez", "/readyz"):  # a load balancer's HEAD check: the status, no body
+        r = server.http.head(path)
+        assert r.status_code == 200 and r.content == b""
     checks = health_pb2_grpc.HealthStub(server.channel)
     for name in ("", "sattn.v1.Predictor"):
         r = checks.Check(health_pb2.HealthCheckRequest(service=name), timeout=10)
@@ -219,6 +222,7 @@ def test_shutdown_fails_readiness_first_then_refuses_work(make_server):
     time.sleep(0.5)  # within the drain delay: not ready, but still serving
     r = s.http.get("/readyz")
     assert r.status_code == 503 and r.json()["status"] == "draining"
+    assert s.http.head("/readyz").status_code == 503
     status = checks.Check(health_pb2.HealthCheckRequest(service="sattn.v1.Predictor"), timeout=5)
     assert status.status == health_pb2.HealthCheckResponse.NOT_SERVING
     assert s.http.post("/v1/predict", json=WINDOW).status_code == 200
