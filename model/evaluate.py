@@ -23,6 +23,7 @@ from .data import (
     PRED_LEN,
     STEP_S,
     Protocol,
+    Scene,
     Window,
     centred,
     collate,
@@ -348,6 +349,8 @@ def evaluate_scenes(
             scene = regrid_scene(scene, frame_s)
         if model.cfg.node_input != "position":
             scene = centred(scene)
+        if (warning := speed_warning(scene)) is not None:
+            print(f"[{f}] {warning}", file=sys.stderr)
         windows = make_windows(scene, protocol, stride)
         if not windows:
             print(f"[{f}] no window of 20 steps with the protocol's pedestrians: skipped",
@@ -371,6 +374,26 @@ def evaluate_scenes(
     if json_path:
         Path(json_path).write_text(json.dumps(result, indent=2) + "\n")
     return result
+
+
+# Walking speeds, m/s: a file whose people move a median of less than the first or more than the
+# second per 0.4 s step (those that move at all) is likely at another frame rate.
+PLAUSIBLE_SPEED = (0.2, 3.0)
+
+
+def speed_warning(scene: Scene) -> str | None:
+    """A hint when the scene's walkers move implausibly slowly or fast for 0.4 s steps (a 25 fps
+    file read without --frame-s moves them a tenth as far per step); None when plausible."""
+    step = np.linalg.norm(np.diff(scene.positions, axis=0), axis=-1) / STEP_S  # (T-1, P), NaN
+    moving = step[np.isfinite(step) & (step > 0.05)]  # (those standing say nothing)
+    if moving.size < 20:
+        return None
+    v = float(np.median(moving))
+    lo, hi = PLAUSIBLE_SPEED
+    if lo <= v <= hi:
+        return None
+    return (f"its people walk a median {v:.2f} m/s if its frames are 0.4 s apart (people walk "
+            f"{lo:g} to {hi:g}): if they are not, give --frame-s (or the file is not in metres)")
 
 
 def parse_folds(fold: str) -> list[str]:

@@ -193,3 +193,15 @@ def test_scenes_in_map_coordinates_or_of_one_name_score_as_they_should(
     for flags in (["--arch", "lstm"], ["--split", "val"], ["--fold", "eth"]):
         with pytest.raises(SystemExit, match=flags[0]):
             main(["evaluate", "--scenes", files[0], "--model", str(ckpt), *flags])
+
+
+def test_a_file_at_another_frame_rate_is_pointed_to_frame_s() -> None:
+    """Read frame by frame, a 25 fps file's walkers move a tenth as far per 0.4 s step."""
+    from sattn.model.data import Scene, load_scene
+    from sattn.model.evaluate import speed_warning
+
+    hotel = load_scene("hotel/test/biwi_hotel.txt", DataRoot.open(None))
+    assert speed_warning(hotel) is None
+    for scale in (0.1, 3.0):  # (as slow as a 25 fps file's steps; three times ETH's pace)
+        slow = Scene(hotel.name, hotel.frames, hotel.ped_ids, hotel.positions * scale)
+        assert "--frame-s" in (speed_warning(slow) or "")
