@@ -302,3 +302,40 @@ def test_an_answer_past_grpcs_default_receive_limit_is_taken(fake_grpc):
     with Client(url, timeout=10) as c:
         p = c.predict(WINDOW)
     assert len(p.agents) == 1000 and len(p.agents[0].samples) == 20
+
+
+def endless(gzip_bomb: bool) -> Handler:
+    """A 200 whose body never ends (chunked), or a small gzip that inflates to 1 GiB."""
+    def h(conn: socket.socket) -> None:
+        if gzip_bomb:
+            import zlib
+            z = zlib.compressobj(9, zlib.DEFLATED, 31)
+            body = b"".join(z.compress(b" " * 2**20) for _ in range(1024)) + z.flush()
+            conn.sendall(b"HTTP/1.1 200 OK\r\nContent-Type: application/json\r\nContent-"
+                         b"Encoding: gzip\r\nContent-Length: %d\r\n\r\n" % len(body) + body)
+            return
+        conn.sendall(b"HTTP/1.1 200 OK\r\nContent-Type: application/json\r\n"
+                     b"Transfer-Encoding: chunked\r\n\r\n")
+        chunk = b" " * 2**20
+        while True:
+            conn.sendall(b"%x\r\n" % len(chunk) + chunk + b"\r\n")
+    return h
+
+
+@pytest.mark.parametrize("gzip_bomb", [False, True], ids=["endless", "gzip bomb"])
+def test_a_rest_answer_past_64_mib_is_refused_not_read_whole(gzip_bomb):
+    """It was read whole into memory (as far as the timeout let it: gigabytes on loopback)."""
+    fake = RawHTTP(endless(gzip_bomb))
+    try:
+        with Client(fake.url, timeout=30, reconnect_s=0) as c, \
+                pytest.raises(ResourceExhausted, match="64 MiB"):
+            c.predict(WINDOW)
+
+        async def run() -> None:
+            async with AsyncClient(fake.url, timeout=30, reconnect_s=0) as c:
+                await c.predict(WINDOW)
+
+        with pytest.raises(ResourceExhausted, match="64 MiB"):
+            asyncio.run(run())
+    finally:
+        fake.close()

@@ -52,18 +52,23 @@ class AsyncClient:
         if self._channel is not None:
             await self._channel.close()
 
+    async def _fetch(self, method: str, path: str, body: Any) -> tuple[httpx.Response, bytes]:
+        assert self._http is not None
+        async with self._http.stream(method, path, **w.http_body(body)) as r:
+            return r, await w.aread_capped(r.aiter_bytes())
+
     async def _once(self, op: str, **kw: Any) -> Any:
         if self._http is not None:
             method, path, body = w.http_request(op, **kw)
             try:
                 # (the whole call: httpx's timeout bounds each read, not a trickled answer)
-                r = await asyncio.wait_for(self._http.request(method, path, **w.http_body(body)),
-                                           self.timeout)
+                r, content = await asyncio.wait_for(self._fetch(method, path, body),
+                                                    self.timeout)
             except TimeoutError as err:
                 raise DeadlineExceeded(f"no whole answer within {self.timeout:g} s") from err
             except (httpx.TransportError, httpx.DecodingError) as err:
                 raise w.http_transport_error(err) from err
-            return w.http_decode(op, r.status_code, r.content, r.headers.get("retry-after"))
+            return w.http_decode(op, r.status_code, content, r.headers.get("retry-after"))
         name, req, meta = w.grpc_request(op, **kw)
         try:
             m = await getattr(self._stub, name)(req, timeout=self.timeout,

@@ -71,11 +71,12 @@ class Client:
         if self._http is not None:
             method, path, body = w.http_request(op, **kw)
             try:
-                with w.call_deadline(self.timeout):  # (the whole call, not each read)
-                    r = self._http.request(method, path, **w.http_body(body))
+                with (w.call_deadline(self.timeout),  # (the whole call, not each read)
+                      self._http.stream(method, path, **w.http_body(body)) as r):
+                    content = w.read_capped(r.iter_bytes())
             except (httpx.TransportError, httpx.DecodingError) as err:
                 raise w.http_transport_error(err) from err
-            return w.http_decode(op, r.status_code, r.content, r.headers.get("retry-after"))
+            return w.http_decode(op, r.status_code, content, r.headers.get("retry-after"))
         name, req, meta = w.grpc_request(op, **kw)
         try:
             return w.grpc_decode(op, getattr(self._stub, name)(req, timeout=self.timeout,
