@@ -6,8 +6,8 @@ that the session keeps and hands back with its next step.
 
 The model runs in float32, which resolves 1 mm only within about 8 km of the origin and whose
 velocities lose more: a crowd 9 km out was predicted up to 1.5 cm off. So positions enter the
-model relative to an origin of their own, taken in float64 (the mean of the crowd's present
-positions; a session's state is moved over to each step's), and the forecasts leave it with
+model relative to an origin of their own, taken in float64 (crowd_origin: a pedestrian at the
+crowd's median; a session's state is moved over to each step's), and the forecasts leave it with
 that origin added back in float64. A model that reads absolute positions (node_input
 "position") keeps origin 0.
 """
@@ -39,6 +39,14 @@ def pick_device(name: str) -> torch.device:
     if name == "cuda" and not torch.cuda.is_available():
         raise ValueError("device cuda asked for, but torch sees no CUDA device")
     return torch.device(name)
+
+
+def crowd_origin(xy: np.ndarray) -> np.ndarray:
+    """(2,) float64 metres: the position of the pedestrian nearest the coordinate-wise median
+    of xy (N, 2), so that the origin is in the crowd whatever strays a tracker reports (a mean
+    would be dragged kilometres off by one, and every prediction with it)."""
+    median = np.median(xy, axis=0)
+    return np.array(xy[np.argmin(((xy - median) ** 2).sum(axis=1))], np.float64)
 
 
 @dataclass(frozen=True)
@@ -129,7 +137,7 @@ class Engine:
         for b, j in enumerate(jobs):  # right-aligned in time: the last step is the present
             xy = np.asarray(j.positions, np.float64)
             if self.relative and j.agents and j.present[-1].any():
-                origins[b] = xy[-1, j.present[-1]].mean(axis=0)
+                origins[b] = crowd_origin(xy[-1, j.present[-1]])
             rel = np.where(j.present[..., None], xy - origins[b], 0.0)
             pos[b, t - j.positions.shape[0]:, :j.agents] = rel
             present[b, t - j.positions.shape[0]:, :j.agents] = j.present
@@ -164,7 +172,7 @@ class Engine:
             xy = np.asarray(j.positions, np.float64).reshape(-1, 2)
             present[b, :j.agents] = True
             if self.relative and j.agents:  # the origin follows the crowd, step by step
-                origins[b] = xy.mean(axis=0)
+                origins[b] = crowd_origin(xy)
             pos[b, :j.agents] = xy - origins[b]
             held: SessionState | None = j.state
             if held is None or held.crowd.pos.shape[1] == 0 or not (j.index >= 0).any():

@@ -72,3 +72,26 @@ def test_grpc_answers_a_far_window_as_rest_does(server):
     got = np.array([[(p.x, p.y) for p in a.mean] for a in answer.agents])
     want = np.array([a["mean"] for a in rest["agents"]])
     assert np.abs(got - want).max() < TOL_M
+
+
+def test_a_stray_detection_kilometres_away_does_not_move_the_crowds_predictions(server):
+    """A tracker's glitch far from the crowd (outside every neighbourhood) changes nothing for
+    the crowd: with the crowd's mean as origin, one stray dragged it kilometres off (3 mm)."""
+    track = walkers(n=6) + FAR
+    alone = futures(server.http.post("/v1/predict", json=window(track)).json())
+    body = window(track)
+    body["agents"].append({"id": "stray", "positions": [[-9900.0, 9900.0]]})
+    with_stray = futures(server.http.post("/v1/predict", json=body).json())[:-1]
+    assert np.abs(with_stray - alone).max() < TOL_M
+
+    def session(stray: bool) -> np.ndarray:
+        sid = server.http.post("/v1/sessions").json()["session_id"]
+        for t in range(track.shape[0]):
+            dets = [{"id": f"p{k}", "x": x, "y": y} for k, (x, y) in enumerate(track[t].tolist())]
+            if stray and t == 6:
+                dets.append({"id": "stray", "x": -9900.0, "y": 9900.0})
+            r = server.http.post(f"/v1/sessions/{sid}/frames",
+                                 json={"t": 0.4 * t, "detections": dets})
+        return np.array([a["mean"] for a in r.json()["agents"] if a["id"] != "stray"])
+
+    assert np.abs(session(True) - session(False)).max() < TOL_M
