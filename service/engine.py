@@ -42,11 +42,13 @@ def pick_device(name: str) -> torch.device:
 
 
 def crowd_origin(xy: np.ndarray) -> np.ndarray:
-    """(2,) float64 metres: the position of the pedestrian nearest the coordinate-wise median
-    of xy (N, 2), so that the origin is in the crowd whatever strays a tracker reports (a mean
-    would be dragged kilometres off by one, and every prediction with it)."""
-    median = np.median(xy, axis=0)
-    return np.array(xy[np.argmin(((xy - median) ** 2).sum(axis=1))], np.float64)
+    """(2,) float64 metres: the position of the pedestrian nearest (in L1) the coordinate-wise
+    lower median of xy (N, 2), so that the origin is in the crowd whatever strays a tracker
+    reports (a mean would be dragged kilometres off by one, and every prediction with it).
+    (np.partition, not np.median: 16 us a crowd, not 115.)"""
+    k = (len(xy) - 1) // 2
+    median = np.partition(xy, k, axis=0)[k]
+    return np.array(xy[np.abs(xy - median).sum(axis=1).argmin()], np.float64)
 
 
 @dataclass(frozen=True)
