@@ -53,15 +53,18 @@ def _evaluate(a: argparse.Namespace) -> int:
     from .model.checkpoint import load_checkpoint
     from .model.evaluate import evaluate_folds, parse_folds
 
-    own = (load_checkpoint(a.model)["config"].get("arch", "social-attention") if a.model
-           else "social-attention")
-    archs = a.arch or [own]
+    def own() -> str:  # the --model checkpoint's architecture
+        return (load_checkpoint(a.model)["config"].get("arch", "social-attention") if a.model
+                else "social-attention")
+
+    archs = a.arch or [own()]
     if a.scenes:
         from .model.evaluate import evaluate_scenes
 
         folds_only = [flag for flag, given in (
             ("--fold", a.fold != "all"), ("--split", a.split != "test"),
-            ("--data", a.data is not None), ("--arch", archs != [own])) if given]
+            ("--data", a.data is not None), ("--arch", a.arch is not None and a.arch != [own()]))
+            if given]
         if folds_only:  # (the only checkpoints trained on every scene are Social Attention's)
             raise SystemExit(f"sattn evaluate: {', '.join(folds_only)} go with the folds, not "
                              "--scenes (which scores --model, default the served all.pt of "

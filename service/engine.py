@@ -25,6 +25,7 @@ import torch
 
 from ..defaults import PRED_LEN as HORIZON
 from ..model.checkpoint import load_model
+from ..model.data import crowd_origin
 from ..model.network import CrowdModel, CrowdState, Rollout, StepOutput, draw_gaussian
 from .jobs import Forecast, Job, StepJob, WindowJob
 
@@ -39,16 +40,6 @@ def pick_device(name: str) -> torch.device:
     if name == "cuda" and not torch.cuda.is_available():
         raise ValueError("device cuda asked for, but torch sees no CUDA device")
     return torch.device(name)
-
-
-def crowd_origin(xy: np.ndarray) -> np.ndarray:
-    """(2,) float64 metres: the position of the pedestrian nearest (in L1) the coordinate-wise
-    lower median of xy (N, 2), so that the origin is in the crowd whatever strays a tracker
-    reports (a mean would be dragged kilometres off by one, and every prediction with it).
-    (np.partition, not np.median: 16 us a crowd, not 115.)"""
-    k = (len(xy) - 1) // 2
-    median = np.partition(xy, k, axis=0)[k]
-    return np.array(xy[np.abs(xy - median).sum(axis=1).argmin()], np.float64)
 
 
 @dataclass(frozen=True)

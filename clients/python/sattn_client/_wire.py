@@ -14,7 +14,7 @@ import secrets
 import ssl
 import time
 from collections import deque
-from collections.abc import AsyncIterator, Iterable, Iterator, Mapping, Sequence
+from collections.abc import Iterable, Iterator, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 from urllib.parse import urlsplit
@@ -495,30 +495,25 @@ KEEPALIVE_S = 20.0
 MAX_ANSWER_BYTES = 64 * 2**20  # an answer, decoded, on either transport
 
 
-def _too_big() -> ResourceExhausted:
-    return ResourceExhausted(f"the answer is over {MAX_ANSWER_BYTES // 2**20} MiB: not read")
-
-
-def read_capped(chunks: Iterable[bytes]) -> bytes:
+class CappedBody:
     """A REST answer's body, refused past MAX_ANSWER_BYTES (as gRPC refuses one) rather than
-    read whole into memory, however large a server or proxy sends it (or its gzip inflates)."""
-    parts, size = [], 0
-    for c in chunks:
-        size += len(c)
-        if size > MAX_ANSWER_BYTES:
-            raise _too_big()
-        parts.append(c)
-    return b"".join(parts)
+    read whole into memory, however large a server or proxy sends it (or its gzip inflates):
+    add each chunk as it is read (sync or async), then take `content`."""
 
+    def __init__(self) -> None:
+        self.parts: list[bytes] = []
+        self.size = 0
 
-async def aread_capped(chunks: AsyncIterator[bytes]) -> bytes:
-    parts, size = [], 0
-    async for c in chunks:
-        size += len(c)
-        if size > MAX_ANSWER_BYTES:
-            raise _too_big()
-        parts.append(c)
-    return b"".join(parts)
+    def add(self, chunk: bytes) -> None:
+        self.size += len(chunk)
+        if self.size > MAX_ANSWER_BYTES:
+            raise ResourceExhausted(
+                f"the answer is over {MAX_ANSWER_BYTES // 2**20} MiB: not read")
+        self.parts.append(chunk)
+
+    @property
+    def content(self) -> bytes:
+        return b"".join(self.parts)
 
 
 def channel_options(keepalive_s: float) -> tuple[tuple[str, int], ...]:

@@ -55,7 +55,10 @@ class AsyncClient:
     async def _fetch(self, method: str, path: str, body: Any) -> tuple[httpx.Response, bytes]:
         assert self._http is not None
         async with self._http.stream(method, path, **w.http_body(body)) as r:
-            return r, await w.aread_capped(r.aiter_bytes())
+            body_read = w.CappedBody()
+            async for chunk in r.aiter_bytes():
+                body_read.add(chunk)
+            return r, body_read.content
 
     async def _once(self, op: str, **kw: Any) -> Any:
         if self._http is not None:

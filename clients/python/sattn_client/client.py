@@ -73,7 +73,10 @@ class Client:
             try:
                 with (w.call_deadline(self.timeout),  # (the whole call, not each read)
                       self._http.stream(method, path, **w.http_body(body)) as r):
-                    content = w.read_capped(r.iter_bytes())
+                    body_read = w.CappedBody()
+                    for chunk in r.iter_bytes():
+                        body_read.add(chunk)
+                    content = body_read.content
             except (httpx.TransportError, httpx.DecodingError) as err:
                 raise w.http_transport_error(err) from err
             return w.http_decode(op, r.status_code, content, r.headers.get("retry-after"))
