@@ -15,8 +15,7 @@ RUN python -c "import torch" 2>/dev/null || pip install --index-url "${TORCH_IND
 
 COPY clients/python clients/python
 COPY pyproject.toml README.md ./
-# model/ and service/ are mapped into the one import package sattn (sattn/model, sattn/service
-# are links to them)
+# pyproject.toml maps model/ and service/ into the one import package sattn
 COPY model model
 COPY service service
 COPY sattn sattn

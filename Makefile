@@ -9,7 +9,7 @@ lint:
 	ruff check model service clients/python tests scripts examples sattn
 
 typecheck:
-	mypy
+	$(PY) scripts/typecheck.py
 
 unit:
 	$(PY) -m pytest

@@ -15,9 +15,9 @@ from dataclasses import dataclass
 from typing import Any, Literal, get_args
 
 import numpy as np
+from sattn.model.data import Window
 
-from ..defaults import OBS_LEN, PRED_LEN
-from .data import Window
+from sattn.defaults import OBS_LEN, PRED_LEN
 
 __all__ = [
     "BINS",

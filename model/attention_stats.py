@@ -15,11 +15,10 @@ from typing import Any
 
 import numpy as np
 import torch
+from sattn.model.data import OBS_LEN, STEP_S, Window, collate
+from sattn.model.evaluate import autocast, observable, size_batches
+from sattn.model.network import CrowdModel
 from tqdm import tqdm
-
-from .data import OBS_LEN, STEP_S, Window, collate
-from .evaluate import autocast, observable, size_batches
-from .network import CrowdModel
 
 __all__ = [
     "STATIONARY_MPS",

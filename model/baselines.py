@@ -14,9 +14,7 @@ from __future__ import annotations
 
 import torch
 import torch.nn.functional as F
-from torch import Tensor, nn
-
-from .network import (
+from sattn.model.network import (
     CrowdModel,
     CrowdState,
     Frame,
@@ -31,6 +29,7 @@ from .network import (
     start_at_constant_velocity,
     update_heading,
 )
+from torch import Tensor, nn
 
 __all__ = ["IndependentLSTM", "SocialLSTM", "build_model", "grid_cells"]
 

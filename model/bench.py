@@ -24,8 +24,7 @@ from pathlib import Path
 from typing import Any
 
 import torch
-
-from .network import ModelConfig, SocialAttention
+from sattn.model.network import ModelConfig, SocialAttention
 
 __all__ = ["CROWD_TARGETS", "TARGETS", "TARGET_AGENTS", "crowd_flops", "crowd_rows",
            "crowd_targets", "format_crowd_row", "format_crowd_table", "format_head",
@@ -307,7 +306,7 @@ def run_bench(
     if threads:
         torch.set_num_threads(threads)
     if neighbours is None or radius_m is None:
-        from .checkpoint import default_checkpoint, load_checkpoint
+        from sattn.model.checkpoint import default_checkpoint, load_checkpoint
         served = ModelConfig.from_dict(load_checkpoint(default_checkpoint("all"))["config"])
         neighbours = served.neighbours if neighbours is None else neighbours
         radius_m = served.radius_m if radius_m is None else radius_m

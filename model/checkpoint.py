@@ -8,9 +8,8 @@ from pathlib import Path
 from typing import Any
 
 import torch
-
-from .baselines import build_model
-from .network import ARCHS, CrowdModel, ModelConfig
+from sattn.model.baselines import build_model
+from sattn.model.network import ARCHS, CrowdModel, ModelConfig
 
 __all__ = ["CHECKPOINT_DIR", "HEADS", "default_checkpoint", "load_checkpoint", "load_model",
            "save_checkpoint"]

@@ -16,7 +16,7 @@ from typing import Literal
 import numpy as np
 import torch
 
-from ..defaults import OBS_LEN, PRED_LEN, SEQ_LEN, STEP_S
+from sattn.defaults import OBS_LEN, PRED_LEN, SEQ_LEN, STEP_S
 
 __all__ = [
     "FOLDS",

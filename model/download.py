@@ -36,7 +36,7 @@ def check_layout(root: str | os.PathLike[str] | None) -> str:
     """Check a copy of either layout (the given root, else $SATTN_DATA, else the packaged copy)
     file by file against SUMS: raise ValueError naming missing or altered files; else return a
     one-line summary."""
-    from .data import DataRoot
+    from sattn.model.data import DataRoot
 
     base = DataRoot.open(root)
     missing, altered = [], []

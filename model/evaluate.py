@@ -14,10 +14,8 @@ from typing import Any, Literal
 
 import numpy as np
 import torch
-from tqdm import tqdm
-
-from .checkpoint import default_checkpoint, load_model
-from .data import (
+from sattn.model.checkpoint import default_checkpoint, load_model
+from sattn.model.data import (
     FOLDS,
     OBS_LEN,
     PRED_LEN,
@@ -32,7 +30,7 @@ from .data import (
     regrid_scene,
     split_windows,
 )
-from .metrics import (
+from sattn.model.metrics import (
     ELLIPSE_CALIBRATED,
     ade_fde,
     best_of_k,
@@ -42,7 +40,8 @@ from .metrics import (
     mixture_levels,
     mixture_nll,
 )
-from .network import ARCHS, CrowdModel
+from sattn.model.network import ARCHS, CrowdModel
+from tqdm import tqdm
 
 __all__ = ["evaluate_folds", "evaluate_scenes", "evaluate_windows", "format_table",
            "size_batches"]

@@ -11,11 +11,10 @@ from typing import Any
 
 import numpy as np
 import torch
-
-from .attention_stats import STATIONARY_MPS, Pairs, target_groups
-from .data import OBS_LEN, PRED_LEN, Window, collate
-from .evaluate import observable
-from .network import CrowdModel
+from sattn.model.attention_stats import STATIONARY_MPS, Pairs, target_groups
+from sattn.model.data import OBS_LEN, PRED_LEN, Window, collate
+from sattn.model.evaluate import observable
+from sattn.model.network import CrowdModel
 
 __all__ = ["CASES", "DPI", "FIGSIZE_IN", "pick_scene", "plot_scene", "plot_stats"]
 

@@ -8,11 +8,8 @@ from collections.abc import Sequence
 
 import numpy as np
 import torch
-from torch import Tensor
-
-from ..defaults import OBS_LEN, PRED_LEN
-from .data import Batch, Window, collate
-from .network import (
+from sattn.model.data import Batch, Window, collate
+from sattn.model.network import (
     HEADING_DECAY,
     CrowdModel,
     Frame,
@@ -21,6 +18,9 @@ from .network import (
     relaxed_path,
     update_heading,
 )
+from torch import Tensor
+
+from sattn.defaults import OBS_LEN, PRED_LEN
 
 __all__ = [
     "agent_frame_futures", "batch_modes_loss", "fit_model_anchors", "fit_relax", "modes_loss",
@@ -90,7 +90,7 @@ def fit_model_anchors(model: CrowdModel, windows: Sequence[Window], seed: int = 
     """Fit the modes head's base (with base "relax", fit_relax) and its anchors (k-means of the
     residual futures over the base per speed bin, with y-flipped copies) on the training
     windows, and store them in the model."""
-    from .anchors import BINS, fit_anchors
+    from sattn.model.anchors import BINS, fit_anchors
 
     head = model.modes_head
     if head is None:

@@ -13,15 +13,15 @@ from pathlib import Path
 from typing import Any
 
 import torch
+from sattn.model.baselines import build_model
+from sattn.model.checkpoint import load_checkpoint, save_checkpoint
+from sattn.model.data import OBS_LEN, Batch, Window, collate, split_windows
+from sattn.model.evaluate import autocast, evaluate_windows
+from sattn.model.modes_train import batch_modes_loss, fit_model_anchors
+from sattn.model.network import CrowdModel, ModelConfig, gaussian_nll
 from tqdm import tqdm
 
-from ..defaults import TrainArgs
-from .baselines import build_model
-from .checkpoint import load_checkpoint, save_checkpoint
-from .data import OBS_LEN, Batch, Window, collate, split_windows
-from .evaluate import autocast, evaluate_windows
-from .modes_train import batch_modes_loss, fit_model_anchors
-from .network import CrowdModel, ModelConfig, gaussian_nll
+from sattn.defaults import TrainArgs
 
 __all__ = ["TrainArgs", "augment", "scale_speed", "train", "window_loss"]
 

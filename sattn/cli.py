@@ -10,10 +10,10 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from .defaults import OBS_LEN, TrainArgs
-from .model.checkpoint import HEADS
-from .model.data import FOLDS
-from .model.network import ARCHS, CrowdModel
+from sattn.defaults import OBS_LEN, TrainArgs
+from sattn.model.checkpoint import HEADS
+from sattn.model.data import FOLDS
+from sattn.model.network import ARCHS, CrowdModel
 
 # the scene cases of plot-attention (model/figures.py), named here so that --help needs no plotting
 CASE_NAMES = ("close-dynamic", "stationary-near-moving-far", "uniform-far", "fail-far-moving",
@@ -25,7 +25,7 @@ __all__ = ["main"]
 
 
 def _train(a: argparse.Namespace) -> int:
-    from .model.train import train
+    from sattn.model.train import train
 
     model = {"head": a.head, **({"agent_frame": True} if a.agent_frame else {}),
              **(json.loads(a.model_config) if a.model_config else {})}
@@ -50,8 +50,8 @@ def _run_path(fold: str, arch: str) -> str:
 
 
 def _evaluate(a: argparse.Namespace) -> int:
-    from .model.checkpoint import load_checkpoint
-    from .model.evaluate import evaluate_folds, parse_folds
+    from sattn.model.checkpoint import load_checkpoint
+    from sattn.model.evaluate import evaluate_folds, parse_folds
 
     def own() -> str:  # the --model checkpoint's architecture
         return (load_checkpoint(a.model)["config"].get("arch", "social-attention") if a.model
@@ -59,7 +59,7 @@ def _evaluate(a: argparse.Namespace) -> int:
 
     archs = a.arch or [own()]
     if a.scenes:
-        from .model.evaluate import evaluate_scenes
+        from sattn.model.evaluate import evaluate_scenes
 
         folds_only = [flag for flag, given in (
             ("--fold", a.fold != "all"), ("--split", a.split != "test"),
@@ -80,7 +80,7 @@ def _evaluate(a: argparse.Namespace) -> int:
 
 
 def _scene_model(fold: str, path: str | None, head: str = "modes") -> CrowdModel:
-    from .model.checkpoint import default_checkpoint, load_model
+    from sattn.model.checkpoint import default_checkpoint, load_model
 
     model = load_model(path or default_checkpoint(fold, head=head))
     if model.cfg.arch != "social-attention":
@@ -89,9 +89,9 @@ def _scene_model(fold: str, path: str | None, head: str = "modes") -> CrowdModel
 
 
 def _plot_attention(a: argparse.Namespace) -> int:
-    from .model.attention_stats import collect_pairs
-    from .model.data import split_windows
-    from .model.figures import pick_scene, plot_scene
+    from sattn.model.attention_stats import collect_pairs
+    from sattn.model.data import split_windows
+    from sattn.model.figures import pick_scene, plot_scene
 
     if a.agent is not None and a.window is None:
         raise ValueError("--agent needs --window")
@@ -119,9 +119,9 @@ def _plot_attention(a: argparse.Namespace) -> int:
 
 
 def _attention_stats(a: argparse.Namespace) -> int:
-    from .model.attention_stats import collect_pairs, format_summaries, summarize
-    from .model.data import split_windows
-    from .model.evaluate import parse_folds
+    from sattn.model.attention_stats import collect_pairs, format_summaries, summarize
+    from sattn.model.data import split_windows
+    from sattn.model.evaluate import parse_folds
 
     summaries = {}
     for fold in parse_folds(a.fold):
@@ -136,7 +136,7 @@ def _attention_stats(a: argparse.Namespace) -> int:
             {"protocol": a.protocol, "stride": a.stride, "head": a.head, "model": a.model,
              "folds": summaries}, indent=2) + "\n")
     if a.plot:
-        from .model.figures import plot_stats
+        from sattn.model.figures import plot_stats
 
         plot_stats(summaries, a.plot)
     return 0
@@ -144,7 +144,7 @@ def _attention_stats(a: argparse.Namespace) -> int:
 
 def _best_scenes(pairs: Any) -> dict[str, dict[str, Any] | None]:
     """Per scene case of plot-attention, the window and pedestrian that fit it best."""
-    from .model.figures import CASES, pick_scene
+    from sattn.model.figures import CASES, pick_scene
 
     out: dict[str, dict[str, Any] | None] = {}
     for case in CASES:
@@ -157,7 +157,7 @@ def _best_scenes(pairs: Any) -> dict[str, dict[str, Any] | None]:
 
 
 def _data(a: argparse.Namespace) -> int:
-    from .model.download import check_layout, download
+    from sattn.model.download import check_layout, download
 
     if a.action == "download":
         download(a.dest, a.url)
@@ -167,7 +167,7 @@ def _data(a: argparse.Namespace) -> int:
 
 
 def _bench(a: argparse.Namespace) -> int:
-    from .model.bench import run_bench
+    from sattn.model.bench import run_bench
 
     run_bench(agents=a.agents, batches=a.batches, repeats=a.repeats, threads=a.threads,
               json_path=a.json, crowd=a.crowd, neighbours=a.neighbours, radius_m=a.radius,
@@ -176,15 +176,15 @@ def _bench(a: argparse.Namespace) -> int:
 
 
 def _serve(a: argparse.Namespace) -> int:
-    from .service.server import serve
-    from .service.settings import settings_from_flags
+    from sattn.service.server import serve
+    from sattn.service.settings import settings_from_flags
 
     serve(settings_from_flags(a))
     return 0
 
 
 def _bench_load(a: argparse.Namespace) -> int:
-    from .service.load import run_load
+    from sattn.service.load import run_load
 
     run_load(sessions=a.sessions, agents=a.agents, seconds=a.seconds, rate_hz=a.rate,
              batching=a.batching, device=a.device, threads=a.threads, json_path=a.json,
@@ -194,7 +194,7 @@ def _bench_load(a: argparse.Namespace) -> int:
 
 
 def _bench_soak(a: argparse.Namespace) -> int:
-    from .service.soak import run_soak
+    from sattn.service.soak import run_soak
 
     out = run_soak(minutes=a.minutes, concurrency=a.concurrency, agents=a.agents,
                    every_s=a.every, json_path=a.json, threads=a.threads)
@@ -202,7 +202,7 @@ def _bench_soak(a: argparse.Namespace) -> int:
 
 
 def _demo(a: argparse.Namespace) -> int:
-    from .demo import run_demo
+    from sattn.demo import run_demo
 
     with contextlib.suppress(KeyboardInterrupt):
         run_demo(a.scene, a.speed, a.url, a.seconds)
@@ -392,7 +392,7 @@ def build_parser() -> argparse.ArgumentParser:
     dm.add_argument("--seconds", type=float, default=0.0, help="stop after this long (0: never)")
     dm.set_defaults(fn=_demo)
 
-    from .service.settings import add_settings_flags
+    from sattn.service.settings import add_settings_flags
 
     sv = sub.add_parser("serve", help="serve predictions over REST and gRPC (settings: SATTN_*)")
     add_settings_flags(sv)

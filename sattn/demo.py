@@ -17,7 +17,7 @@ from typing import Any
 import numpy as np
 from sattn_client import Client, Detection, Frame
 
-from .model.data import FOLDS, load_split
+from sattn.model.data import FOLDS, load_split
 
 __all__ = ["frames_at_10hz", "run_demo"]
 
@@ -43,9 +43,9 @@ def frames_at_10hz(scene: str, seed: int = 0) -> Iterator[Frame]:
 def _local_server() -> tuple[str, str, Any]:
     """A server with the viewer on, on free loopback ports, in a daemon thread; its URLs and
     the Service (keep it: the servers go when it does)."""
-    from .service.load import Background
-    from .service.server import Service
-    from .service.settings import Settings
+    from sattn.service.load import Background
+    from sattn.service.server import Service
+    from sattn.service.settings import Settings
 
     settings = Settings.model_validate(dict(http_port=0, grpc_port=0, host="127.0.0.1",
                                             viewer=True, log_level="warning", session_ttl_s=60))

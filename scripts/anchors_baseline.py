@@ -40,7 +40,6 @@ import time
 from typing import Literal, cast, get_args
 
 import numpy as np
-
 from sattn.model.anchors import (
     BINS,
     Heading,

@@ -24,7 +24,6 @@ import dataclasses
 from pathlib import Path
 
 import torch
-
 from sattn.model.baselines import build_model
 from sattn.model.checkpoint import default_checkpoint, load_checkpoint, save_checkpoint
 from sattn.model.data import FOLDS, DataRoot, split_windows

@@ -13,7 +13,6 @@ import statistics
 import time
 
 import torch
-
 from sattn.model.network import ModelConfig, SocialAttention
 
 

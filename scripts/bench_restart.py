@@ -16,12 +16,11 @@ import time
 from collections.abc import Iterator
 from typing import Any
 
-from sattn_client import Client, Detection, Frame
-
 from sattn.model.checkpoint import default_checkpoint
 from sattn.service.engine import Engine
 from sattn.service.server import Service
 from sattn.service.settings import Settings
+from sattn_client import Client, Detection, Frame
 
 
 class _Server:

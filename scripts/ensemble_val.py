@@ -10,7 +10,6 @@ from __future__ import annotations
 import argparse
 
 import numpy as np
-
 from sattn.model.checkpoint import load_model
 from sattn.model.data import FOLDS, split_windows
 from sattn.model.evaluate import evaluate_windows

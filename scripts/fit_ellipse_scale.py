@@ -16,7 +16,6 @@ import os
 
 import numpy as np
 import torch
-
 from sattn.model.checkpoint import load_checkpoint, load_model
 from sattn.model.data import split_windows
 from sattn.model.evaluate import CALIBRATION_STEPS, evaluate_windows

@@ -18,7 +18,6 @@ import time
 from pathlib import Path
 
 import torch
-
 from sattn.model.baselines import build_model
 from sattn.model.checkpoint import default_checkpoint, load_checkpoint
 from sattn.model.data import FOLDS, split_windows

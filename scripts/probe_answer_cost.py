@@ -37,13 +37,12 @@ def crowd(t: float = 0.0) -> list[tuple[str, float, float]]:
 
 def conversion_costs() -> None:
     import orjson
-    from sattn_client.convert_json import prediction_to_json
-    from sattn_client.convert_pb import prediction_to_pb
-    from sattn_client.types import AgentWindow, Window
-
     from sattn.model.checkpoint import default_checkpoint
     from sattn.service.engine import Engine
     from sattn.service.predictions import to_prediction, window_job
+    from sattn_client.convert_json import prediction_to_json
+    from sattn_client.convert_pb import prediction_to_pb
+    from sattn_client.types import AgentWindow, Window
 
     engine = Engine.load(default_checkpoint("all"), "cpu")
     w = Window(tuple(AgentWindow(i, tuple((x + 0.4 * k, y) for k in range(8)))

@@ -12,10 +12,9 @@ from __future__ import annotations
 import argparse
 
 import torch
-from torch.profiler import ProfilerActivity, profile
-
 from sattn.model.bench import _autocast, _scene
 from sattn.model.network import ModelConfig, SocialAttention
+from torch.profiler import ProfilerActivity, profile
 
 
 def main() -> None:

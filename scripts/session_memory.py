@@ -17,14 +17,13 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from sattn_client.types import Detection, Frame  # noqa: E402
-
 from sattn.model.checkpoint import default_checkpoint  # noqa: E402
 from sattn.service import memory  # noqa: E402
 from sattn.service.core import Predictor  # noqa: E402
 from sattn.service.engine import Engine  # noqa: E402
 from sattn.service.settings import Settings  # noqa: E402
 from sattn.service.soak import rss_mb  # noqa: E402
+from sattn_client.types import Detection, Frame  # noqa: E402
 
 
 async def measure(engine: Engine, agents: int, sessions: int) -> float:

@@ -12,7 +12,6 @@ import argparse
 import os
 
 import torch
-
 from sattn.model.checkpoint import load_checkpoint
 
 

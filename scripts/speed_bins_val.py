@@ -13,10 +13,10 @@ import json
 
 import numpy as np
 import torch
-
-from sattn.defaults import OBS_LEN, PRED_LEN
 from sattn.model.checkpoint import load_model
 from sattn.model.data import DataRoot, collate, split_windows
+
+from sattn.defaults import OBS_LEN, PRED_LEN
 
 EDGES = (0.0, 0.1, 0.3, 0.6, 0.8, float("inf"))  # metres per step
 

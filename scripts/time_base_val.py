@@ -16,7 +16,6 @@ from pathlib import Path
 import numpy as np
 import torch
 from rate_data import build as build_rate_root  # scripts/rate_data.py, beside this one
-
 from sattn.model.checkpoint import load_model
 from sattn.model.data import FOLDS, Window, split_windows
 from sattn.model.evaluate import evaluate_windows

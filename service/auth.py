@@ -13,9 +13,8 @@ from typing import Any
 from urllib.parse import parse_qsl
 
 import grpc
+from sattn.service.settings import Settings
 from sattn_client.errors import Unauthenticated
-
-from .settings import Settings
 
 __all__ = ["DENIED", "GrpcKeys", "RestKeys", "Keys", "load_keys"]
 

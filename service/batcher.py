@@ -25,10 +25,9 @@ from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from typing import Any
 
+from sattn.service.jobs import Forecast, Job, ModelRunner, WindowJob
+from sattn.service.metrics import Metrics
 from sattn_client.errors import DeadlineExceeded, Unavailable
-
-from .jobs import Forecast, Job, ModelRunner, WindowJob
-from .metrics import Metrics
 
 __all__ = ["Batcher"]
 

@@ -8,14 +8,11 @@ import logging
 from collections.abc import Callable, Iterator
 from typing import TypeVar
 
-from sattn_client.errors import DeadlineExceeded, NotFound, SattnError, Unavailable
-from sattn_client.types import Frame, Prediction, SessionInfo, SessionUpdate, Window
-
-from . import logs
-from .batcher import Batcher
-from .jobs import ModelRunner
-from .metrics import Metrics
-from .predictions import (
+from sattn.service import logs
+from sattn.service.batcher import Batcher
+from sattn.service.jobs import ModelRunner
+from sattn.service.metrics import Metrics
+from sattn.service.predictions import (
     check_forecast,
     check_window_head,
     heavy,
@@ -24,9 +21,11 @@ from .predictions import (
     to_prediction,
     window_job,
 )
-from .session import Limits, Session, check_frame, check_frame_head
-from .settings import Settings
-from .store import SessionStore
+from sattn.service.session import Limits, Session, check_frame, check_frame_head
+from sattn.service.settings import Settings
+from sattn.service.store import SessionStore
+from sattn_client.errors import DeadlineExceeded, NotFound, SattnError, Unavailable
+from sattn_client.types import Frame, Prediction, SessionInfo, SessionUpdate, Window
 
 __all__ = ["Predictor"]
 

@@ -22,12 +22,12 @@ from typing import Any
 
 import numpy as np
 import torch
+from sattn.model.checkpoint import load_model
+from sattn.model.data import crowd_origin
+from sattn.model.network import CrowdModel, CrowdState, Rollout, StepOutput, draw_gaussian
+from sattn.service.jobs import Forecast, Job, StepJob, WindowJob
 
-from ..defaults import PRED_LEN as HORIZON
-from ..model.checkpoint import load_model
-from ..model.data import crowd_origin
-from ..model.network import CrowdModel, CrowdState, Rollout, StepOutput, draw_gaussian
-from .jobs import Forecast, Job, StepJob, WindowJob
+from sattn.defaults import PRED_LEN as HORIZON
 
 __all__ = ["Engine", "Forecast", "Job", "SessionState", "StepJob", "WindowJob", "WindowRun",
            "pick_device"]

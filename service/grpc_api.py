@@ -20,6 +20,10 @@ from google.rpc import code_pb2, error_details_pb2, status_pb2
 from grpc_health.v1 import health, health_pb2
 from grpc_reflection.v1alpha import reflection, reflection_pb2
 from grpc_status import rpc_status
+from sattn.service import logs
+from sattn.service.core import DRAINING, Predictor
+from sattn.service.predictions import TOO_MANY_POSITIONS, heavy, off_loop
+from sattn.service.store import check_session_id
 from sattn_client.convert_pb import (
     frame_from_pb,
     prediction_to_pb,
@@ -34,11 +38,6 @@ from sattn_client.types import (
     SESSION_HEADER,
     SessionUpdate,
 )
-
-from . import logs
-from .core import DRAINING, Predictor
-from .predictions import TOO_MANY_POSITIONS, heavy, off_loop
-from .store import check_session_id
 
 __all__ = ["SERVICE", "add_services", "rich_status", "set_serving"]
 

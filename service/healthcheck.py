@@ -12,8 +12,8 @@ import sys
 import urllib.error
 import urllib.request
 
-from .auth import load_keys
-from .settings import Settings
+from sattn.service.auth import load_keys
+from sattn.service.settings import Settings
 
 __all__ = ["ready"]
 

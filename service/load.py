@@ -30,18 +30,18 @@ from typing import Any, TypeVar
 import grpc
 import numpy as np
 import torch
+from sattn.model.checkpoint import default_checkpoint
+from sattn.service.engine import Engine
+from sattn.service.metrics import Metrics
+from sattn.service.predictions import window_job
+from sattn.service.server import Service
+from sattn.service.settings import Settings
 from sattn_client import Client
 from sattn_client.convert_pb import window_from_pb
 from sattn_client.proto import predictor_pb2 as pb
 from sattn_client.proto import predictor_pb2_grpc as pb_grpc
 
-from ..defaults import STEP_S
-from ..model.checkpoint import default_checkpoint
-from .engine import Engine
-from .metrics import Metrics
-from .predictions import window_job
-from .server import Service
-from .settings import Settings
+from sattn.defaults import STEP_S
 
 __all__ = ["report_json", "run_load"]
 

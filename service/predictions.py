@@ -9,6 +9,7 @@ from collections.abc import Callable
 from typing import TypeVar
 
 import numpy as np
+from sattn.service.jobs import Forecast, WindowJob
 from sattn_client.errors import InvalidArgument
 from sattn_client.types import (
     DT,
@@ -20,8 +21,6 @@ from sattn_client.types import (
     Prediction,
     Window,
 )
-
-from .jobs import Forecast, WindowJob
 
 __all__ = ["check_coord", "check_forecast", "check_id", "check_modes", "heavy",
            "heavy_forecast", "off_loop", "to_prediction", "window_job"]

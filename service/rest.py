@@ -16,6 +16,18 @@ from fastapi import APIRouter, Depends, FastAPI, Request
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse, PlainTextResponse, Response
 from fastapi.routing import APIRoute
+from sattn.service.auth import Keys, RestKeys, load_keys
+from sattn.service.core import Predictor
+from sattn.service.logs import AccessLog
+from sattn.service.predictions import check_count, heavy, off_loop
+from sattn.service.schemas import (
+    CreatedOut,
+    FrameIn,
+    PredictionOut,
+    SessionOut,
+    UpdateOut,
+    WindowIn,
+)
 from sattn_client.convert_json import (
     detections_from_json,
     prediction_to_json,
@@ -26,12 +38,7 @@ from sattn_client.errors import InvalidArgument, SattnError
 from sattn_client.types import MAX_COORD_M, TIMEOUT_HEADER, Frame, Prediction
 from starlette.exceptions import HTTPException
 
-from ..defaults import BODY_TIMEOUT_S, MAX_TIMEOUT_S
-from .auth import Keys, RestKeys, load_keys
-from .core import Predictor
-from .logs import AccessLog
-from .predictions import check_count, heavy, off_loop
-from .schemas import CreatedOut, FrameIn, PredictionOut, SessionOut, UpdateOut, WindowIn
+from sattn.defaults import BODY_TIMEOUT_S, MAX_TIMEOUT_S
 
 __all__ = ["create_app"]
 
@@ -478,7 +485,7 @@ def create_app(core: Predictor, keys: Keys | None = None) -> FastAPI:
     for r in (predict, sessions, health):
         app.include_router(r)
     if core.settings.viewer:
-        from .viewer import viewer
+        from sattn.service.viewer import viewer
 
         app.include_router(viewer)
     app.add_exception_handler(SattnError, _sattn_error)

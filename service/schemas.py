@@ -11,7 +11,7 @@ from typing import Annotated
 from pydantic import BaseModel, ConfigDict, Field
 from sattn_client.types import MAX_COORD_M, MAX_ID_CHARS, MAX_TIME_S, OBS_LEN
 
-from ..defaults import MAX_AGENTS_CAP
+from sattn.defaults import MAX_AGENTS_CAP
 
 # Numbers are strict (no booleans, no strings); the bounds are stated here and enforced by the
 # core, which names the field at fault the same way for REST and gRPC. A list of agents or

@@ -16,21 +16,20 @@ from collections.abc import Iterator
 
 import grpc
 import uvicorn
-
-from . import logs
-from .auth import GrpcKeys, Keys, load_keys
-from .core import Predictor
-from .engine import Engine
-from .grpc_api import TRANSPORT_LIMIT, add_services, set_serving
-from .http_guard import (
+from sattn.service import logs
+from sattn.service.auth import GrpcKeys, Keys, load_keys
+from sattn.service.core import Predictor
+from sattn.service.engine import Engine
+from sattn.service.grpc_api import TRANSPORT_LIMIT, add_services, set_serving
+from sattn.service.http_guard import (
     GuardedH11,
     accept_backlog,
     connections_allowed,
     quiet_accept_errors,
     raise_descriptor_limit,
 )
-from .rest import create_app
-from .settings import Settings, unknown_variables
+from sattn.service.rest import create_app
+from sattn.service.settings import Settings, unknown_variables
 
 __all__ = ["Service", "serve"]
 

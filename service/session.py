@@ -15,6 +15,16 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
+from sattn.service.jobs import Forecast, StepJob
+from sattn.service.predictions import (
+    check_coord,
+    check_count,
+    check_id,
+    check_modes,
+    check_samples,
+    heavy_forecast,
+    to_prediction,
+)
 from sattn_client.errors import FailedPrecondition, InvalidArgument
 from sattn_client.types import (
     DT,
@@ -27,17 +37,7 @@ from sattn_client.types import (
     Track,
 )
 
-from .. import defaults
-from .jobs import Forecast, StepJob
-from .predictions import (
-    check_coord,
-    check_count,
-    check_id,
-    check_modes,
-    check_samples,
-    heavy_forecast,
-    to_prediction,
-)
+from sattn import defaults
 
 __all__ = ["Draft", "Limits", "Session"]
 

@@ -13,7 +13,7 @@ from typing import Any, Literal
 from pydantic import Field
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
-from .. import defaults as d
+from sattn import defaults as d
 
 __all__ = ["DEFAULT_MODEL", "Settings", "add_settings_flags", "settings_from_flags",
            "unknown_variables"]

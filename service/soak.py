@@ -24,15 +24,14 @@ from typing import Any
 
 import grpc
 import numpy as np
+from sattn.model.checkpoint import default_checkpoint
+from sattn.service.engine import Engine
+from sattn.service.load import Background, Crowd
+from sattn.service.server import Service
+from sattn.service.settings import Settings
 from sattn_client.proto import predictor_pb2 as pb
 from sattn_client.proto import predictor_pb2_grpc as pb_grpc
 from sattn_client.types import SESSION_HEADER
-
-from ..model.checkpoint import default_checkpoint
-from .engine import Engine
-from .load import Background, Crowd
-from .server import Service
-from .settings import Settings
 
 __all__ = ["run_soak"]
 

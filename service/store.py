@@ -9,12 +9,11 @@ import uuid
 from collections import OrderedDict
 from collections.abc import Callable
 
+from sattn.service import logs, memory
+from sattn.service.metrics import Metrics
+from sattn.service.session import Limits, Session
 from sattn_client.errors import InvalidArgument, NotFound, ResourceExhausted
 from sattn_client.types import MAX_ID_CHARS
-
-from . import logs, memory
-from .metrics import Metrics
-from .session import Limits, Session
 
 __all__ = ["SessionStore"]
 

@@ -17,9 +17,8 @@ from typing import Any
 
 from fastapi import APIRouter, Request
 from fastapi.responses import HTMLResponse, JSONResponse, Response, StreamingResponse
+from sattn.service.core import Predictor
 from sattn_client.convert_json import session_to_json
-
-from .core import Predictor
 
 __all__ = ["PAGE", "viewer"]
 

@@ -9,7 +9,6 @@ from pathlib import Path
 
 import pytest
 import torch
-
 from sattn.model.data import DataRoot, packaged_dir
 from sattn.model.download import expected_files
 

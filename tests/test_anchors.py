@@ -10,7 +10,6 @@ from typing import get_args
 import numpy as np
 import pytest
 import torch
-
 from sattn.model.anchors import (
     BINS,
     MIN_HEADING_M,

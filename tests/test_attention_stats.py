@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-
 from sattn.model.attention_stats import Pairs, binned_mean, pair_features, spearman, summarize
 
 

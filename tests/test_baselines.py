@@ -6,7 +6,6 @@ import math
 
 import pytest
 import torch
-
 from sattn.model.baselines import IndependentLSTM, SocialLSTM, build_model, grid_cells, social_pool
 from sattn.model.network import ModelConfig, SocialAttention
 

@@ -6,7 +6,6 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-
 from sattn.model.data import (
     FOLDS,
     DataRoot,

@@ -10,10 +10,10 @@ import sys
 from pathlib import Path
 
 import pytest
-
-from sattn.cli import main
 from sattn.model.data import MANIFEST, packaged_dir
 from sattn.model.download import check_layout, expected_files
+
+from sattn.cli import main
 
 ROOT = Path(__file__).resolve().parents[1]
 

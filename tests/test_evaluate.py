@@ -9,12 +9,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
-
-from sattn.cli import main
 from sattn.model.checkpoint import default_checkpoint, load_model, save_checkpoint
 from sattn.model.data import DataRoot, split_windows
 from sattn.model.evaluate import evaluate_windows
 from sattn.model.network import ModelConfig, SocialAttention
+
+from sattn.cli import main
 
 TINY = ModelConfig(embed=8, edge_hidden=16, node_hidden=16, attn_dim=8)
 

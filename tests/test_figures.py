@@ -13,13 +13,13 @@ from typing import Any
 import numpy as np
 import pytest
 import torch
-
-from sattn.cli import main
 from sattn.model.attention_stats import Pairs
 from sattn.model.checkpoint import default_checkpoint, load_model
 from sattn.model.data import OBS_LEN, Window, collate, split_windows
 from sattn.model.evaluate import observable
 from sattn.model.figures import pick_scene
+
+from sattn.cli import main
 from tests.test_network import reference
 
 pytest.importorskip("matplotlib")
@@ -281,7 +281,8 @@ def test_attention_stats_command(
 
 
 def test_the_cli_names_every_case() -> None:
-    from sattn.cli import CASE_NAMES
     from sattn.model.figures import CASES
+
+    from sattn.cli import CASE_NAMES
 
     assert tuple(CASES) == CASE_NAMES

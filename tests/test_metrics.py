@@ -8,7 +8,6 @@ import math
 import numpy as np
 import pytest
 import torch
-
 from sattn.model.metrics import (
     ELLIPSE_CALIBRATED,
     ade_fde,

@@ -6,7 +6,6 @@ import math
 
 import pytest
 import torch
-
 from sattn.model.baselines import build_model
 from sattn.model.modes_train import modes_loss
 from sattn.model.network import Frame, ModelConfig, Modes

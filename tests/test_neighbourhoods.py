@@ -4,7 +4,6 @@ no influence from beyond the radius, and states that survive renumbering and bat
 from __future__ import annotations
 
 import torch
-
 from sattn.model.network import CrowdState, ModelConfig, SocialAttention
 
 SMALL = dict(embed=8, edge_hidden=12, node_hidden=10, attn_dim=6, agent_frame=True,

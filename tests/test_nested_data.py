@@ -6,6 +6,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from sattn.model.data import FOLDS, DataRoot, split_windows
+
 from tests.script_loader import load_script
 
 ROOT = Path(__file__).resolve().parent.parent

@@ -7,7 +7,6 @@ from typing import Any
 
 import pytest
 import torch
-
 from sattn.model.baselines import build_model
 from sattn.model.network import CrowdModel, ModelConfig, SocialAttention, gaussian_nll
 

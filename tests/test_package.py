@@ -62,8 +62,9 @@ def test_the_sdk_states_the_same_time_grid_as_the_model():
 
 
 def test_the_cli_and_the_settings_take_their_defaults_from_one_place():
-    from sattn.cli import build_parser
     from sattn.service.settings import Settings
+
+    from sattn.cli import build_parser
 
     train = build_parser().parse_args(["train", "--fold", "eth"])
     assert (train.epochs, train.lr, train.batch) == (
@@ -203,3 +204,17 @@ def test_sigterm_while_the_model_loads_ends_the_server_at_once(installed, tmp_pa
         assert "while starting" in proc.stdout.read()
     finally:
         proc.kill()
+
+
+def test_the_package_tree_is_folders_not_links():
+    """pyproject.toml maps model/ and service/ into sattn; nothing in the checkout is a link."""
+    skip = {".git", ".venv", "node_modules", "build", ".mypy_cache", ".ruff_cache"}
+    links = []
+    for top, dirs, files in os.walk(ROOT):
+        dirs[:] = [d for d in dirs if d not in skip]
+        here = [Path(top, n) for n in dirs + files]
+        links += [str(p.relative_to(ROOT)) for p in here if p.is_symlink()]
+    assert links == []
+    for module, folder in (("sattn.model", "model"), ("sattn.service", "service")):
+        spec = __import__(module, fromlist=["_"]).__spec__
+        assert Path(spec.origin).parent == ROOT / folder

@@ -8,7 +8,6 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-
 from sattn.model.data import (
     FOLDS,
     DataRoot,
@@ -18,6 +17,7 @@ from sattn.model.data import (
     scene_text,
     split_windows,
 )
+
 from tests.script_loader import load_script
 
 ROOT = Path(__file__).resolve().parent.parent

@@ -8,7 +8,6 @@ import math
 import numpy as np
 import pytest
 import torch
-
 from sattn.model.baselines import build_model
 from sattn.model.checkpoint import load_model, save_checkpoint
 from sattn.model.modes_train import fit_relax

@@ -10,13 +10,13 @@ from typing import Any
 
 import pytest
 import torch
-
-from sattn.cli import main
 from sattn.model import train as train_module
 from sattn.model.checkpoint import load_checkpoint, load_model
 from sattn.model.data import collate, split_windows
 from sattn.model.network import SocialAttention
 from sattn.model.train import TrainArgs, augment, train, window_loss
+
+from sattn.cli import main
 
 TINY = {"embed": 8, "edge_hidden": 16, "node_hidden": 16, "attn_dim": 8}
 

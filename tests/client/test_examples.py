@@ -9,7 +9,6 @@ import sys
 from pathlib import Path
 
 import pytest
-
 from sattn.model.data import data_dir
 
 ROOT = Path(__file__).resolve().parents[2]

@@ -10,12 +10,11 @@ from typing import Any
 import grpc
 import httpx
 import pytest
-from sattn_client.proto import predictor_pb2_grpc as pb_grpc
-
 from sattn.model.checkpoint import default_checkpoint
 from sattn.service.engine import Engine
 from sattn.service.server import Service
 from sattn.service.settings import Settings
+from sattn_client.proto import predictor_pb2_grpc as pb_grpc
 
 
 class Running:

@@ -427,9 +427,9 @@ def test_too_many_agents_are_refused_before_anything_else_is_read(server):
 
 def test_max_agents_cannot_be_set_past_the_cap():
     from pydantic import ValidationError
+    from sattn.service.settings import Settings
 
     from sattn.defaults import MAX_AGENTS_CAP
-    from sattn.service.settings import Settings
 
     assert Settings(max_agents=MAX_AGENTS_CAP).max_agents == MAX_AGENTS_CAP
     with pytest.raises(ValidationError):

@@ -15,11 +15,10 @@ import time
 import grpc
 import httpx
 import pytest
-from sattn_client.errors import DeadlineExceeded, NotFound
-from sattn_client.types import Detection, Frame
-
 from sattn.service import http_guard, rest
 from sattn.service import server as server_module
+from sattn_client.errors import DeadlineExceeded, NotFound
+from sattn_client.types import Detection, Frame
 
 WINDOW = {"agents": [{"id": "a", "positions": [[0.0, 0.0], [0.4, 0.0]]}]}
 

@@ -10,11 +10,10 @@ from typing import Any
 
 import grpc
 import pytest
-from sattn_client import Client, DeadlineExceeded
-from sattn_client.proto import predictor_pb2 as pb
-
 from sattn.model.checkpoint import default_checkpoint
 from sattn.service.engine import Engine
+from sattn_client import Client, DeadlineExceeded
+from sattn_client.proto import predictor_pb2 as pb
 
 from .conftest import Running, settings
 

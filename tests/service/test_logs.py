@@ -9,10 +9,9 @@ import time
 
 import grpc
 import pytest
+from sattn.service.logs import JsonFormatter
 from sattn_client import Client
 from sattn_client.proto import predictor_pb2 as pb
-
-from sattn.service.logs import JsonFormatter
 
 from .conftest import Running
 

@@ -9,12 +9,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
-from sattn_client import Client, InvalidArgument
-
 from sattn.model.baselines import build_model
 from sattn.model.checkpoint import default_checkpoint, save_checkpoint
 from sattn.model.network import ModelConfig
 from sattn.service.engine import Engine
+from sattn_client import Client, InvalidArgument
 
 from .conftest import Running, settings
 
