@@ -1,12 +1,16 @@
-# The project's commands. `make test` is what CI runs (through .ci/run).
+# The project's commands. CI runs `./run test` (through .ci/run); `make test` is the same.
 PY ?= python
 
-.PHONY: test lint typecheck unit evaluate bench serve proto
+.PHONY: setup test lint typecheck unit evaluate bench serve proto
 
-test: lint typecheck unit
+setup:  # the venv, torch (CPU), the project and what the tests drive (./run does this itself)
+	scripts/bootstrap.sh test
+
+test:  # lint, type checks and the tests: the Quickstart's `./run test`
+	./run test
 
 lint:
-	ruff check model service clients/python tests scripts examples sattn
+	ruff check .
 
 typecheck:
 	$(PY) scripts/typecheck.py
@@ -34,7 +38,7 @@ bench:  # what RESULTS.md's crowd-scale, speed and load sections are written fro
 	$(PY) scripts/write_results.py
 
 serve:  # REST on :8000, gRPC on :50051, the shipped all-scenes model (settings: SATTN_*)
-	sattn serve
+	./run serve
 
 proto:  # regenerate the committed gRPC code after editing proto/
 	$(PY) scripts/gen_proto.py
