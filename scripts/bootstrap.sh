@@ -48,7 +48,7 @@ urllib.request.urlopen(sys.argv[1], timeout=5)" "$TORCH_INDEX/" 2>/dev/null; the
     [ -z "$TORCH_INDEX" ] || say "$TORCH_INDEX does not answer: torch from the default package index"
   fi
   "${pip[@]}" install -q "torch==$TORCH_VERSION" 2> >(grep -v "is ignored: it is neither" >&2)
-  "$VENV/bin/python" -c "import torch; print('bootstrap: torch', torch.__version__,
+  "$VENV/bin/python" -W ignore -c "import torch; print('bootstrap: torch', torch.__version__,
       'CUDA ' + torch.version.cuda if torch.version.cuda else 'CPU build')" >&2
 fi
 
