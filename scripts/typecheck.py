@@ -39,7 +39,8 @@ def package_sources() -> list[BuildSource]:
 
 
 def main() -> int:
-    _, options = process_options(["--config-file", str(ROOT / "pyproject.toml")])
+    # (a target is required: "-c pass" is one; the sources below replace it)
+    _, options = process_options(["--config-file", str(ROOT / "pyproject.toml"), "-c", "pass"])
     try:
         result = build.build(package_sources(), options)
     except CompileError as e:
