@@ -14,7 +14,7 @@ typecheck:
 unit:
 	$(PY) -m pytest
 
-evaluate:  # what RESULTS.md is written from (the per-fold scripts write the same, fold by fold)
+evaluate:  # the scores RESULTS.md and results/*.md are written from (per fold: results/NAME-FOLD.json)
 	sattn evaluate --fold all --arch social-attention social-lstm lstm --protocol sgan --samples 20 --json results/modes_sgan.json
 	sattn evaluate --fold all --arch social-attention social-lstm lstm --protocol paper --samples 20 --json results/modes_paper.json
 	sattn evaluate --fold all --model model/checkpoints/all.pt --protocol sgan --samples 20 --json results/served_sgan.json
@@ -26,7 +26,7 @@ evaluate:  # what RESULTS.md is written from (the per-fold scripts write the sam
 	sattn evaluate --fold all --head rollout --protocol paper --samples 20 --bf16 --json results/paper.json
 	$(PY) scripts/write_results.py
 
-bench:  # what RESULTS.md's crowd-scale, speed and load sections are written from
+bench:  # the speed and load numbers of RESULTS.md, results/speed.md and results/serving.md
 	sattn bench model --json results/bench.json > results/bench.md
 	$(PY) scripts/plot_bench.py
 	$(PY) scripts/profile_window.py > results/bf16_profile.md

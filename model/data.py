@@ -58,7 +58,7 @@ def packaged_dir() -> Path:
 @dataclass(frozen=True)
 class DataRoot:
     """An ETH/UCY copy: the standard layout (`<fold>/<split>/*.txt`, `raw/*.txt`) or a compact
-    copy (MANIFEST maps those paths to gzip files, as scripts/pack_data.py writes it).
+    copy (MANIFEST maps those paths to gzip files, as research/data/pack_data.py writes it).
 
     Files are named by their path in the standard layout, e.g. "eth/test/biwi_eth.txt"."""
 

@@ -11,7 +11,7 @@ velocity; nothing the LSTM computes reaches the output. Writes runs/anchors/FOLD
 With --base relax the base is the relaxed path fitted to the fold's train split (modes_train.
 fit_relax) instead of constant velocity, and the anchors are fitted over it: the whole prior of
 a relaxed checkpoint, with no network. --data fits both to another root's train split (the
-shipped head's: runs/rate/datav, scripts/finetune_rate.sh).
+shipped head's: runs/rate/datav, research/time_base/finetune_rate.sh).
 
     python scripts/anchors_model.py [--base relax --out runs/anchors-relaxed] [--data ROOT]
     sattn evaluate --fold eth --model runs/anchors/eth.pt --samples 20

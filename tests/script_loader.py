@@ -1,4 +1,4 @@
-"""Load a script of scripts/ as a module, for the tests of what it builds."""
+"""Load a script (of scripts/ or research/) as a module, for the tests of what it builds."""
 
 from __future__ import annotations
 
@@ -10,9 +10,11 @@ from types import ModuleType
 ROOT = Path(__file__).resolve().parent.parent
 
 
-def load_script(name: str) -> ModuleType:
-    """scripts/NAME.py as the module NAME (also put in sys.modules, for its dataclasses)."""
-    spec = importlib.util.spec_from_file_location(name, ROOT / "scripts" / f"{name}.py")
+def load_script(path: str) -> ModuleType:
+    """The script at PATH (relative to the checkout) as the module named by its file (also put in
+    sys.modules, for its dataclasses)."""
+    name = Path(path).stem
+    spec = importlib.util.spec_from_file_location(name, ROOT / path)
     assert spec is not None and spec.loader is not None
     mod = importlib.util.module_from_spec(spec)
     sys.modules[name] = mod

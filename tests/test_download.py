@@ -130,7 +130,7 @@ def test_the_packer_remakes_the_packaged_copy_the_same_every_run(
 ) -> None:
     outs = [tmp_path / "a", tmp_path / "b"]
     for out in outs:
-        r = subprocess.run([sys.executable, str(ROOT / "scripts" / "pack_data.py"),
+        r = subprocess.run([sys.executable, str(ROOT / "research" / "data" / "pack_data.py"),
                             str(standard_copy), str(out)], capture_output=True, text=True,
                            timeout=120)
         assert r.returncode == 0, r.stderr

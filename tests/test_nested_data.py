@@ -1,5 +1,5 @@
-"""scripts/nested_data.py: each nested fold trains on its fold's train split less one scene and
-is scored on that scene whole; every scene is held out once; no test file is copied."""
+"""research/nested_val/nested_data.py: each nested fold trains on its fold's train split less one
+scene and is scored on that scene whole; every scene is held out once; no test file is copied."""
 
 from __future__ import annotations
 
@@ -13,7 +13,7 @@ ROOT = Path(__file__).resolve().parent.parent
 
 
 def _script():  # type: ignore[no-untyped-def]
-    return load_script("nested_data")
+    return load_script("research/nested_val/nested_data.py")
 
 
 def test_each_nested_fold_holds_one_more_scene_out_and_scores_on_it(tmp_path):

@@ -42,6 +42,27 @@ def test_the_model_imports_nothing_of_the_service_or_the_sdk():
     assert not bad
 
 
+def test_the_product_uses_nothing_of_research_or_scripts():
+    """research/ and scripts/ are not installed: no product module imports them or names them in
+    its code (docstrings may)."""
+    bad = []
+    for folder in ("model", "service", "sattn", "clients/python/sattn_client"):
+        for f in (ROOT / folder).rglob("*.py"):
+            tree = ast.parse(f.read_text())
+            docs = {id(n.body[0].value) for n in ast.walk(tree) if isinstance(
+                n, ast.Module | ast.ClassDef | ast.FunctionDef | ast.AsyncFunctionDef)
+                and n.body and isinstance(n.body[0], ast.Expr)}
+            for node in ast.walk(tree):
+                names = ([a.name for a in node.names] if isinstance(node, ast.Import) else
+                         [node.module or ""] if isinstance(node, ast.ImportFrom) else
+                         [node.value] if isinstance(node, ast.Constant)
+                         and isinstance(node.value, str) and id(node) not in docs else [])
+                bad += [(str(f.relative_to(ROOT)), n) for n in names
+                        if n.split(".")[0] in ("research", "scripts")
+                        or "research/" in n or "scripts/" in n]
+    assert not bad
+
+
 def test_the_service_imports_only_public_sdk_modules():
     private = {m for m in _imports(ROOT / "service")
                if m.startswith("sattn_client") and any(p.startswith("_") for p in m.split(".")[1:])}

@@ -1,6 +1,6 @@
-"""Frame-rate augmentation (data.resample_scene, scripts/rate_data.py): a scene seen at steps of
-10 / 6 of its own, as the sgan split's biwi_eth is, and the data root the shipped recipe trains
-and selects on."""
+"""Frame-rate augmentation (data.resample_scene, research/time_base/rate_data.py): a scene seen
+at steps of 10 / 6 of its own, as the sgan split's biwi_eth is, and the data root the shipped
+recipe trains and selects on."""
 
 from __future__ import annotations
 
@@ -24,7 +24,7 @@ ROOT = Path(__file__).resolve().parent.parent
 
 
 def _script():  # type: ignore[no-untyped-def]
-    return load_script("rate_data")
+    return load_script("research/time_base/rate_data.py")
 
 
 def _scene() -> Scene:

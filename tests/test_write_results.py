@@ -1,11 +1,13 @@
-"""scripts/write_results.py: every verdict follows the numbers beside it, the bench sections come
-from results/bench.json and results/load.json, and the committed RESULTS.md and README blocks
+"""scripts/write_results.py: every verdict follows the numbers beside it, the pages' numbers come
+from the JSON (results/, research/), and the committed RESULTS.md and its pages under results/
 are what the script writes."""
 
 from __future__ import annotations
 
 import copy
 import json
+import re
+import shutil
 from pathlib import Path
 from types import ModuleType
 from typing import Any
@@ -18,11 +20,28 @@ ROOT = Path(__file__).resolve().parent.parent
 
 
 def _load_script() -> ModuleType:
-    return load_script("write_results")
+    return load_script("scripts/write_results.py")
 
 
 wr = _load_script()
 T = wr.TARGETS
+
+
+@pytest.fixture
+def data(tmp_path: Path) -> Path:
+    """A root holding a copy of the committed results/ and research/ (what the pages read)."""
+    for folder in ("results", "research"):
+        shutil.copytree(ROOT / folder, tmp_path / folder,
+                        ignore=shutil.ignore_patterns("*.png", "*.py", "*.sh", "templates"))
+    return tmp_path
+
+
+def edit(root: Path, name: str, change: Any) -> None:
+    """Rewrite root/NAME (a JSON file) with change applied to its data in place."""
+    path = root / name
+    obj = json.loads(path.read_text())
+    change(obj)
+    path.write_text(json.dumps(obj))
 
 
 def bench_row(dtype: str, batch: int, agents: int, window: float, stream: float,
@@ -66,21 +85,29 @@ def test_speed_verdicts_follow_the_numbers() -> None:
     assert ": met" not in wr.speed_summary(none)
 
 
-def test_bench_numbers_come_from_the_json(tmp_path: Path) -> None:
-    bench = fake_bench(123.4, 56.7, 8.9, 70.0, 30.0)
-    (tmp_path / "bench.json").write_text(json.dumps(bench))
-    text = wr.results_md(tmp_path)
+def test_bench_numbers_come_from_the_json(data: Path) -> None:
+    def row(bench: dict[str, Any]) -> dict[str, Any]:
+        return next(r for r in bench["rows"]
+                    if (r["dtype"], r["batch"], r["agents"]) == ("fp32", 1, 20))
+
+    def fake(bench: dict[str, Any]) -> None:
+        bench.update(torch="9.9", threads=3, cpu_capability="TEST")
+        row(bench).update(step_ms=1.0, stream_ms=40.0, rollout_ms=2.0, window_ms=123.4)
+
+    edit(data, "results/bench.json", fake)
+    modes = row(json.loads((data / "results/bench.json").read_text()))["stream_modes_ms"]
+    pages = wr.pages(data)
+    text = pages["results/speed.md"]
     assert "## Speed" in text and "| fp32 | 1 | 20 | 1.00 | 40.0 | 2.0 | 123.4 |" in text
     assert "torch 9.9, 3 threads, CPU capability TEST" in text
     assert "123 ms in fp32 (target 60 ms: not met)" in text
-    assert "123 ms in fp32" in wr.readme_blocks(tmp_path)["bench"]
+    assert f"streaming step at N = 20 (fp32) | {40.0 / modes:.1f}x |" in pages["RESULTS.md"]
+    assert "batch 1, 3 torch\nthreads, CPU." in pages["RESULTS.md"]
 
-    bench["rows"][0]["window_ms"] = 45.6
-    (tmp_path / "bench.json").write_text(json.dumps(bench))
-    text = wr.results_md(tmp_path)
+    edit(data, "results/bench.json", lambda b: row(b).update(window_ms=45.6))
+    text = wr.pages(data)["results/speed.md"]
     assert "| 45.6 |" in text and "123.4" not in text
     assert f"46 ms in fp32 (target {T['window_ms_fp32']:g} ms: met)" in text
-    assert "46 ms in fp32 (target 60 ms: met)" in wr.readme_blocks(tmp_path)["bench"]
 
 
 def load_run(sessions: int, agents: int, batching: str, steps: float,
@@ -96,13 +123,18 @@ def fake_load() -> dict[str, Any]:
             "warm_up_s": 1.0, "drain_s": 2.0, "rate_hz": 10.0, "batch_wait_ms": 2.0,
             "max_batch_agents_on": 2048, "target_p99_ms": 100.0, "wall_s": 50.0, "results": [
                 load_run(8, 4, "on", 20.0, 42.0), load_run(8, 4, "off", 5.0, 400.0),
-                load_run(16, 2, "on", 30.0, 250.0), load_run(16, 2, "off", 10.0, None)]}
+                load_run(16, 2, "on", 30.0, 250.0), load_run(16, 2, "off", 10.0, None)],
+            "capacity": [{"agents": 4, "batching": "on", "sessions": 8, "per_core": 1.1,
+                          "p99_ms": 42.0, "failed_at": 10, "failed_p99_ms": 300.0,
+                          "seconds": 6.0}],
+            "calls": [{"path": "engine alone", "ms": 5.0}]}
 
 
-def test_load_verdicts_follow_the_numbers(tmp_path: Path) -> None:
+def test_load_verdicts_follow_the_numbers(data: Path) -> None:
     load = fake_load()
-    (tmp_path / "load.json").write_text(json.dumps(load))
-    text = wr.results_md(tmp_path)
+    (data / "results/load.json").write_text(json.dumps(load))
+    pages = wr.pages(data)
+    text = pages["results/serving.md"]
     assert ("- 8 sessions x 4 pedestrians, batching on: 90 of 100 frames answered, 20.0 of the "
             "20 steps/s needed (100 %), p99 42.0 ms: the p99 < 100 ms target is met.") in text
     assert "batching off: 90 of 100 frames answered, 5.0 of the 20 steps/s needed (25 %), " \
@@ -110,16 +142,19 @@ def test_load_verdicts_follow_the_numbers(tmp_path: Path) -> None:
     assert "p99 - ms: the p99 < 100 ms target is not met." in text  # no latency: not met
     assert "Batching on gives 4.0x the steps per second of batching off at 8 x 4 and 3.0x at " \
            "16 x 2 (steps/s is capped" in text
-    readme = wr.readme_blocks(tmp_path)["load"]
-    assert readme.startswith("On a 7-core machine, device cpu")
-    assert "target is met at 8 x 4 and not met at 16 x 2." in readme
+    assert "| 8 x 4 | off | 90 of 100 | 25 % | 400.0 | no |" in pages["RESULTS.md"]
+    assert "| 16 x 2 | off | 90 of 100 | 25 % | - | no |" in pages["RESULTS.md"]
+    assert "on 7 CPU cores (device cpu" in pages["RESULTS.md"]
+    assert "| 16 x 2 | on | 90 of 100 | 75 % | 250.0 | no |" in pages["RESULTS.md"]
 
     load["target_p99_ms"] = 300.0
-    (tmp_path / "load.json").write_text(json.dumps(load))
-    assert "target is met at 8 x 4 and 16 x 2." in wr.readme_blocks(tmp_path)["load"]
+    (data / "results/load.json").write_text(json.dumps(load))
+    pages = wr.pages(data)
+    assert "| 16 x 2 | on | 90 of 100 | 75 % | 250.0 | yes |" in pages["RESULTS.md"]
+    assert "p99 250.0 ms: the p99 < 300 ms target is met." in pages["results/serving.md"]
 
 
-def test_capacity_and_window_lines_follow_the_numbers(tmp_path: Path) -> None:
+def test_capacity_and_window_lines_follow_the_numbers(data: Path) -> None:
     load = fake_load()
     load["results"].append({**load_run(1, 10, "on", 2.5, 60.0), "window_agents": 128,
                             "windows": 9, "window_p99_ms": 70.0})
@@ -130,14 +165,18 @@ def test_capacity_and_window_lines_follow_the_numbers(tmp_path: Path) -> None:
          "failed_at": 28, "failed_p99_ms": 900.0, "seconds": 6.0}]
     load["calls"] = [{"path": "engine alone", "ms": 5.0},
                      {"path": "SDK, gRPC", "ms": 7.5, "overhead_ms": 2.5}]
-    (tmp_path / "load.json").write_text(json.dumps(load))
-    text = wr.results_md(tmp_path)
+    (data / "results/load.json").write_text(json.dumps(load))
+    pages = wr.pages(data)
+    text = pages["results/serving.md"]
     assert "- 1 sessions x 10 pedestrians beside a 128-agent window every second (9 answered, " \
            "p99 70 ms), batching on:" in text
     assert "- 10 pedestrians per session, batching on: 96 sessions (48.0 per core), p99 80 ms; " \
            "112 missed it." in text
     assert "Batching on holds 4.0x at N = 10 the sessions of batching off." in text
     assert "| SDK, gRPC | 7.50 | 2.50 |" in text
+    assert "96 sessions of 10 with batching on (48.0 per core) and 24 sessions of 10 with " \
+           "batching off (12.0 per core)." in pages["RESULTS.md"]
+    assert "| 1 x 10 + a 128-agent window | on |" in pages["RESULTS.md"]
 
 
 def crowd_row(dtype: str, agents: int, dense: bool, stream: float, window: float
@@ -147,7 +186,7 @@ def crowd_row(dtype: str, agents: int, dense: bool, stream: float, window: float
             "window_gflop": 1.0, "gflops": 10.0, "matmul_gflops": 100.0, "pct_of_matmul": 10.0}
 
 
-def test_crowd_targets_follow_the_neighbourhood_rows(tmp_path: Path) -> None:
+def test_crowd_targets_follow_the_neighbourhood_rows(data: Path) -> None:
     rows = [crowd_row("fp32", 20, True, 1.0, 1.0),  # dense rows never count
             crowd_row("fp32", 20, False, 4.0, 30.0), crowd_row("bf16", 20, False, 6.0, 10.0),
             crowd_row("fp32", 128, False, 9.0, 260.0), crowd_row("bf16", 128, False, 8.0, 240.0),
@@ -157,15 +196,29 @@ def test_crowd_targets_follow_the_neighbourhood_rows(tmp_path: Path) -> None:
     assert got["window at N = 20 (fp32)"] == (30.0, False)  # fp32 only, over 25 ms
     assert got["window at N = 128 (bf16)"] == (240.0, True)
     assert got["window at N = 512 (fp32)"] == (2000.0, False)
-    bench = {"torch": "9.9", "threads": 3, "cpu_capability": "TEST", "neighbours": 8,
-             "radius_m": 6.0, "crowd": rows, "rows": []}
-    (tmp_path / "bench.json").write_text(json.dumps(bench))
-    text = wr.results_md(tmp_path)
+
+    def fake(bench: dict[str, Any]) -> None:  # the same numbers in the committed run's rows
+        bench["threads"] = 3
+        for r in bench["crowd"]:
+            r.update({(True, "fp32", 20): {"stream_ms": 1.0, "window_ms": 1.0},
+                      (False, "fp32", 20): {"stream_ms": 4.0, "window_ms": 30.0},
+                      (False, "bf16", 20): {"stream_ms": 6.0, "window_ms": 10.0},
+                      (False, "fp32", 128): {"window_ms": 260.0},
+                      (False, "bf16", 128): {"window_ms": 240.0},
+                      (False, "fp32", 512): {"window_ms": 2000.0},
+                      (False, "bf16", 512): {"window_ms": 2500.0},
+                      }.get((r["dense"], r["dtype"], r["agents"]), {}))
+
+    edit(data, "results/bench.json", fake)
+    pages = wr.pages(data)
+    text = pages["results/speed.md"]
     assert "## Crowd scale" in text and "2 of 4 met." in text
     assert "window at N = 512 (fp32) 2000.0 ms (at most 1500: not met)" in text
-    readme = wr.readme_blocks(tmp_path)["bench"]
-    assert readme.startswith("With 3 torch threads, the served model (the modes head, "
-                             "8-nearest within 6 m, batch 1): streaming step at N = 20 (fp32)")
+    assert "| window at N = 512 (fp32) | 2000.0 | at most 1500 | no |" in pages["RESULTS.md"]
+    assert "| window at N = 20 (fp32) | 30.0 | at most 25 | no |" in pages["RESULTS.md"]
+    assert "| bf16 over fp32, window at N = 512 (8-nearest) | 0.8x |" in pages["RESULTS.md"]
+    assert "| streaming step at N = 20 (fp32) | 4.0 | at most 5 | yes |" in pages["RESULTS.md"]
+    assert "batch 1, 3 torch\nthreads, CPU." in pages["RESULTS.md"]
 
 
 def fold(sa_ade: float, cv_ade: float) -> dict[str, Any]:
@@ -186,8 +239,6 @@ def test_evaluation_verdicts_follow_the_numbers() -> None:
     above = fake_eval(0.6, 0.5)
     assert ": not below constant velocity on both." in wr.verdict_line(above)
     assert "lower ADE on 0 of 2 folds (none)" in wr.verdict_line(above)
-    assert "are both below constant velocity's" in wr.evaluate_readme(below, None)
-    assert "are not both below constant velocity's" in wr.evaluate_readme(above, None)
 
     tiny = wr.anchors_line(fake_eval(0.1, 0.5))
     assert "Our most-likely fold mean, 0.100/0.200, is below constant velocity" in tiny
@@ -230,27 +281,43 @@ def test_training_times_come_from_the_checkpoints() -> None:
     assert wr.training_times(rows[:1]) == ""
 
 
-def test_update_readme_rewrites_only_the_marked_blocks() -> None:
-    text = ("# Title\n\nkept 1.23\n\n<!-- results:begin a -->\nold 0.1\n<!-- results:end a -->\n"
-            "middle\n<!-- results:begin b -->\nold b\n<!-- results:end b -->\ntail\n")
-    new = wr.update_readme(text, {"a": "new 0.2", "c": "unused"})
-    assert new == text.replace("old 0.1", "new 0.2")
-    assert wr.update_readme(text, {}) == text
-
-
 def test_no_references_to_documents_not_in_the_repository() -> None:
-    script = (ROOT / "scripts/write_results.py").read_text()
-    results = (ROOT / "RESULTS.md").read_text()
+    texts = [(ROOT / "scripts/write_results.py").read_text(),
+             *((ROOT / page).read_text() for page in wr.PAGES),
+             *(p.read_text() for p in wr.TEMPLATES.glob("*.md"))]
     for missing in ("DESIGN.md", "the issue"):
-        assert missing not in script and missing not in results
+        assert not any(missing in text for text in texts)
+
+
+def test_every_link_of_the_pages_is_in_the_checkout() -> None:
+    for page in [*wr.PAGES, "research/README.md"]:
+        for target in re.findall(r"\]\(([^)#]+)\)", (ROOT / page).read_text()):
+            assert (ROOT / page).parent.joinpath(target).resolve().exists(), (page, target)
 
 
 @pytest.mark.skipif(not (ROOT / "model/checkpoints/all.pt").is_file(), reason="no checkpoints")
 def test_committed_results_are_what_the_script_writes() -> None:
     rows = wr.checkpoint_rows()
-    assert (ROOT / "RESULTS.md").read_text() == wr.results_md(wr.RES, rows)
-    readme = (ROOT / "README.md").read_text()
-    assert readme == wr.update_readme(readme, wr.readme_blocks(wr.RES, rows))
+    pages = wr.pages(ROOT, rows)
+    assert set(pages) == set(wr.PAGES)
+    for page, text in pages.items():
+        assert (ROOT / page).read_text() == text, f"{page} is not what the script writes"
+
+
+def test_the_headline_accuracy_follows_the_numbers(data: Path) -> None:
+    def worse(r: dict[str, Any]) -> None:  # Social Attention far above CV on fold eth
+        r["folds"]["eth"]["social-attention"].update(ade=9.0, fde=9.5)
+
+    text = wr.pages(data)["RESULTS.md"]
+    assert "below constant velocity in ADE on 4 of 5 folds" in text
+    edit(data, "results/modes_sgan-eth.json", worse)
+    text = wr.pages(data)["RESULTS.md"]
+    assert "below constant velocity in ADE on 3 of 5 folds" in text
+    mean = wr.modes_results("sgan", data)["mean"][wr.SA]
+    assert mean["ade"] > 2 and f"| Social Attention, modes head (served) | {mean['ade']:.3f} |" \
+        in text
+    assert f"- Most-likely {mean['ade']:.3f}/{mean['fde']:.3f}: " in text
+    assert "above constant velocity" in text.split("- Most-likely")[1].split("\n")[0]
 
 
 def modes_entry(ade: float, b20: float, in1: float = 0.39, in2: float = 0.86) -> dict[str, Any]:
@@ -259,9 +326,12 @@ def modes_entry(ade: float, b20: float, in1: float = 0.39, in2: float = 0.86) ->
             "min_ade_field": b20, "min_fde_field": 1.8 * b20, "nll": -1.5, **cal, "n_peds": 10}
 
 
-def write_modes(res: Path, sa: float, sa_b20: float, anchors_b20: float, **cal: float) -> None:
+def write_modes(root: Path, sa: float, sa_b20: float, anchors_b20: float, **cal: float) -> None:
+    res = root / "results"
+    res.mkdir(exist_ok=True)
     for name, who, ade, b20 in (("modes", wr.SA, sa, sa_b20),
                                 ("anchors", wr.LSTM, 0.52, anchors_b20),
+                                ("anchors_relaxed", wr.LSTM, 0.515, anchors_b20),
                                 ("rollout", wr.SA, 0.51, 0.3)):
         folds = {f: {who: modes_entry(ade, b20, **(cal if name == "modes" else {})),
                      "cv": {"ade": 0.52, "fde": 1.1, "n_peds": 10}} for f in ("eth", "hotel")}
@@ -272,7 +342,7 @@ def write_modes(res: Path, sa: float, sa_b20: float, anchors_b20: float, **cal: 
 def test_modes_verdicts_follow_the_numbers(tmp_path: Path) -> None:
     write_modes(tmp_path, 0.45, 0.2, 0.21)
     r = wr.modes_results("sgan", tmp_path)
-    assert r is not None and set(r["mean"]) == {wr.SA, "cv", wr.ANCHORS_KEY, wr.ROLLOUT_KEY}
+    assert set(r["mean"]) == {wr.SA, "cv", wr.ANCHORS_KEY, wr.ROLLOUT_KEY, wr.PRIOR_KEY}
     text = "\n".join(wr.modes_verdicts(r))
     assert "Most-likely 0.450/0.900 against the bar 0.50/1.08: met" in text
     assert "below constant velocity in ADE on 2 of 2 folds" in text
@@ -287,11 +357,10 @@ def test_modes_verdicts_follow_the_numbers(tmp_path: Path) -> None:
 
     write_modes(tmp_path, 0.53, 0.25, 0.21, in1=0.6, in2=0.8)
     r = wr.modes_results("sgan", tmp_path)
-    assert r is not None
     text = "\n".join(wr.modes_verdicts(r))
     assert "against the bar 0.50/1.08: not met" in text
     assert "on 0 of 2 folds (none; at least 3 wanted: not met)" in text
     assert "lower in none of" in text and "0.23/0.40: not met" in text
     assert "heavy-tailed" in wr.calibration_note(r)
     assert "| Social Attention, rollout head | 0.510 |" in wr.modes_table(r)
-    assert "0.530/1.060 (Social Attention)" in wr.modes_readme(r)
+    assert "| Social Attention | 0.530 | 1.060 |" in wr.modes_table(r)
