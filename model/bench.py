@@ -10,7 +10,7 @@
 `run_bench` prints a Markdown table and, given `json_path`, writes the same numbers as JSON
 ({"torch", "threads", "cpu_capability", "rows": [...]}, one row per dtype, batch and agent
 count); `format_table` renders that JSON as the table, so the printed table and the one in
-RESULTS.md (scripts/write_results.py) are the same text.
+results/speed.md (scripts/write_results.py) are the same text.
 """
 
 from __future__ import annotations
@@ -41,7 +41,7 @@ CROWD_HEADER = ("| dtype | N | graph | edges/step | stream step+modes ms | windo
                 "| dense / neighbourhoods |")
 CROWD_RULE = "|---|---:|---|---:|---:|---:|---:|---:|---:|---:|---:|"
 
-# The speed targets RESULTS.md checks the bench against, at batch 1 and N = 20 agents: a whole
+# The speed targets results/speed.md checks the bench against, at batch 1 and N = 20 agents: a whole
 # 8+12 window in fp32 and in bf16, and a streaming step plus its 12-step rollout in bf16 (ms,
 # at most); and, at N >= 20, the achieved rate as a share of the same-run matmul (%, at least).
 TARGETS = {"window_ms_fp32": 60.0, "window_ms_bf16": 25.0, "stream_ms_bf16": 15.0,

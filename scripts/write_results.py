@@ -933,7 +933,7 @@ def headline_accuracy(root: Path) -> dict[str, str]:
                 f"- The served all.pt on the later frames of the scenes it trained on: "
                 f"{sv[SA]['ade']:.3f}/{sv[SA]['fde']:.3f} against constant velocity's "
                 f"{sv['cv']['ade']:.3f}/{sv['cv']['fde']:.3f}."]),
-            "calibration": calibration_table(r, (SA,))}
+            "calibration": calibration_table(r, (SA,)), "calibration_note": calibration_note(r)}
 
 
 def headline_speed(root: Path) -> dict[str, str]:

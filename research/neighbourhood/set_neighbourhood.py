@@ -4,7 +4,7 @@ place; the weights are untouched (a model trained on all pairs reads them fine):
     python research/neighbourhood/set_neighbourhood.py --k 8 --radius 6 \
         model/checkpoints/{eth,...,all}.pt
 
-The served values were chosen on val by research/neighbourhood/neighbourhood_val.py (RESULTS.md).
+The served values were chosen on val by neighbourhood_val.py beside this (results/speed.md).
 """
 
 from __future__ import annotations
