@@ -16,6 +16,7 @@ from fastapi import APIRouter, Depends, FastAPI, Request
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse, PlainTextResponse, Response
 from fastapi.routing import APIRoute
+from fastapi_offline import FastAPIOffline  # (/docs and /redoc: their scripts from the package)
 from sattn.service.auth import Keys, RestKeys, load_keys
 from sattn.service.core import Predictor
 from sattn.service.logs import AccessLog
@@ -476,7 +477,7 @@ class NameReplica:
 def create_app(core: Predictor, keys: Keys | None = None) -> FastAPI:
     """The REST app over core; keys are the API keys it accepts (by default read from core's
     settings; the server passes the set its gRPC side holds, so that both read them once)."""
-    app = FastAPI(title="sattn", version="0.1.0", description=(
+    app = FastAPIOffline(title="sattn", version="0.1.0", description=(
         "Social Attention trajectory prediction for robots in crowds. Metres in the client's "
         "ground-plane frame, seconds; 12 predicted steps 0.4 s apart."),
         redirect_slashes=False)  # (a path with a slash added is unknown: 404, not a redirect
