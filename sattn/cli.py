@@ -1,4 +1,4 @@
-"""The `sattn` command: train, evaluate, data, bench."""
+"""The `sattn` command: its --help names every subcommand, from the parser itself."""
 
 from __future__ import annotations
 
@@ -209,9 +209,38 @@ def _demo(a: argparse.Namespace) -> int:
     return 0
 
 
+class _Parser(argparse.ArgumentParser):
+    """An argument parser whose --help states each flag's default, but that of a switch, of a
+    flag without one, or of one whose help says it already."""
+
+    def add_argument(self, *args: Any, **kwargs: Any) -> argparse.Action:
+        action = super().add_argument(*args, **kwargs)
+        d = action.default
+        if action.option_strings and all(d is not x for x in (None, False, argparse.SUPPRESS)) and (
+                "(default" not in (action.help or "")):
+            shown = " ".join(map(str, d)) if isinstance(d, list) else str(d)
+            action.help = f"{action.help} (default {shown})" if action.help else f"default {shown}"
+        return action
+
+
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="sattn", description=__doc__)
+    p = _Parser(prog="sattn")
     sub = p.add_subparsers(dest="cmd", required=True)
+
+    from sattn.service.settings import add_settings_flags
+
+    sv = sub.add_parser("serve", help="serve predictions over REST and gRPC (settings: SATTN_*)")
+    add_settings_flags(sv)
+    sv.set_defaults(fn=_serve)
+
+    dm = sub.add_parser("demo", help="replay a real scene into a session at 10 Hz and print "
+                        "the live viewer's URL")
+    dm.add_argument("--scene", choices=FOLDS, default="zara1")
+    dm.add_argument("--speed", type=float, default=1.0, help="times real time")
+    dm.add_argument("--url", help="a running server (its viewer on: SATTN_VIEWER=1); default: "
+                    "start one on free ports")
+    dm.add_argument("--seconds", type=float, default=0.0, help="stop after this long (0: never)")
+    dm.set_defaults(fn=_demo)
 
     t = sub.add_parser("train", help="train a model on one leave-one-out fold")
     t.add_argument("--arch", choices=ARCHS, default=TRAIN.arch,
@@ -383,20 +412,8 @@ def build_parser() -> argparse.ArgumentParser:
     bs.add_argument("--json", help="also write the numbers as JSON here")
     bs.set_defaults(fn=_bench_soak)
 
-    dm = sub.add_parser("demo", help="replay a real scene into a session at 10 Hz and print "
-                        "the live viewer's URL")
-    dm.add_argument("--scene", choices=FOLDS, default="zara1")
-    dm.add_argument("--speed", type=float, default=1.0, help="times real time")
-    dm.add_argument("--url", help="a running server (its viewer on: SATTN_VIEWER=1); default: "
-                    "start one on free ports")
-    dm.add_argument("--seconds", type=float, default=0.0, help="stop after this long (0: never)")
-    dm.set_defaults(fn=_demo)
-
-    from sattn.service.settings import add_settings_flags
-
-    sv = sub.add_parser("serve", help="serve predictions over REST and gRPC (settings: SATTN_*)")
-    add_settings_flags(sv)
-    sv.set_defaults(fn=_serve)
+    p.description = ("Social Attention trajectory prediction for robots in crowds: "
+                     f"{', '.join(sub.choices)}.")
     return p
 
 

@@ -8,7 +8,7 @@ import re
 import socket
 from collections.abc import Mapping
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any, Literal, get_args, get_origin
 
 from pydantic import Field
 from pydantic_settings import BaseSettings, SettingsConfigDict
@@ -83,15 +83,23 @@ class Settings(BaseSettings):
                          "one)")
     replica: str = Field(default_factory=socket.gethostname, description="this server's name in "
                          "every answer (REST header X-Sattn-Replica, gRPC metadata "
-                         "x-sattn-replica); default the host name")
+                         "x-sattn-replica), by default the host name")
 
 
 def add_settings_flags(p: argparse.ArgumentParser) -> None:
-    """One --flag per setting (default: the environment's SATTN_* or the built-in default)."""
+    """One --flag per setting (default: the environment's SATTN_* or the built-in default); a
+    yes-or-no setting is a switch, --NAME or --no-NAME."""
     for name, f in Settings.model_fields.items():
-        kind: Any = f.annotation if f.annotation in (int, float, str) else str
-        p.add_argument(f"--{name.replace('_', '-')}", dest=name, type=kind, default=None,
-                       help=f"{f.description} (SATTN_{name.upper()}, default {f.default})")
+        kind: dict[str, Any] = (
+            {"action": argparse.BooleanOptionalAction} if f.annotation is bool
+            else {"choices": get_args(f.annotation)} if get_origin(f.annotation) is Literal
+            else {"type": f.annotation if f.annotation in (int, float, str) else str})
+        default = f.get_default(call_default_factory=True)
+        shown = ({None: "none", True: "on", False: "off"}[default]
+                 if default is None or isinstance(default, bool) else default if default != ""
+                 else '""')
+        p.add_argument(f"--{name.replace('_', '-')}", dest=name, default=None, **kind,
+                       help=f"{f.description} (SATTN_{name.upper()}, default {shown})")
 
 
 def settings_from_flags(a: argparse.Namespace) -> Settings:

@@ -1,0 +1,73 @@
+"""The `sattn` command as a new user meets it: its --help and the serve flags."""
+
+from __future__ import annotations
+
+import argparse
+import socket
+from collections.abc import Iterator
+
+from sattn.service.settings import Settings, settings_from_flags
+
+from sattn.cli import build_parser
+
+COMMANDS = ("serve", "demo", "train", "evaluate", "plot-attention", "attention-stats", "data",
+            "bench")
+
+
+def parsers(p: argparse.ArgumentParser, path: tuple[str, ...] = ()
+            ) -> Iterator[tuple[tuple[str, ...], argparse.ArgumentParser]]:
+    """p and every subcommand's parser under it, with the words that reach each."""
+    yield path, p
+    for a in p._actions:
+        if isinstance(a, argparse._SubParsersAction):
+            for name, sub in a.choices.items():
+                yield from parsers(sub, (*path, name))
+
+
+def flags(path: tuple[str, ...]) -> list[argparse.Action]:
+    return [a for a in dict(parsers(build_parser()))[path]._actions if a.option_strings]
+
+
+def test_the_help_names_every_command():
+    p = build_parser()
+    assert {path[0] for path, _ in parsers(p) if path} == set(COMMANDS)
+    assert p.description is not None
+    for name in COMMANDS:
+        assert name in p.description, name
+
+
+def test_every_flag_with_a_default_shows_it():
+    for path, p in parsers(build_parser()):
+        for a in p._actions:
+            if not a.option_strings or any(a.default is x for x in
+                                           (None, False, argparse.SUPPRESS)):
+                continue  # (a switch, or no default)
+            shown = " ".join(map(str, a.default)) if isinstance(a.default, list) else a.default
+            assert a.help is not None and f"default {shown}" in a.help, (path, a.option_strings)
+
+
+def test_every_serve_flag_shows_its_variable_and_its_default():
+    serve = [a for a in flags(("serve",)) if a.dest != "help"]
+    assert {a.dest for a in serve} == set(Settings.model_fields)
+    for a in serve:
+        assert a.help is not None and f"(SATTN_{a.dest.upper()}, default " in a.help, a.dest
+        assert "PydanticUndefined" not in a.help and not a.help.endswith("default )"), a.help
+    replica = next(a for a in flags(("serve",)) if a.dest == "replica")
+    assert replica.help is not None and f"default {socket.gethostname()})" in replica.help
+
+
+def test_the_viewer_and_auth_health_are_switches_and_their_variables_still_work(monkeypatch):
+    monkeypatch.delenv("SATTN_VIEWER", raising=False)
+    p = build_parser()
+    assert settings_from_flags(p.parse_args(["serve"])).viewer is False
+    assert settings_from_flags(p.parse_args(["serve", "--viewer"])).viewer is True
+    assert settings_from_flags(p.parse_args(["serve", "--auth-health"])).auth_health is True
+    monkeypatch.setenv("SATTN_VIEWER", "1")
+    assert settings_from_flags(p.parse_args(["serve"])).viewer is True
+    assert settings_from_flags(p.parse_args(["serve", "--no-viewer"])).viewer is False
+
+
+def test_a_setting_of_a_few_values_lists_them():
+    choices = {a.dest: a.choices for a in flags(("serve",))}
+    assert choices["device"] == ("auto", "cpu", "cuda")
+    assert choices["precision"] == ("fp32", "bf16")
