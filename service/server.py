@@ -92,6 +92,10 @@ class Service:
         s = self.settings
         if (s.tls_cert is None) != (s.tls_key is None):
             raise ValueError("tls_cert and tls_key go together: give both, or neither")
+        for port, what, setting in ((s.grpc_port, "gRPC", "grpc_port"),
+                                    (s.http_port, "REST", "http_port")):
+            if port:  # (tried before the model loads; grpc's own bind says only that it failed)
+                _bound(s.host, port, what, setting).close()
         sys.setswitchinterval(min(sys.getswitchinterval(), GIL_SWITCH_S))  # (process-wide)
         if self.engine is None:
             log.info("loading %s", s.model)
@@ -132,13 +136,7 @@ class Service:
         await self.grpc.start()
         await set_serving(self.health, True)
 
-        # IPPROTO_TCP named, so that asyncio turns Nagle off on every accepted connection (it
-        # does so only for sockets whose proto says TCP): with proto 0 a keep-alive client
-        # waited a delayed ACK, about 40 ms, for the body written after the headers
-        sock = socket.socket(socket.AF_INET6 if ":" in s.host else socket.AF_INET,
-                             socket.SOCK_STREAM, socket.IPPROTO_TCP)
-        sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
-        sock.bind((s.host, s.http_port))
+        sock = _bound(s.host, s.http_port, "REST", "http_port")
         self.http_port = sock.getsockname()[1]
         quiet_accept_errors(asyncio.get_running_loop())
         protocol = type("GuardedH11", (GuardedH11,), {"max_connections": connections})
@@ -179,6 +177,24 @@ class Service:
         self.http.should_exit = True
         await self._http_task
         await self.core.stop()
+
+
+def _bound(host: str, port: int, what: str, setting: str) -> socket.socket:
+    """A TCP socket bound to host:port; a port taken says which, and how to choose another."""
+    # IPPROTO_TCP named, so that asyncio turns Nagle off on every accepted connection (it
+    # does so only for sockets whose proto says TCP): with proto 0 a keep-alive client
+    # waited a delayed ACK, about 40 ms, for the body written after the headers
+    sock = socket.socket(socket.AF_INET6 if ":" in host else socket.AF_INET,
+                         socket.SOCK_STREAM, socket.IPPROTO_TCP)
+    sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+    try:
+        sock.bind((host, port))
+    except OSError as err:
+        sock.close()
+        raise ValueError(f"cannot listen on the {what} port {port} of {host} ({err.strerror}): "
+                         f"free it, or choose another with SATTN_{setting.upper()} or "
+                         f"--{setting.replace('_', '-')}") from None
+    return sock
 
 
 def _exit_now(code: int, why: str) -> None:

@@ -1,11 +1,16 @@
-"""The `sattn` command as a new user meets it: its --help and the serve flags."""
+"""The `sattn` command as a new user meets it: its --help, the serve flags, and a port that is
+taken."""
 
 from __future__ import annotations
 
 import argparse
+import os
 import socket
+import subprocess
+import sys
 from collections.abc import Iterator
 
+import pytest
 from sattn.service.settings import Settings, settings_from_flags
 
 from sattn.cli import build_parser
@@ -71,3 +76,27 @@ def test_a_setting_of_a_few_values_lists_them():
     choices = {a.dest: a.choices for a in flags(("serve",))}
     assert choices["device"] == ("auto", "cpu", "cuda")
     assert choices["precision"] == ("fp32", "bf16")
+
+
+@pytest.mark.parametrize(("busy", "variable"), [("http_port", "SATTN_HTTP_PORT"),
+                                                ("grpc_port", "SATTN_GRPC_PORT")])
+def test_a_taken_port_is_one_line_that_says_which_and_how_to_choose_another(busy, variable):
+    taken = socket.socket()
+    taken.bind(("127.0.0.1", 0))
+    taken.listen()
+    port = taken.getsockname()[1]
+    env = {k: v for k, v in os.environ.items() if not k.startswith("SATTN_")}
+    ports = {"http_port": "0", "grpc_port": "0", busy: str(port)}
+    try:
+        r = subprocess.run(
+            [sys.executable, "-m", "sattn.cli", "serve", "--host", "127.0.0.1", "--threads", "1",
+             "--device", "cpu", "--http-port", ports["http_port"], "--grpc-port",
+             ports["grpc_port"]], env=env, capture_output=True, text=True, timeout=120)
+    finally:
+        taken.close()
+    assert r.returncode != 0
+    assert "Traceback" not in r.stderr, r.stderr
+    (line,) = [x for x in r.stderr.splitlines() if str(port) in x]
+    flag = "--" + busy.replace("_", "-")
+    assert line.startswith("sattn: error: ") and variable in line and flag in line, line
+    assert "in use" in line, line
