@@ -10,10 +10,12 @@ most probable modes, prints the viewer's URL, and runs until stopped (the scene 
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import time
 from collections.abc import Iterator
 from typing import Any
 
+import httpx
 import numpy as np
 from sattn_client import Client, Detection, Frame
 
@@ -66,7 +68,11 @@ def run_demo(scene: str, speed: float = 1.0, url: str | None = None,
     if url is None:
         http, target, _server = _local_server()
     else:
-        http = target = url
+        http = target = url.rstrip("/")
+        with contextlib.suppress(httpx.TransportError):  # (nothing there: the client says so)
+            if http.startswith("http") and httpx.get(f"{http}/view").status_code == 404:
+                raise ValueError(f"{http} serves no viewer (its /view is 404): start that "
+                                 "server with SATTN_VIEWER=1, or sattn serve --viewer")
     with Client(target) as c, c.session() as s:
         print(f"viewer: {http}/view/{s.session_id}", flush=True)
         start, sent = time.monotonic(), 0
