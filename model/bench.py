@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import contextlib
 import json
+import sys
 import time
 from collections.abc import Callable, Mapping, Sequence
 from functools import partial
@@ -25,6 +26,7 @@ from typing import Any
 
 import torch
 from sattn.model.network import ModelConfig, SocialAttention
+from tqdm import tqdm
 
 __all__ = ["CROWD_TARGETS", "TARGETS", "TARGET_AGENTS", "crowd_flops", "crowd_rows",
            "crowd_targets", "format_crowd_row", "format_crowd_table", "format_head",
@@ -186,9 +188,16 @@ def _measure_crowd(model: SocialAttention, n: int, bf16: bool, repeats: int
                 edges)
 
 
+def _out(line: str = "") -> None:
+    """A line of the printed tables (stdout), written around the progress bar (stderr)."""
+    tqdm.write(line, file=sys.stdout)
+    sys.stdout.flush()
+
+
 def crowd_rows(agents: Sequence[int], repeats: int, neighbours: int, radius_m: float,
-               dense_max: int) -> list[dict[str, Any]]:
-    """One row per dtype, N and graph (dense up to dense_max agents), printed as it comes."""
+               dense_max: int, bar: tqdm | None = None) -> list[dict[str, Any]]:
+    """One row per dtype, N and graph (dense up to dense_max agents), printed as it comes (and
+    counted on bar)."""
     torch.manual_seed(0)
     base = ModelConfig(head="modes", agent_frame=True)
     dense = SocialAttention(base).eval().to(_DEVICE)
@@ -224,7 +233,9 @@ def crowd_rows(agents: Sequence[int], repeats: int, neighbours: int, radius_m: f
                 mine[1]["speedup"] = mine[0]["window_ms"] / mine[1]["window_ms"]
             for row in mine:
                 rows.append(row)
-                print(format_crowd_row(row), flush=True)
+                _out(format_crowd_row(row))
+                if bar is not None:
+                    bar.update()
     return rows
 
 
@@ -317,20 +328,21 @@ def run_bench(
             "device_name": (torch.cuda.get_device_name(_DEVICE) if _DEVICE.type == "cuda"
                             else "cpu"),
             "neighbours": neighbours, "radius_m": radius_m}
-    print(format_head(head))
-    print()
-    print(CROWD_HEADER)
-    print(CROWD_RULE)
-    crowd_table = crowd_rows(crowd, repeats, neighbours, radius_m, dense_max) if crowd else []
-    print()
+    # the progress, on stderr as training's: both tables, a row at a time
+    bar = tqdm(total=2 * sum(1 + (n <= dense_max) for n in crowd) + 2 * len(batches) * len(agents),
+               desc="bench model", unit="row", file=sys.stderr)
+    for line in (format_head(head), "", CROWD_HEADER, CROWD_RULE):
+        _out(line)
+    crowd_table = crowd_rows(crowd, repeats, neighbours, radius_m, dense_max, bar) if crowd else []
+    _out()
     torch.manual_seed(0)
     model = SocialAttention(ModelConfig()).eval().to(_DEVICE)
     modes = SocialAttention(ModelConfig(head="modes", agent_frame=True)).eval().to(_DEVICE)
     cfg = model.cfg
     rows: list[dict[str, Any]] = []
     bench: dict[str, Any] = {**head, "crowd": crowd_table, "rows": rows}
-    print(HEADER)
-    print(RULE)
+    _out(HEADER)
+    _out(RULE)
     for bf16 in (False, True) if agents else ():
         dtype = torch.bfloat16 if bf16 else torch.float32
         for b in batches:
@@ -354,7 +366,9 @@ def run_bench(
                        "stream_modes_ms": 1e3 * t_stream_modes,
                        "window_modes_ms": 1e3 * t_win_modes}
                 rows.append(row)
-                print(format_row(row), flush=True)
+                _out(format_row(row))
+                bar.update()
+    bar.close()
     if json_path is not None:
         Path(json_path).write_text(json.dumps(bench, indent=1) + "\n")
     return bench
