@@ -13,7 +13,15 @@ logged thousands of accept errors a second). Here:
 - the process's soft descriptor limit is raised to its hard one at start.
 
 The body has its own deadline (rest.BodyLimit, BODY_TIMEOUT_S); behind the proxy its
-client_header_timeout and client_body_timeout do the same for the clients."""
+client_header_timeout and client_body_timeout do the same for the clients.
+
+Why a subclass of uvicorn's H11Protocol, no public API: no uvicorn (0.58) setting does any of
+this (timeout_keep_alive runs only after an answer, h11_max_incomplete_event_size bounds the
+headers' size and not their time, limit_concurrency answers 503 only once a request is in).
+It uses the methods overridden or called below and the attributes conn, cycle, transport,
+loop, connections, timeout_keep_alive and timeout_keep_alive_task: tests/service/
+test_http_guard.py fails when uvicorn changes them, and pyproject.toml keeps uvicorn below the
+next minor version until that test passes on it."""
 
 from __future__ import annotations
 
