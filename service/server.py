@@ -197,6 +197,16 @@ def _bound(host: str, port: int, what: str, setting: str) -> socket.socket:
     return sock
 
 
+def _addresses(service: Service) -> str:
+    """One line for whoever started the server: where its API, API page and viewer are."""
+    s = service.settings
+    host = ("localhost" if s.host in ("0.0.0.0", "::") else f"[{s.host}]" if ":" in s.host
+            else s.host)
+    http = f"{'https' if s.tls_cert else 'http'}://{host}:{service.http_port}"
+    viewer = f"viewer {http}/view" if s.viewer else "viewer off (--viewer or SATTN_VIEWER=1)"
+    return f"sattn: REST {http}, API page {http}/docs, {viewer}, gRPC {host}:{service.grpc_port}"
+
+
 def _exit_now(code: int, why: str) -> None:
     try:  # (from a signal handler: the log may fail, the exit must not)
         log.error("%s: exiting now", why)
@@ -241,6 +251,7 @@ async def _run(settings: Settings) -> None:
         signal.signal(sig, on_signal)
     await service.start()
     started = True
+    print(_addresses(service), flush=True)
     await stop.wait()
     log.info("draining")
     await service.stop()

@@ -5,11 +5,15 @@ from __future__ import annotations
 
 import argparse
 import os
+import re
+import select
+import signal
 import socket
 import subprocess
 import sys
 from collections.abc import Iterator
 
+import httpx
 import pytest
 from sattn.service.settings import Settings, settings_from_flags
 
@@ -100,3 +104,24 @@ def test_a_taken_port_is_one_line_that_says_which_and_how_to_choose_another(busy
     flag = "--" + busy.replace("_", "-")
     assert line.startswith("sattn: error: ") and variable in line and flag in line, line
     assert "in use" in line, line
+
+
+def test_serve_prints_where_its_api_page_and_viewer_are():
+    env = {k: v for k, v in os.environ.items() if not k.startswith("SATTN_")}
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "sattn.cli", "serve", "--host", "127.0.0.1", "--http-port", "0",
+         "--grpc-port", "0", "--threads", "1", "--device", "cpu", "--viewer", "--drain-delay-s",
+         "0"], env=env, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
+    try:
+        assert proc.stdout is not None
+        ready, _, _ = select.select([proc.stdout], [], [], 120)
+        line = proc.stdout.readline() if ready else ""  # (the logs go to stderr)
+        urls = dict(re.findall(r"(API page|viewer|gRPC) (\S+?)(?:,|$)", line.strip()))
+        assert line.startswith("sattn: REST http://127.0.0.1:") and set(urls) == {
+            "API page", "viewer", "gRPC"}, line
+        assert urls["API page"].endswith("/docs") and urls["viewer"].endswith("/view"), line
+        for page in (urls["API page"], urls["viewer"]):
+            assert httpx.get(page, timeout=10).status_code == 200, page
+    finally:
+        proc.send_signal(signal.SIGTERM)
+        proc.wait(30)
