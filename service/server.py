@@ -167,15 +167,12 @@ class Service:
         await set_serving(self.health, False)
         await asyncio.sleep(self.settings.drain_delay_s)
         self.core.drain()
-        # New connections are refused from now on, and those open are closed once idle:
-        # a proxy that does not read readiness then sends the calls on to the next replica
-        for listener in self.http.servers:
-            listener.close()
-        for connection in list(self.http.server_state.connections):
-            connection.shutdown()  # an idle one closes now, a busy one after its answer
-        await self.grpc.stop(self.settings.grace_s)
+        # uvicorn's own shutdown (within its 0.1 s tick) beside gRPC's: new connections are
+        # refused from now on, and those open are closed once idle (a busy one after its
+        # answer): a proxy that does not read readiness then sends the calls on to the next
+        # replica
         self.http.should_exit = True
-        await self._http_task
+        await asyncio.gather(self.grpc.stop(self.settings.grace_s), self._http_task)
         await self.core.stop()
 
 
