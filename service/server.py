@@ -92,6 +92,10 @@ class Service:
         s = self.settings
         if (s.tls_cert is None) != (s.tls_key is None):
             raise ValueError("tls_cert and tls_key go together: give both, or neither")
+        for port, what, setting in ((s.grpc_port, "gRPC", "grpc_port"),
+                                    (s.http_port, "REST", "http_port")):
+            if port:  # (tried before the model loads; grpc's own bind says only that it failed)
+                _bound(s.host, port, what, setting).close()
         sys.setswitchinterval(min(sys.getswitchinterval(), GIL_SWITCH_S))  # (process-wide)
         if self.engine is None:
             log.info("loading %s", s.model)
@@ -132,13 +136,7 @@ class Service:
         await self.grpc.start()
         await set_serving(self.health, True)
 
-        # IPPROTO_TCP named, so that asyncio turns Nagle off on every accepted connection (it
-        # does so only for sockets whose proto says TCP): with proto 0 a keep-alive client
-        # waited a delayed ACK, about 40 ms, for the body written after the headers
-        sock = socket.socket(socket.AF_INET6 if ":" in s.host else socket.AF_INET,
-                             socket.SOCK_STREAM, socket.IPPROTO_TCP)
-        sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
-        sock.bind((s.host, s.http_port))
+        sock = _bound(s.host, s.http_port, "REST", "http_port")
         self.http_port = sock.getsockname()[1]
         quiet_accept_errors(asyncio.get_running_loop())
         protocol = type("GuardedH11", (GuardedH11,), {"max_connections": connections})
@@ -169,16 +167,41 @@ class Service:
         await set_serving(self.health, False)
         await asyncio.sleep(self.settings.drain_delay_s)
         self.core.drain()
-        # New connections are refused from now on, and those open are closed once idle:
-        # a proxy that does not read readiness then sends the calls on to the next replica
-        for listener in self.http.servers:
-            listener.close()
-        for connection in list(self.http.server_state.connections):
-            connection.shutdown()  # an idle one closes now, a busy one after its answer
-        await self.grpc.stop(self.settings.grace_s)
+        # uvicorn's own shutdown (within its 0.1 s tick) beside gRPC's: new connections are
+        # refused from now on, and those open are closed once idle (a busy one after its
+        # answer): a proxy that does not read readiness then sends the calls on to the next
+        # replica
         self.http.should_exit = True
-        await self._http_task
+        await asyncio.gather(self.grpc.stop(self.settings.grace_s), self._http_task)
         await self.core.stop()
+
+
+def _bound(host: str, port: int, what: str, setting: str) -> socket.socket:
+    """A TCP socket bound to host:port; a port taken says which, and how to choose another."""
+    # IPPROTO_TCP named, so that asyncio turns Nagle off on every accepted connection (it
+    # does so only for sockets whose proto says TCP): with proto 0 a keep-alive client
+    # waited a delayed ACK, about 40 ms, for the body written after the headers
+    sock = socket.socket(socket.AF_INET6 if ":" in host else socket.AF_INET,
+                         socket.SOCK_STREAM, socket.IPPROTO_TCP)
+    sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+    try:
+        sock.bind((host, port))
+    except OSError as err:
+        sock.close()
+        raise ValueError(f"cannot listen on the {what} port {port} of {host} ({err.strerror}): "
+                         f"free it, or choose another with SATTN_{setting.upper()} or "
+                         f"--{setting.replace('_', '-')}") from None
+    return sock
+
+
+def _addresses(service: Service) -> str:
+    """One line for whoever started the server: where its API, API page and viewer are."""
+    s = service.settings
+    host = ("localhost" if s.host in ("0.0.0.0", "::") else f"[{s.host}]" if ":" in s.host
+            else s.host)
+    http = f"{'https' if s.tls_cert else 'http'}://{host}:{service.http_port}"
+    viewer = f"viewer {http}/view" if s.viewer else "viewer off (--viewer or SATTN_VIEWER=1)"
+    return f"sattn: REST {http}, API page {http}/docs, {viewer}, gRPC {host}:{service.grpc_port}"
 
 
 def _exit_now(code: int, why: str) -> None:
@@ -225,6 +248,7 @@ async def _run(settings: Settings) -> None:
         signal.signal(sig, on_signal)
     await service.start()
     started = True
+    print(_addresses(service), flush=True)
     await stop.wait()
     log.info("draining")
     await service.stop()
