@@ -47,7 +47,7 @@ def conversion_costs() -> None:
     engine = Engine.load(default_checkpoint("all"), "cpu")
     w = Window(tuple(AgentWindow(i, tuple((x + 0.4 * k, y) for k in range(8)))
                      for i, x, y in crowd()), K, M)
-    forecast = engine.run([window_job(w, N, K, M)])[0]
+    forecast = engine.run([window_job(w)])[0]
     ids = [a.id for a in w.agents]
     steps: dict[str, Callable[[], object]] = {
         "to_prediction": lambda: to_prediction(ids, forecast, 0.0)}

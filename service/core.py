@@ -5,35 +5,66 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import logging
-from collections.abc import Callable, Iterator
-from typing import TypeVar
+from collections.abc import Callable, Iterator, Sized
+from typing import Any, ClassVar, Protocol, TypeVar
 
-from sattn.service import logs
+from sattn.service import logs, rules
 from sattn.service.batcher import Batcher
 from sattn.service.jobs import ModelRunner
 from sattn.service.metrics import Metrics
 from sattn.service.predictions import (
     check_forecast,
-    check_window_head,
     heavy,
     heavy_forecast,
     off_loop,
     to_prediction,
     window_job,
 )
-from sattn.service.session import Limits, Session, check_frame, check_frame_head
+from sattn.service.rules import Limits
+from sattn.service.session import Session
 from sattn.service.settings import Settings
 from sattn.service.store import SessionStore
 from sattn_client.errors import DeadlineExceeded, NotFound, SattnError, Unavailable
 from sattn_client.types import Frame, Prediction, SessionInfo, SessionUpdate, Window
 
-__all__ = ["Predictor"]
+__all__ = ["Cancelled", "Predictor"]
 
 E = TypeVar("E")
+W = TypeVar("W", bound="WindowHead")
+F = TypeVar("F", bound="FrameHead")
 
 log = logging.getLogger("sattn")
 
 DRAINING = "the server is shutting down"  # the UNAVAILABLE of new work (and open streams)
+
+
+class WindowHead(Protocol):
+    """What a window is refused for before its agents are read: a wire's message has these."""
+
+    @property
+    def agents(self) -> Sized: ...
+    @property
+    def samples(self) -> int: ...
+    @property
+    def modes(self) -> int: ...
+
+
+class FrameHead(Protocol):
+    @property
+    def t(self) -> float: ...
+    @property
+    def detections(self) -> Sized: ...
+    @property
+    def samples(self) -> int: ...
+    @property
+    def modes(self) -> int: ...
+
+
+class Cancelled(SattnError):
+    """The caller went away before its answer (counted; nobody reads it)."""
+
+    code: ClassVar[str] = "CANCELLED"
+    http_status: ClassVar[int] = 499  # (nginx's status for a client that closed the connection)
 
 
 class Predictor:
@@ -76,55 +107,44 @@ class Predictor:
         await self.batcher.stop()
 
     @contextlib.contextmanager
-    def _counted(self) -> Iterator[None]:
-        """Count rejected requests by kind; refuse new work while draining. Any other failure
-        (the model's) is logged and becomes an INTERNAL SattnError, answered like the others
-        (a 500 that keeps the connection open)."""
+    def _guard(self) -> Iterator[None]:
+        """Refuse new work while draining. Any failure other than a SattnError (the model's) is
+        logged and becomes an INTERNAL SattnError, answered like the others (a 500 that keeps
+        the connection open)."""
         try:
             if self.draining:
                 raise Unavailable(DRAINING)
             yield
-        except SattnError as err:
-            self.metrics.errors.labels(kind=err.code).inc()
+        except SattnError:
             raise
         except Exception as err:
-            log.exception("internal error")
-            self.metrics.errors.labels(kind="INTERNAL").inc()
-            raise SattnError(f"internal error: {type(err).__name__}") from err
+            raise _internal(err) from err
 
-    def check_window_head(self, agents: int, samples: int, modes: int) -> None:
-        """Refuse a window on what predict checks before reading any agent (the agent count,
-        samples, modes), with its errors, before the wire's message is converted."""
-        with self._counted():
-            lim = self.limits
-            check_window_head(agents, samples, modes, lim.max_agents, lim.samples_max,
-                              lim.modes_max)
-
-    def check_frame_head(self, t: float, samples: int, modes: int, detections: int) -> None:
-        """Refuse a frame on what push checks before reading any detection (t, samples, modes,
-        the detection count), with its errors, before the wire's message is converted and
-        before its session is looked up."""
-        with self._counted():
-            check_frame_head(t, samples, modes, detections, self.limits)
-
-    def check_frame(self, frame: Frame) -> None:
-        """Refuse a frame that no session would take (push checks it again, with the session's
-        own rules): for a stream, before its first frame opens a session."""
-        with self._counted():
-            check_frame(frame, self.limits)
+    def refused(self, err: BaseException) -> SattnError:
+        """The one place refusals are counted (by kind): err as the SattnError a wire answers
+        with (any other exception logged, and INTERNAL). Each wire's error mapper calls it."""
+        if not isinstance(err, SattnError):
+            err = _internal(err)
+        self.metrics.errors.labels(kind=err.code).inc()
+        return err
 
     @staticmethod
     def deadline(timeout_s: float | None) -> float | None:
         """The event-loop time `timeout_s` seconds from now (None: no deadline)."""
         return None if timeout_s is None else asyncio.get_running_loop().time() + timeout_s
 
-    async def predict(self, window: Window, api: str = "rest", deadline: float | None = None
-                      ) -> Prediction:
-        """deadline: event-loop time after which the caller no longer waits (Predictor.deadline);
-        work still queued then is dropped and answered DeadlineExceeded."""
-        with self._counted():
-            job = window_job(window, self.limits.max_agents, self.limits.samples_max,
-                             self.limits.modes_max)
+    async def predict(self, request: W, api: str = "rest", deadline: float | None = None,
+                      convert: Callable[[W], Window] | None = None) -> Prediction:
+        """The prediction of a window: `request` a Window, or a wire's message that `convert`
+        makes one, once its head (agent count, samples, modes) has passed the rules. deadline:
+        event-loop time after which the caller no longer waits (Predictor.deadline); work still
+        queued then is dropped and answered DeadlineExceeded."""
+        with self._guard():
+            rules.check_window_head(len(request.agents), request.samples, request.modes,
+                                    self.limits)
+            window: Window = _as(request, convert)
+            rules.check_agents(window.agents)
+            job = window_job(window)
             self.metrics.windows.labels(api=api).inc()
             ids = [a.id for a in window.agents]
             if not ids:
@@ -138,7 +158,7 @@ class Predictor:
                        ) -> SessionInfo:
         """A new session; with the caller's id, that one (or the open session of that id).
         heals: the id of the session a client lost and rebuilds in this one (logged)."""
-        with self._counted():
+        with self._guard():
             info = self.store.create(session_id).info()
             if heals:
                 logs.event("healed", info.session_id, healed_from=heals[:128])
@@ -165,7 +185,8 @@ class Predictor:
         self.store.release(session_id, "was opened for a frame that was not taken")
 
     def get_session(self, session_id: str) -> SessionInfo:
-        with self._counted():
+        with self._guard():
+            rules.check_named(session_id)
             return self.store.get(session_id).info()
 
     def peek_session(self, session_id: str) -> SessionInfo | None:
@@ -180,7 +201,8 @@ class Predictor:
         return None if s is None else s.clock()
 
     def delete_session(self, session_id: str) -> None:
-        with self._counted():
+        with self._guard():
+            rules.check_named(session_id)
             self.store.get(session_id)  # NotFound for an unknown one
             self.store.release(session_id)
 
@@ -191,40 +213,71 @@ class Predictor:
             raise NotFound(f"session_id: session {session_id!r} was deleted while this frame "
                            "waited (a new session of that id is open now)", "session_id")
 
-    async def push(self, session_id: str, frame: Frame, api: str = "rest",
-                   deadline: float | None = None) -> SessionUpdate:
-        """Apply one frame: every grid step it completes, then the latest prediction. A frame
-        whose deadline passes before its last step ran changes nothing (DeadlineExceeded); the
-        latest frame taken, sent again, changes nothing either and is answered again."""
-        with self._counted():
-            s = self.store.get(session_id)
-            async with s.lock:
-                self._still(session_id, s)  # after waiting for the lock
-                if s.repeats(frame):  # a retry of a frame taken already: its answer again
-                    _in_time(deadline)
-                    s.last_used = self.store.clock()
-                    self.metrics.frames_repeated.labels(api=api).inc()
-                    return s.update()
-                draft = s.draft(frame)
-                before = s.tracks
-                while (job := draft.next_job()) is not None:
-                    forecast = None
-                    if job.agents:
-                        forecast = await self.batcher.submit(job, deadline)
-                        check_forecast(forecast, "detections")
-                    else:
-                        await asyncio.sleep(0)  # never hold the event loop between steps
-                    self._still(session_id, s)
-                    draft.apply(forecast)
-                    self.metrics.steps.inc()
-                await off_loop(draft.heavy, draft.convert)
-                self._still(session_id, s)
-                _in_time(deadline)  # (a frame that ran no model met no deadline yet)
-                s.commit(draft)
+    async def push(self, session_id: str | None, request: F, api: str = "rest",
+                   deadline: float | None = None, convert: Callable[[F], Frame] | None = None,
+                   home: str | None = None) -> SessionUpdate:
+        """Apply one frame (a Frame, or a wire's message that `convert` makes one once its head
+        has passed the rules): every grid step it completes, then the latest prediction. A
+        frame whose deadline passes before its last step ran changes nothing
+        (DeadlineExceeded); the latest frame taken, sent again, changes nothing either and is
+        answered again. session_id None: a session is opened for a frame that passes the rules
+        (with the id `home`, else a new one), and released again unless the frame is taken."""
+        with self._guard():
+            if session_id is not None:
+                rules.check_named(session_id)
+            rules.check_frame_head(request.t, request.samples, request.modes,
+                                   len(request.detections), self.limits)
+            frame: Frame = _as(request, convert)
+            if session_id is not None:
+                return await self._push(session_id, frame, api, deadline, checked=False)
+            rules.check_detections(frame.detections)  # (before a session is opened for it)
+            opened = self.store.create(home).id
+            try:
+                return await self._push(opened, frame, api, deadline, checked=True)
+            except BaseException:
+                self.abandon_session(opened)
+                raise
+
+    async def _push(self, session_id: str, frame: Frame, api: str, deadline: float | None,
+                    checked: bool) -> SessionUpdate:
+        """push, once the frame's head (and, if `checked`, its detections) passed the rules."""
+        s = self.store.get(session_id)
+        async with s.lock:
+            self._still(session_id, s)  # after waiting for the lock
+            if s.repeats(frame):  # a retry of a frame taken already: its answer again
+                _in_time(deadline)
                 s.last_used = self.store.clock()
-                self.store.tracks_changed(s, s.tracks - before)
-            self.metrics.frames.labels(api=api).inc()
-            return s.update()
+                self.metrics.frames_repeated.labels(api=api).inc()
+                return s.update()
+            draft = s.draft(frame, checked)
+            before = s.tracks
+            while (job := draft.next_job()) is not None:
+                forecast = None
+                if job.agents:
+                    forecast = await self.batcher.submit(job, deadline)
+                    check_forecast(forecast, "detections")
+                else:
+                    await asyncio.sleep(0)  # never hold the event loop between steps
+                self._still(session_id, s)
+                draft.apply(forecast)
+                self.metrics.steps.inc()
+            await off_loop(draft.heavy, draft.convert)
+            self._still(session_id, s)
+            _in_time(deadline)  # (a frame that ran no model met no deadline yet)
+            s.commit(draft)
+            s.last_used = self.store.clock()
+            self.store.tracks_changed(s, s.tracks - before)
+        self.metrics.frames.labels(api=api).inc()
+        return s.update()
+
+
+def _as(request: Any, convert: Callable[[Any], Any] | None) -> Any:
+    return request if convert is None else convert(request)
+
+
+def _internal(err: BaseException) -> SattnError:
+    log.error("internal error", exc_info=err)
+    return SattnError(f"internal error: {type(err).__name__}")
 
 
 def _in_time(deadline: float | None) -> None:

@@ -20,10 +20,9 @@ from google.rpc import code_pb2, error_details_pb2, status_pb2
 from grpc_health.v1 import health, health_pb2
 from grpc_reflection.v1alpha import reflection, reflection_pb2
 from grpc_status import rpc_status
-from sattn.service import logs
+from sattn.service import logs, rules
 from sattn.service.core import DRAINING, Predictor
-from sattn.service.predictions import TOO_MANY_POSITIONS, heavy, off_loop
-from sattn.service.store import check_session_id
+from sattn.service.predictions import heavy, off_loop
 from sattn_client.convert_pb import (
     frame_from_pb,
     prediction_to_pb,
@@ -32,12 +31,7 @@ from sattn_client.convert_pb import (
 )
 from sattn_client.errors import InvalidArgument, ResourceExhausted, SattnError
 from sattn_client.proto import predictor_pb2 as pb
-from sattn_client.types import (
-    HEALS_KEY,
-    MAX_ID_CHARS,
-    SESSION_HEADER,
-    SessionUpdate,
-)
+from sattn_client.types import HEALS_KEY, MAX_ID_CHARS, SESSION_HEADER, SessionUpdate, Window
 
 __all__ = ["SERVICE", "add_services", "rich_status", "set_serving"]
 
@@ -61,7 +55,8 @@ def _pack(m: Message) -> any_pb2.Any:
 
 def rich_status(err: SattnError) -> grpc.Status:
     """The error as a google.rpc.Status: ErrorInfo (reason = the code, the field), BadRequest
-    naming the field, RetryInfo when a retry may succeed later."""
+    naming the field, RetryInfo when a retry may succeed later: the status of every refused call
+    (and, in a stream, the fields of its frame's Error), once core.refused has counted it."""
     meta = {"field": err.field} if err.field else {}
     details = [_pack(error_details_pb2.ErrorInfo(reason=err.code, domain=DOMAIN, metadata=meta))]
     if err.field:
@@ -89,20 +84,16 @@ class _Malformed:
 TRANSPORT_LIMIT = 4
 
 
-def _parser(cls: Any, max_bytes: int, core: Predictor) -> Callable[[bytes], Any]:
-    def refuse(error: SattnError) -> _Malformed:  # counted here, raised by the method
-        core.metrics.errors.labels(kind=error.code).inc()
-        return _Malformed(error)
-
-    def parse(data: bytes) -> Any:
+def _parser(cls: Any, max_bytes: int) -> Callable[[bytes], Any]:
+    def parse(data: bytes) -> Any:  # (the method raises the error of one that is not parsed)
         if len(data) > max_bytes:
-            return refuse(ResourceExhausted(
+            return _Malformed(ResourceExhausted(
                 f"request: {len(data)} bytes, over the limit of {max_bytes} bytes", "request"))
         try:
             return cls.FromString(data)
         except DecodeError as err:
             why = str(err).split(": ")[-1]
-            return refuse(InvalidArgument(
+            return _Malformed(InvalidArgument(
                 f"request: not a valid {cls.DESCRIPTOR.full_name} message ({why})", "request"))
     return parse
 
@@ -117,18 +108,12 @@ def _metadata(context: grpc.aio.ServicerContext, key: str) -> str | None:
     return None
 
 
-def _brief(session_id: str) -> str:
-    """A session id as messages and logs quote it: cut to MAX_ID_CHARS (a longer one is refused
-    anyway), so that a megabyte of id is not echoed into an error or a log line."""
-    return session_id if len(session_id) <= MAX_ID_CHARS else session_id[:MAX_ID_CHARS] + "..."
-
-
 def _log_call(method: str, status: str, start: float, request_id: str | None,
               session_id: str | None, frames: int | None = None) -> None:
     ms = round(1000 * (time.perf_counter() - start), 2)
     logs.requests_log.info("%s %s", method, status, extra={
         "api": "grpc", "method": method, "status": status, "ms": ms,
-        "session_id": None if session_id is None else _brief(session_id),
+        "session_id": None if session_id is None else rules.brief(session_id),
         "request_id": logs.request_id(request_id), **({"frames": frames} if frames else {})})
 
 
@@ -153,10 +138,9 @@ def _ended(context: grpc.aio.ServicerContext, status: str, stream: bool = False)
     return "CANCELLED" if status == "CANCELLED" or context.cancelled() else "OK"
 
 
-def _session_id(request: Any) -> str:
-    if not request.session_id:
-        raise InvalidArgument("session_id: must not be empty", "session_id")
-    return str(request.session_id)
+def _window(m: pb.PredictRequest) -> Window:
+    """The window of a message: an agent's first TOO_MANY_POSITIONS positions only."""
+    return window_from_pb(m, rules.TOO_MANY_POSITIONS)
 
 
 class PredictorServicer:
@@ -165,34 +149,8 @@ class PredictorServicer:
 
     def _check_routed(self, context: grpc.aio.ServicerContext, session_id: str,
                       opens: bool = False) -> None:
-        """A call routed by the metadata x-sattn-session (the proxy hashes it) must be about
-        that session: one that names another in its message may have reached the wrong
-        replica. Through the proxy (ROUTE_KEY), a call about a session without that metadata
-        reached a replica at random: refused, every time, rather than NOT_FOUND on most
-        replicas and taken on one; so is one whose key differs from its metadata (given twice:
-        nginx from 1.23 hashes the values joined, the replica reads the first)."""
-        routed = _metadata(context, SESSION_HEADER)
-        route = _metadata(context, ROUTE_KEY)  # (the session's own id when it routed the call)
-        if (session_id or opens) and routed and route and route != routed:
-            self.core.metrics.errors.labels(kind="INVALID_ARGUMENT").inc()
-            raise InvalidArgument(f"{SESSION_HEADER}: the proxy routed this call by "
-                                  f"{_brief(route)!r}, not by the session this metadata names "
-                                  f"({_brief(routed)!r}): give it once", SESSION_HEADER)
-        if not session_id:
-            return
-        if routed and routed != session_id:
-            self.core.metrics.errors.labels(kind="INVALID_ARGUMENT").inc()
-            raise InvalidArgument(f"session_id: {_brief(session_id)!r} is not the session the "
-                                  f"metadata {SESSION_HEADER} names ({_brief(routed)!r}), which "
-                                  "routes the call", "session_id")
-        if not routed and route and route != session_id:
-            self.core.metrics.errors.labels(kind="INVALID_ARGUMENT").inc()
-            raise InvalidArgument(
-                f"{SESSION_HEADER}: this call about session {_brief(session_id)!r} came through "
-                f"a proxy that sends each session's calls to its replica by the gRPC metadata "
-                f"{SESSION_HEADER}, and it has none, so it would reach a replica at random: send "
-                f"{SESSION_HEADER}: <the session id> with every session call and stream",
-                SESSION_HEADER)
+        rules.check_routed(session_id, _metadata(context, SESSION_HEADER),
+                           _metadata(context, ROUTE_KEY), opens)
 
     def _home_id(self, context: grpc.aio.ServicerContext) -> str | None:
         """The id for a session opened by a call that names none: the key the proxy routed the
@@ -203,7 +161,7 @@ class PredictorServicer:
         if not home or self.core.peek_session(home) is not None:
             return None
         try:
-            check_session_id(home)
+            rules.check_session_id(home)
         except SattnError:
             return None
         return home
@@ -227,12 +185,15 @@ class PredictorServicer:
                                opens=method == "CreateSession")
             answer = await call()
             return answer
-        except SattnError as err:
-            status = err.code
-            await context.abort_with_status(rich_status(err))
-            raise
         except asyncio.CancelledError:
             status = "CANCELLED"
+            raise
+        except grpc.aio.AbortError:
+            raise
+        except Exception as err:
+            refused = self.core.refused(err)
+            status = refused.code
+            await context.abort_with_status(rich_status(refused))
             raise
         finally:
             _log_call(method, _ended(context, status), start, _metadata(context, "x-request-id"),
@@ -242,9 +203,8 @@ class PredictorServicer:
     async def Predict(self, request: pb.PredictRequest, context: grpc.aio.ServicerContext,
                       ) -> pb.Prediction:
         async def call() -> pb.Prediction:
-            self.core.check_window_head(len(request.agents), request.samples, request.modes)
-            p = await self.core.predict(window_from_pb(request, TOO_MANY_POSITIONS), "grpc",
-                                        self.core.deadline(context.time_remaining()))
+            p = await self.core.predict(request, "grpc",
+                                        self.core.deadline(context.time_remaining()), _window)
             return await off_loop(heavy(p), prediction_to_pb, p)
         return await self._answer("Predict", context, request, call)
 
@@ -259,24 +219,22 @@ class PredictorServicer:
     async def GetSession(self, request: pb.GetSessionRequest,
                          context: grpc.aio.ServicerContext) -> pb.Session:
         async def call() -> pb.Session:
-            return session_to_pb(self.core.get_session(_session_id(request)))
+            return session_to_pb(self.core.get_session(request.session_id))
         return await self._answer("GetSession", context, request, call)
 
     async def DeleteSession(self, request: pb.DeleteSessionRequest,
                             context: grpc.aio.ServicerContext) -> pb.DeleteSessionResponse:
         async def call() -> pb.DeleteSessionResponse:
-            self.core.delete_session(_session_id(request))
+            self.core.delete_session(request.session_id)
             return pb.DeleteSessionResponse()
         return await self._answer("DeleteSession", context, request, call)
 
     async def PushFrame(self, request: pb.Frame, context: grpc.aio.ServicerContext,
                         ) -> pb.SessionUpdate:
         async def call() -> pb.SessionUpdate:
-            sid = _session_id(request)
-            self.core.check_frame_head(request.t, request.samples, request.modes,
-                                       len(request.detections))
             return await self._update(await self.core.push(
-                sid, frame_from_pb(request), "grpc", self.core.deadline(context.time_remaining())))
+                request.session_id, request, "grpc", self.core.deadline(context.time_remaining()),
+                frame_from_pb))
         return await self._answer("PushFrame", context, request, call)
 
     async def StreamFrames(self, request_iterator: AsyncIterator[Any],
@@ -316,17 +274,15 @@ class PredictorServicer:
                         raise frame.error
                     if sid != opened_by_stream:  # (the stream was routed to it: it opened it)
                         self._check_routed(context, sid)
-                    self.core.check_frame_head(frame.t, frame.samples, frame.modes,
-                                               len(frame.detections))
-                    f = frame_from_pb(frame)
                     opened = not sid  # the stream's first good frame opens a session ...
+                    u = await self.core.push(sid or None, frame, "grpc",
+                                             self.core.deadline(context.time_remaining()),
+                                             frame_from_pb, self._home_id(context) if opened
+                                             else None)
                     if opened:
-                        self.core.check_frame(f)
-                        sid = current = opened_by_stream = self.core.create_session(
-                            self._home_id(context)).session_id
+                        sid = current = opened_by_stream = u.session_id
                     try:
-                        update = await self._update(await self.core.push(
-                            sid, f, "grpc", self.core.deadline(context.time_remaining())))
+                        update = await self._update(u)
                     except BaseException:  # ... which is gone again unless its update is sent
                         if opened:
                             self.core.abandon_session(sid)
@@ -335,14 +291,11 @@ class PredictorServicer:
                     unsent = sid if opened else ""  # (until the write of its update is done)
                     yield update
                     unsent = ""
-                except SattnError as err:
+                except Exception as err:  # this frame only
+                    e = self.core.refused(err)
                     yield await self._refused(sid, t, pb.Error(
-                        code=err.code, message=err.message, field=err.field or "",
-                        retry_after_s=err.retry_after_s or 0.0))
-                except Exception as err:  # a failure of the model: this frame only
-                    self.core.metrics.errors.labels(kind="INTERNAL").inc()
-                    yield await self._refused(sid, t, pb.Error(
-                        code="INTERNAL", message=f"internal error: {type(err).__name__}"))
+                        code=e.code, message=e.message, field=e.field or "",
+                        retry_after_s=e.retry_after_s or 0.0))
         except asyncio.CancelledError:
             status = "CANCELLED"
             raise
@@ -358,7 +311,7 @@ class PredictorServicer:
     async def _refused(self, sid: str, t: float, error: pb.Error) -> pb.SessionUpdate:
         """The update of a refused frame: the error, and the unchanged session's steps and
         latest prediction (when it exists)."""
-        m = pb.SessionUpdate(session_id=_brief(sid), t=t, error=error)
+        m = pb.SessionUpdate(session_id=rules.brief(sid), t=t, error=error)
         info = self.core.peek_session(sid) if sid and len(sid) <= MAX_ID_CHARS else None
         if info is not None:
             m.steps = info.steps
@@ -390,7 +343,7 @@ def _handler(servicer: PredictorServicer) -> grpc.GenericRpcHandler:
     core = servicer.core
     methods = {}
     for m in _SERVICE.methods:
-        parse = _parser(getattr(pb, m.input_type.name), core.settings.max_body_bytes, core)
+        parse = _parser(getattr(pb, m.input_type.name), core.settings.max_body_bytes)
         answer = getattr(pb, m.output_type.name).SerializeToString
         if m.client_streaming and m.server_streaming:
             methods[m.name] = grpc.stream_stream_rpc_method_handler(
@@ -405,7 +358,8 @@ def _handler(servicer: PredictorServicer) -> grpc.GenericRpcHandler:
     return grpc.method_handlers_generic_handler(SERVICE, methods)
 
 
-def _checked(method: Callable[..., Any], client_streaming: bool) -> Callable[..., Any]:
+def _checked(method: Callable[..., Any], client_streaming: bool, core: Predictor,
+             ) -> Callable[..., Any]:
     """A health or reflection method whose request (in a stream of them, any request) that is
     not a message is INVALID_ARGUMENT (grpcio's own parse answered UNKNOWN, naming a Python
     exception, and logged a traceback at ERROR for every such call). A method of one request
@@ -415,22 +369,22 @@ def _checked(method: Callable[..., Any], client_streaming: bool) -> Callable[...
                          ) -> AsyncIterator[Any]:
             async def good() -> AsyncIterator[Any]:
                 async for r in requests:
-                    await _refuse(r, context)
+                    await _refuse(r, context, core)
                     yield r
             async for answer in method(good(), context):
                 yield answer
         return stream
 
     async def one(request: Any, context: grpc.aio.ServicerContext) -> Any:
-        await _refuse(request, context)
+        await _refuse(request, context, core)
         return await method(request, context)  # (health Watch writes its answers itself)
     return _one_message(one)
 
 
-async def _refuse(request: Any, context: grpc.aio.ServicerContext) -> None:
+async def _refuse(request: Any, context: grpc.aio.ServicerContext, core: Predictor) -> None:
     """Abort the call with the error of a request that was not parsed."""
     if isinstance(request, _Malformed):
-        await context.abort(getattr(grpc.StatusCode, request.error.code), request.error.message)
+        await context.abort_with_status(rich_status(core.refused(request.error)))
 
 
 def _checked_handlers(name: str, methods: dict[str, tuple[Any, Any, Any, bool, bool]],
@@ -441,8 +395,8 @@ def _checked_handlers(name: str, methods: dict[str, tuple[Any, Any, Any, bool, b
     for method, (handle, request, response, streams_in, streams_out) in methods.items():
         make = (grpc.stream_stream_rpc_method_handler if streams_out
                 else grpc.stream_unary_rpc_method_handler)
-        handlers[method] = make(_checked(handle, streams_in),
-                                request_deserializer=_parser(request, 64 << 10, core),
+        handlers[method] = make(_checked(handle, streams_in, core),
+                                request_deserializer=_parser(request, 64 << 10),
                                 response_serializer=response.SerializeToString)
     return grpc.method_handlers_generic_handler(name, handlers)
 

@@ -449,7 +449,7 @@ def measure_calls(engine: Engine, repeats: int) -> list[dict[str, Any]]:
         return 1000 * float(np.median(times))
 
     try:
-        wjob = window_job(window_from_pb(request), 128, 20, engine.modes_max)
+        wjob = window_job(window_from_pb(request))
         rows.append({"path": "engine alone (the model's work)", "ms": median_ms(
             lambda: engine.run([wjob]))})
         with Client(rest) as c:

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import asyncio
 import concurrent.futures
-import math
 from collections.abc import Callable
 from typing import TypeVar
 
@@ -13,8 +12,6 @@ from sattn.service.jobs import Forecast, WindowJob
 from sattn_client.errors import InvalidArgument
 from sattn_client.types import (
     DT,
-    MAX_COORD_M,
-    MAX_ID_CHARS,
     OBS_LEN,
     AgentPrediction,
     Mode,
@@ -22,8 +19,8 @@ from sattn_client.types import (
     Window,
 )
 
-__all__ = ["check_coord", "check_forecast", "check_id", "check_modes", "heavy",
-           "heavy_forecast", "off_loop", "to_prediction", "window_job"]
+__all__ = ["check_forecast", "heavy", "heavy_forecast", "off_loop", "to_prediction",
+           "window_job"]
 
 T = TypeVar("T")
 
@@ -62,99 +59,18 @@ async def off_loop(is_heavy: bool, fn: Callable[..., T], *args: object) -> T:
     return await asyncio.get_running_loop().run_in_executor(_CONVERTER, fn, *args)
 
 
-def check_modes(modes: int, modes_max: int) -> None:
-    """0 to the model's K modes (none for a model without the modes head)."""
-    if not 0 <= modes <= modes_max:
-        why = (f"must be between 0 and the model's {modes_max} modes" if modes_max
-               else "must be 0: the model served has no modes head")
-        raise InvalidArgument(f"modes: {why}, not {modes}", "modes")
-
-
-def check_count(what: str, n: int, max_agents: int) -> None:
-    """At most max_agents `what` ("agents" of a window, "detections" of a frame)."""
-    if n > max_agents:
-        raise InvalidArgument(f"{what}: {n} {what}, more than MAX_AGENTS = {max_agents}", what)
-
-
-def check_samples(samples: int, samples_max: int) -> None:
-    if not 0 <= samples <= samples_max:
-        raise InvalidArgument(
-            f"samples: must be between 0 and {samples_max}, not {samples}", "samples")
-
-
-def check_window_head(n: int, samples: int, modes: int, max_agents: int, samples_max: int,
-                      modes_max: int) -> None:
-    """What window_job checks before reading any agent, in its order: a wire can check these on
-    its message before converting it."""
-    check_count("agents", n, max_agents)
-    check_samples(samples, samples_max)
-    check_modes(modes, modes_max)
-
-
-# A wire converts at most this many positions of an agent: one past OBS_LEN is refused as any
-# more would be, with the same error.
-TOO_MANY_POSITIONS = OBS_LEN + 1
-
-
-def window_job(w: Window, max_agents: int, samples_max: int, modes_max: int = 0) -> WindowJob:
-    """The window as arrays (8, N, 2) float64 metres (the engine takes them about an origin of
-    their own), right-aligned in time; raises naming the field at fault."""
-    check_window_head(len(w.agents), w.samples, w.modes, max_agents, samples_max, modes_max)
+def window_job(w: Window) -> WindowJob:
+    """The window (its rules passed: rules.check_agents) as arrays (8, N, 2) float64 metres
+    (the engine takes them about an origin of their own), right-aligned in time."""
     n = len(w.agents)
     pos = np.zeros((OBS_LEN, n, 2))
     present = np.zeros((OBS_LEN, n), bool)
-    ids: set[str] = set()
     for a_i, a in enumerate(w.agents):
-        where = f"agents[{a_i}]"
-        check_id(a.id, ids, where)
-        t = len(a.positions)
-        if not 1 <= t <= OBS_LEN:  # (a wire may convert only TOO_MANY_POSITIONS of them)
-            many = t if t < 1 else f"more than {OBS_LEN}"
-            raise InvalidArgument(f"{where}.positions: {many} positions, must be 1 to {OBS_LEN} "
-                                  "(0.4 s apart, the last at the present)", f"{where}.positions")
-        if a.positions[-1] is None:
-            raise InvalidArgument(f"{where}.positions: the last position (the present) must not "
-                                  "be null", f"{where}.positions")
-        for k, p in enumerate(a.positions):
-            if p is None:
-                continue
-            if len(p) != 2 or not all(isinstance(v, float | int) and not isinstance(v, bool)
-                                      and _coord_ok(v) for v in p):
-                raise InvalidArgument(
-                    f"{where}.positions[{k}]: must be [x, y], finite metres within "
-                    f"{MAX_COORD_M:g} of the origin, not {list(p)}", f"{where}.positions[{k}]")
-            row = OBS_LEN - t + k
-            pos[row, a_i] = p
-            present[row, a_i] = True
+        for k, p in enumerate(a.positions, OBS_LEN - len(a.positions)):
+            if p is not None:
+                pos[k, a_i] = p
+                present[k, a_i] = True
     return WindowJob(pos, present, w.samples, w.modes)
-
-
-def _coord_ok(v: float) -> bool:
-    return math.isfinite(v) and abs(v) <= MAX_COORD_M
-
-
-def check_coord(v: float, where: str) -> None:
-    """A position coordinate: finite metres, at most MAX_COORD_M from the origin."""
-    if not _coord_ok(v):
-        raise InvalidArgument(f"{where}: must be finite metres within {MAX_COORD_M:g} of the "
-                              f"origin, not {v}", where)
-
-
-def check_id(agent_id: str, ids: set[str], where: str) -> None:
-    """A 1 to MAX_ID_CHARS character id of valid Unicode, not among `ids` (which gains it)."""
-    if not agent_id:
-        raise InvalidArgument(f"{where}.id: must not be empty", f"{where}.id")
-    if len(agent_id) > MAX_ID_CHARS:
-        raise InvalidArgument(f"{where}.id: {len(agent_id)} characters, more than "
-                              f"MAX_ID_CHARS = {MAX_ID_CHARS}", f"{where}.id")
-    try:
-        agent_id.encode("utf-8")
-    except UnicodeEncodeError:
-        raise InvalidArgument(f"{where}.id: must be valid Unicode text (it holds a lone "
-                              "surrogate)", f"{where}.id") from None
-    if agent_id in ids:
-        raise InvalidArgument(f"{where}.id: duplicate id {agent_id!r}", f"{where}.id")
-    ids.add(agent_id)
 
 
 def check_forecast(f: Forecast, where: str) -> None:

@@ -5,7 +5,6 @@ from __future__ import annotations
 import asyncio
 import json
 import math
-import re
 from collections.abc import Awaitable, Callable, Coroutine, MutableMapping
 from dataclasses import replace
 from http import HTTPStatus
@@ -16,10 +15,11 @@ from fastapi import APIRouter, Depends, FastAPI, Request
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse, PlainTextResponse, Response
 from fastapi.routing import APIRoute
+from sattn.service import rules, schemas
 from sattn.service.auth import Keys, RestKeys, load_keys
-from sattn.service.core import Predictor
+from sattn.service.core import Cancelled, Predictor
 from sattn.service.logs import AccessLog
-from sattn.service.predictions import check_count, heavy, off_loop
+from sattn.service.predictions import heavy, off_loop
 from sattn.service.schemas import (
     CreatedOut,
     FrameIn,
@@ -34,11 +34,12 @@ from sattn_client.convert_json import (
     session_to_json,
     window_from_agents,
 )
-from sattn_client.errors import InvalidArgument, SattnError
-from sattn_client.types import MAX_COORD_M, TIMEOUT_HEADER, Frame, Prediction
+from sattn_client.errors import SattnError
+from sattn_client.types import TIMEOUT_HEADER, Frame, Prediction, Window
 from starlette.exceptions import HTTPException
+from starlette.routing import Match
 
-from sattn.defaults import BODY_TIMEOUT_S, MAX_TIMEOUT_S
+from sattn.defaults import BODY_TIMEOUT_S
 
 __all__ = ["create_app"]
 
@@ -76,22 +77,11 @@ _ERRORS: dict[int | str, dict[str, Any]] = {
         (429, "too many sessions or tracks"), (503, "overloaded or draining; see Retry-After"),
         (504, f"the {TIMEOUT_HEADER} deadline passed before the model answered; nothing "
               "changed"))}
-CLIENT_GONE = 499  # (nginx's status for a client that closed the connection; nobody reads it)
 
 
-_DECIMAL = re.compile(r"[0-9]*\.?[0-9]+(?:[eE][-+]?[0-9]+)?|[0-9]+\.")  # (float() takes 1_0)
-
-
-def _timeout(request: Request) -> float | None:
-    """The request's own deadline, seconds from now (X-Request-Timeout), or None."""
-    raw = request.headers.get(TIMEOUT_HEADER)
-    if raw is None:
-        return None
-    value = float(raw) if _DECIMAL.fullmatch(raw) else math.nan
-    if not (math.isfinite(value) and 0 < value <= MAX_TIMEOUT_S):
-        raise InvalidArgument(f"{TIMEOUT_HEADER}: must be seconds, more than 0 and at most "
-                              f"{MAX_TIMEOUT_S:g}, not {raw[:40]!r}", TIMEOUT_HEADER)
-    return value
+def _deadline(core: Predictor, request: Request) -> float | None:
+    """The request's own deadline (X-Request-Timeout), as event-loop time, or None."""
+    return core.deadline(rules.check_timeout(request.headers.get(TIMEOUT_HEADER)))
 
 
 async def _while_connected(request: Request, work: Awaitable[Any]) -> Any:
@@ -110,7 +100,7 @@ async def _while_connected(request: Request, work: Awaitable[Any]) -> Any:
         watch.cancel()
         if not task.done():
             task.cancel()
-            request.app.state.predictor.metrics.errors.labels(kind="CANCELLED").inc()
+            request.app.state.predictor.refused(Cancelled("the client went away"))
     try:
         return await task
     except asyncio.CancelledError:
@@ -156,7 +146,23 @@ def _check_counts(parsed: Any, max_agents: int) -> None:
         for what in ("agents", "detections"):
             items = parsed.get(what)
             if isinstance(items, list):
-                check_count(what, len(items), max_agents)
+                rules.check_count(what, len(items), max_agents)
+
+
+class _Parsed(Request):
+    """A request whose body ThreadParsedRoute has read and parsed: FastAPI's handler takes both
+    from here (a Request subclass that overrides body() and json(), FastAPI's own pattern for
+    a custom request class), so that nothing parses it again."""
+
+    def __init__(self, request: Request, body: bytes, parsed: Any) -> None:
+        super().__init__(request.scope, request.receive)
+        self._read, self._parsed = body, parsed
+
+    async def body(self) -> bytes:
+        return self._read
+
+    async def json(self) -> Any:
+        return self._parsed
 
 
 class ThreadParsedRoute(APIRoute):
@@ -165,8 +171,8 @@ class ThreadParsedRoute(APIRoute):
     parse (json.loads takes about 40 ms per MiB here) nor the error list of a body with
     thousands of wrong fields holds the loop that serves every client (a 10 Hz robot's frames,
     over both wires). A thread holds the GIL while it runs, so one large body still slows the
-    loop, but no longer stops it (scripts/probe_stall.py). The result goes where Starlette keeps
-    a request's parsed JSON, so FastAPI validates it as usual; a body refused here gets the
+    loop, but no longer stops it (scripts/probe_stall.py). FastAPI then validates the result as
+    usual (_Parsed); a body refused here gets the
     answer FastAPI gives it (400 for one that is not JSON), or 422 for a repeated key."""
 
     def get_route_handler(self) -> Callable[[Request], Coroutine[Any, Any, Response]]:
@@ -208,8 +214,7 @@ class ThreadParsedRoute(APIRoute):
                 raise
             except Exception as e:  # not UTF-8, nested too deeply, a number too long
                 raise HTTPException(400, "There was an error parsing the body") from e
-            request._json = parsed  # (Starlette's cache of Request.json())
-            return await handle(request)
+            return await handle(_Parsed(request, body, parsed))
 
         return route
 
@@ -236,13 +241,20 @@ def _json(body: bytes) -> Response:
 @predict.post("/v1/predict", response_model=PredictionOut, responses=_ERRORS)
 async def post_predict(body: WindowIn, core: Core, request: Request) -> Response:
     """Predict the next 4.8 s of every pedestrian of one observation window (no session)."""
-    core.check_window_head(len(body.agents), body.samples, body.modes)
-    window = window_from_agents([a.model_dump() for a in body.agents], body.samples, body.modes)
-    deadline = core.deadline(_timeout(request))
-    p = await _while_connected(request, core.predict(window, "rest", deadline))
+    p = await _while_connected(request, core.predict(body, "rest", _deadline(core, request),
+                                                     _window))
     if p is None:
-        return Response(status_code=CLIENT_GONE)
+        return Response(status_code=Cancelled.http_status)
     return _json(orjson.dumps(_prediction(p, await off_loop(heavy(p), _agents_json, p))))
+
+
+def _window(body: WindowIn) -> Window:
+    return window_from_agents([a.model_dump() for a in body.agents], body.samples, body.modes)
+
+
+def _frame(body: FrameIn) -> Frame:
+    return Frame(body.t, detections_from_json([d.model_dump() for d in body.detections]),
+                 body.samples, body.modes)
 
 
 @sessions.post("", status_code=201, response_model=CreatedOut, responses=_ERRORS)
@@ -282,13 +294,10 @@ async def delete_session(session_id: str, core: Core) -> Response:
 @sessions.post("/{session_id}/frames", response_model=UpdateOut, responses=_ERRORS)
 async def post_frame(session_id: str, body: FrameIn, core: Core, request: Request) -> Response:
     """One frame of detections; the latest prediction (a new one every completed 0.4 s step)."""
-    core.check_frame_head(body.t, body.samples, body.modes, len(body.detections))
-    frame = Frame(body.t, detections_from_json([d.model_dump() for d in body.detections]),
-                  body.samples, body.modes)
-    deadline = core.deadline(_timeout(request))
-    u = await _while_connected(request, core.push(session_id, frame, "rest", deadline))
+    u = await _while_connected(request, core.push(session_id, body, "rest",
+                                                  _deadline(core, request), _frame))
     if u is None:
-        return Response(status_code=CLIENT_GONE)
+        return Response(status_code=Cancelled.http_status)
     agents = await core.encoded(u.session_id, u.prediction, "json", _agents_json)
     return _json(orjson.dumps({"session_id": u.session_id, "t": u.t, "steps": u.steps,
                                **_prediction(u.prediction, agents)}))
@@ -318,31 +327,23 @@ async def metrics(core: Core) -> Response:
     return Response(core.metrics.render(), media_type="text/plain; version=0.0.4")
 
 
-def _field(loc: tuple[Any, ...]) -> str:
-    """('body', 'agents', 0, 'positions') -> 'agents[0].positions'."""
-    out = ""
-    for part in loc[1:] if loc and loc[0] == "body" else loc:
-        out += f"[{part}]" if isinstance(part, int) else (f".{part}" if out else str(part))
-    return out
-
-
-async def _sattn_error(request: Request, err: Exception) -> Response:
-    assert isinstance(err, SattnError)
-    retry = err.retry_after_s if err.retry_after_s is not None else (
-        1.0 if err.http_status == 503 else None)
+async def _refused(request: Request, err: Exception) -> Response:
+    """The one mapping of an error to its problem+json answer: the core's (and the rules'),
+    the body's shape (in the user's words), Starlette's own (unknown route, wrong method, an
+    unreadable body: not counted) and any other failure (INTERNAL)."""
+    if isinstance(err, HTTPException):
+        return _http_problem(request, err)
+    status = None
+    if isinstance(err, RequestValidationError):
+        status, err = schemas.shape_error(err.errors())
+    e = request.app.state.predictor.refused(err)
+    retry = e.retry_after_s if e.retry_after_s is not None else (
+        1.0 if e.http_status == 503 else None)
     headers = {"Retry-After": str(math.ceil(retry))} if retry is not None else None
-    return problem(err.http_status, err.message, err.code, err.field, headers)
+    return problem(status or e.http_status, e.message, e.code, e.field, headers)
 
 
-async def _internal_error(request: Request, err: Exception) -> Response:
-    core: Predictor = request.app.state.predictor
-    core.metrics.errors.labels(kind="INTERNAL").inc()
-    return problem(500, f"internal error: {type(err).__name__}", "INTERNAL")
-
-
-async def _http_error(request: Request, err: Exception) -> Response:
-    """Starlette's own errors (unknown route, wrong method, an unreadable body) as problems."""
-    assert isinstance(err, HTTPException)
+def _http_problem(request: Request, err: HTTPException) -> Response:
     code = {400: "INVALID_ARGUMENT", 404: "NOT_FOUND", 405: "UNIMPLEMENTED"}.get(
         err.status_code, "INVALID_ARGUMENT")
     detail = {404: f"no route {request.url.path!r}",
@@ -351,34 +352,12 @@ async def _http_error(request: Request, err: Exception) -> Response:
                    "with too many digits)",
               }.get(err.status_code, str(err.detail))
     field = "body" if err.status_code == 400 else None
-    return problem(err.status_code, detail, code, field, dict(err.headers or {}) or None)
-
-
-async def _validation_error(request: Request, err: Exception) -> Response:
-    assert isinstance(err, RequestValidationError)
-    core: Predictor = request.app.state.predictor
-    core.metrics.errors.labels(kind="INVALID_ARGUMENT").inc()
-    first: dict[str, Any] = dict(err.errors()[0]) if err.errors() else {
-        "loc": (), "msg": "invalid request"}
-    if first.get("type") == "json_invalid":
-        why = (first.get("ctx") or {}).get("error", "")
-        return problem(400, f"body: not valid JSON ({why} at character {first['loc'][-1]})",
-                       "INVALID_ARGUMENT", "body")
-    if first.get("type") == "json_refused":
-        return problem(422, f"body: {first['msg']}", "INVALID_ARGUMENT", "body")
-    loc = tuple(first.get("loc", ()))
-    if len(loc) == 6 and loc[1:4:2] == ("agents", "positions"):  # one coordinate of a position:
-        axis = "x" if loc[5] == 0 else "y"  # named by its position, as the core names it
-        where = _field(loc[:5])
-        return problem(422, f"{where}: must be [x, y], finite metres within {MAX_COORD_M:g} of "
-                       f"the origin ({axis}: {first['msg']})", "INVALID_ARGUMENT", where)
-    where = _field(loc)
-    if not where:  # the body itself: not an object, or a key that is not text
-        msg = first["msg"] if first.get("type") == "string_unicode" else (
-            "must be a JSON object, sent with Content-Type: application/json")
-        return problem(422, f"body: {msg}", "INVALID_ARGUMENT", "body")
-    return problem(422, f"{where}: {first['msg']}" if where else str(first["msg"]),
-                   "INVALID_ARGUMENT", where or None)
+    headers = dict(err.headers or {})
+    if err.status_code == 405:  # every method of the path (Starlette names its first route's)
+        headers["Allow"] = ", ".join(sorted(
+            m for r in request.app.router.routes if isinstance(r, APIRoute)
+            and r.matches(request.scope)[0] != Match.NONE for m in r.methods or ()))
+    return problem(err.status_code, detail, code, field, headers or None)
 
 
 def _is_json(content_type: bytes) -> bool:
@@ -482,16 +461,16 @@ def create_app(core: Predictor, keys: Keys | None = None) -> FastAPI:
         redirect_slashes=False)  # (a path with a slash added is unknown: 404, not a redirect
     # built from the client's own Host header)
     app.state.predictor = core
+    app.openapi = lambda: app.openapi_schema or schemas.stating(  # type: ignore[method-assign]
+        core.limits, FastAPI.openapi(app))
     for r in (predict, sessions, health):
         app.include_router(r)
     if core.settings.viewer:
         from sattn.service.viewer import viewer
 
         app.include_router(viewer)
-    app.add_exception_handler(SattnError, _sattn_error)
-    app.add_exception_handler(RequestValidationError, _validation_error)
-    app.add_exception_handler(HTTPException, _http_error)
-    app.add_exception_handler(Exception, _internal_error)
+    for error in (SattnError, RequestValidationError, HTTPException, Exception):
+        app.add_exception_handler(error, _refused)
     app.add_middleware(BodyLimit, max_bytes=core.settings.max_body_bytes)
     if keys is None:
         keys = Keys(load_keys(core.settings), core.settings.auth_health)

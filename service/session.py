@@ -15,20 +15,13 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
+from sattn.service import rules
 from sattn.service.jobs import Forecast, StepJob
-from sattn.service.predictions import (
-    check_coord,
-    check_count,
-    check_id,
-    check_modes,
-    check_samples,
-    heavy_forecast,
-    to_prediction,
-)
-from sattn_client.errors import FailedPrecondition, InvalidArgument
+from sattn.service.predictions import heavy_forecast, to_prediction
+from sattn.service.rules import Limits
+from sattn_client.errors import InvalidArgument
 from sattn_client.types import (
     DT,
-    MAX_TIME_S,
     Frame,
     Point,
     Prediction,
@@ -37,19 +30,9 @@ from sattn_client.types import (
     Track,
 )
 
-from sattn import defaults
-
-__all__ = ["Draft", "Limits", "Session"]
+__all__ = ["Draft", "Session"]
 
 EPS = 1e-6  # seconds: times closer than this are the same instant
-
-
-@dataclass(frozen=True)
-class Limits:
-    max_agents: int = defaults.MAX_AGENTS
-    samples_max: int = defaults.SAMPLES_MAX
-    coast_s: float = defaults.TRACK_COAST_S
-    modes_max: int = 0  # the served model's K (0: no modes head)
 
 
 @dataclass(frozen=True)
@@ -87,13 +70,12 @@ class Session:
         self.encoded: dict[str, tuple[Prediction, Any]] = {}
         self.last_frame: Frame | None = None  # the latest frame taken (repeats answers it again)
 
-    def draft(self, frame: Frame) -> Draft:
-        """Check the frame against the session; raises with the field at fault."""
-        check_frame(frame, self.limits)
-        last = self.crowd.last_t
-        if last is not None and frame.t <= last:
-            raise FailedPrecondition(
-                f"t: {frame.t} s is not after the session's latest frame at {last} s", "t")
+    def draft(self, frame: Frame, checked: bool = False) -> Draft:
+        """The frame (its head passed the rules; its detections too if `checked`) against the
+        session; raises with the field at fault."""
+        if not checked:
+            rules.check_detections(frame.detections)
+        rules.check_after(frame.t, self.crowd.last_t)
         return Draft(self.crowd, frame, self.limits)
 
     def repeats(self, frame: Frame) -> bool:
@@ -135,26 +117,6 @@ class Session:
     @property
     def tracks(self) -> int:
         return len(self.crowd.slots)
-
-
-def check_frame_head(t: float, samples: int, modes: int, n: int, limits: Limits) -> None:
-    """What check_frame checks before reading any detection, in its order: a wire can check
-    these on its message before converting it."""
-    if not (math.isfinite(t) and abs(t) <= MAX_TIME_S):
-        raise InvalidArgument(f"t: must be finite seconds within {MAX_TIME_S:g} of 0, not {t}", "t")
-    check_samples(samples, limits.samples_max)
-    check_modes(modes, limits.modes_max)
-    check_count("detections", n, limits.max_agents)
-
-
-def check_frame(frame: Frame, limits: Limits) -> None:
-    check_frame_head(frame.t, frame.samples, frame.modes, len(frame.detections), limits)
-    ids: set[str] = set()
-    for i, d in enumerate(frame.detections):
-        where = f"detections[{i}]"
-        check_id(d.id, ids, where)
-        check_coord(d.x, f"{where}.x")
-        check_coord(d.y, f"{where}.y")
 
 
 class Draft:

@@ -3,32 +3,20 @@
 from __future__ import annotations
 
 import asyncio
-import re
 import time
 import uuid
 from collections import OrderedDict
 from collections.abc import Callable
 
-from sattn.service import logs, memory
+from sattn.service import logs, memory, rules
 from sattn.service.metrics import Metrics
-from sattn.service.session import Limits, Session
-from sattn_client.errors import InvalidArgument, NotFound, ResourceExhausted
-from sattn_client.types import MAX_ID_CHARS
+from sattn.service.rules import Limits
+from sattn.service.session import Session
+from sattn_client.errors import ResourceExhausted
 
 __all__ = ["SessionStore"]
 
 _REMEMBER = 10_000  # released ids kept, to say "expired" rather than "unknown"
-
-
-SESSION_ID = re.compile(r"[A-Za-z0-9_-]{1,64}")
-
-
-def check_session_id(session_id: str) -> None:
-    """A caller's session id: 1 to 64 of A-Z a-z 0-9 _ - (safe in a URL, a header, a hash)."""
-    if not SESSION_ID.fullmatch(session_id):
-        shown = session_id[:80]
-        raise InvalidArgument(f"session_id: {shown!r} is not 1 to 64 characters of A-Z a-z 0-9 "
-                              "_ -", "session_id")
 
 
 class SessionStore:
@@ -53,10 +41,10 @@ class SessionStore:
         return len(self._sessions)
 
     def create(self, session_id: str | None = None) -> Session:
-        """A new session: with a server-made id, or with the caller's (check_session_id); a
+        """A new session: with a server-made id, or with the caller's (rules.check_session_id); a
         caller's id that is open already gives that session back (creating is idempotent)."""
         if session_id is not None:
-            check_session_id(session_id)
+            rules.check_session_id(session_id)
             if (old := self._sessions.get(session_id)) is not None:
                 old.last_used = self.clock()
                 return old
@@ -83,14 +71,10 @@ class SessionStore:
 
     def get(self, session_id: str) -> Session:
         """The live session, marked as used now; NotFound for an unknown or released one."""
-        if len(session_id) > MAX_ID_CHARS:  # (and no message repeats a huge id)
-            raise InvalidArgument(f"session_id: {len(session_id)} characters, more than "
-                                  f"MAX_ID_CHARS = {MAX_ID_CHARS}", "session_id")
+        rules.check_session_ref(session_id)
         s = self._sessions.get(session_id)
         if s is None:
-            why = self._released.get(session_id)
-            msg = f"session_id: session {session_id!r} " + (why or "does not exist")
-            raise NotFound(msg, "session_id")
+            raise rules.unknown_session(session_id, self._released.get(session_id))
         s.last_used = self.clock()
         return s
 

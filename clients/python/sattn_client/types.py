@@ -15,7 +15,7 @@ if TYPE_CHECKING:
 
 __all__ = [
     "DT", "HEALS_KEY", "HORIZON", "MAX_COORD_M", "MAX_ID_CHARS", "MAX_TIME_S", "OBS_LEN",
-    "SESSION_HEADER", "TIMEOUT_HEADER",
+    "SESSION_HEADER", "SESSION_ID_PATTERN", "TIMEOUT_HEADER",
     "AgentPrediction", "AgentWindow", "Detection", "Frame", "Mode", "Point",
     "Prediction", "SessionInfo", "SessionUpdate", "Track", "Window",
 ]
@@ -32,6 +32,7 @@ HEALS_KEY = "x-sattn-heals"  # gRPC metadata of a CreateSession that heals a los
 # id of the session it rebuilds
 SESSION_HEADER = "x-sattn-session"  # gRPC metadata naming the session, for affinity routing
 MAX_ID_CHARS = 128  # an id is 1 to 128 characters of valid Unicode (no lone surrogates)
+SESSION_ID_PATTERN = "[A-Za-z0-9_-]{1,64}"  # a session id the caller proposes (a URL, a header)
 
 Point = tuple[float, float]  # (x, y) metres
 
