@@ -427,13 +427,22 @@ class _MethodsPool:
 
 
 class _Health(health.aio.HealthServicer):
-    """grpc.health.v1 with List too (grpcio's asyncio servicer leaves it unimplemented)."""
+    """grpc.health.v1 with List too (grpcio's asyncio servicer leaves it unimplemented): the
+    public Check of every service ever set (grpcio keeps them in a private member)."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self._names = {""}  # (grpcio's servicer starts with "" SERVING)
+
+    async def set(self, service: str, status: Any) -> None:
+        self._names.add(service)
+        await super().set(service, status)
 
     async def List(self, request: health_pb2.HealthListRequest,  # noqa: N802 (the proto's name)
                    context: grpc.aio.ServicerContext) -> health_pb2.HealthListResponse:
         return health_pb2.HealthListResponse(statuses={
-            name: health_pb2.HealthCheckResponse(status=status)
-            for name, status in self._server_status.items()})
+            name: await self.Check(health_pb2.HealthCheckRequest(service=name), context)
+            for name in sorted(self._names)})
 
 
 def add_services(server: grpc.aio.Server, core: Predictor) -> health.aio.HealthServicer:

@@ -355,8 +355,9 @@ def _http_problem(request: Request, err: HTTPException) -> Response:
     headers = dict(err.headers or {})
     if err.status_code == 405:  # every method of the path (Starlette names its first route's)
         headers["Allow"] = ", ".join(sorted(
-            m for r in request.app.router.routes if isinstance(r, APIRoute)
-            and r.matches(request.scope)[0] != Match.NONE for m in r.methods or ()))
+            m for router in (predict, sessions, health) for r in router.routes
+            if isinstance(r, APIRoute) and r.matches(request.scope)[0] != Match.NONE
+            for m in r.methods))
     return problem(err.status_code, detail, code, field, headers or None)
 
 

@@ -67,8 +67,8 @@ class AgentIn(_In):
 
 
 Modes = Annotated[int, BeforeValidator(_whole), Field(
-    strict=True, json_schema_extra=_COUNT, description="the most probable modes per pedestrian in the answer (0 "
-    "to the model's K; 0 for a model without the modes head)")]
+    strict=True, json_schema_extra=_COUNT, description="the most probable modes per "
+    "pedestrian in the answer (0 to the model's K; 0 for a model without the modes head)")]
 
 
 class WindowIn(_In):

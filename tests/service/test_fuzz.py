@@ -38,7 +38,9 @@ from sattn_client.proto import predictor_pb2 as pb
 from schemathesis import GenerationMode
 from schemathesis.checks import not_a_server_error
 from schemathesis.specs.openapi.checks import (
+    RejectedPositiveData,
     content_type_conformance,
+    positive_data_acceptance,
     response_schema_conformance,
     status_code_conformance,
 )
@@ -203,8 +205,22 @@ OPERATIONS = [
     ("GET", "/livez"), ("GET", "/readyz"), ("GET", "/metrics"),
 ]
 BODIES = {"/v1/predict", "/v1/sessions/{session_id}/frames"}
+
+
+def accepts_what_the_schema_allows(ctx: Any, response: Any, case: schemathesis.Case) -> None:
+    """schemathesis' positive_data_acceptance: a request the schema allows is not refused (the
+    schema states every limit the server enforces: its MAX_AGENTS, SAMPLES_MAX, the model's
+    modes, a position at the present), but for the one rule JSON Schema cannot state: an id
+    unique within its list."""
+    try:
+        positive_data_acceptance(ctx, response, case)
+    except RejectedPositiveData:
+        if "duplicate id" not in response.json().get("detail", ""):
+            raise
+
+
 CHECKS = [not_a_server_error, status_code_conformance, content_type_conformance,
-          response_schema_conformance]
+          response_schema_conformance, accepts_what_the_schema_allows]
 
 
 @pytest.fixture
