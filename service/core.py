@@ -5,8 +5,8 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import logging
-from collections.abc import Callable, Iterator, Sized
-from typing import Any, ClassVar, Protocol, TypeVar
+from collections.abc import Callable, Iterator
+from typing import Any, ClassVar, TypeVar
 
 from sattn.service import logs, rules
 from sattn.service.batcher import Batcher
@@ -30,41 +30,17 @@ from sattn_client.types import Frame, Prediction, SessionInfo, SessionUpdate, Wi
 __all__ = ["Cancelled", "Predictor"]
 
 E = TypeVar("E")
-W = TypeVar("W", bound="WindowHead")
-F = TypeVar("F", bound="FrameHead")
 
 log = logging.getLogger("sattn")
 
 DRAINING = "the server is shutting down"  # the UNAVAILABLE of new work (and open streams)
 
 
-class WindowHead(Protocol):
-    """What a window is refused for before its agents are read: a wire's message has these."""
-
-    @property
-    def agents(self) -> Sized: ...
-    @property
-    def samples(self) -> int: ...
-    @property
-    def modes(self) -> int: ...
-
-
-class FrameHead(Protocol):
-    @property
-    def t(self) -> float: ...
-    @property
-    def detections(self) -> Sized: ...
-    @property
-    def samples(self) -> int: ...
-    @property
-    def modes(self) -> int: ...
-
-
 class Cancelled(SattnError):
-    """The caller went away before its answer (counted; nobody reads it)."""
+    """The caller went away before its answer (counted; 499 is nginx's status for it)."""
 
     code: ClassVar[str] = "CANCELLED"
-    http_status: ClassVar[int] = 499  # (nginx's status for a client that closed the connection)
+    http_status: ClassVar[int] = 499
 
 
 class Predictor:
@@ -133,12 +109,12 @@ class Predictor:
         """The event-loop time `timeout_s` seconds from now (None: no deadline)."""
         return None if timeout_s is None else asyncio.get_running_loop().time() + timeout_s
 
-    async def predict(self, request: W, api: str = "rest", deadline: float | None = None,
-                      convert: Callable[[W], Window] | None = None) -> Prediction:
-        """The prediction of a window: `request` a Window, or a wire's message that `convert`
-        makes one, once its head (agent count, samples, modes) has passed the rules. deadline:
-        event-loop time after which the caller no longer waits (Predictor.deadline); work still
-        queued then is dropped and answered DeadlineExceeded."""
+    async def predict(self, request: Any, api: str = "rest", deadline: float | None = None,
+                      convert: Callable[[Any], Window] | None = None) -> Prediction:
+        """The prediction of a window: `request` a Window, or a wire's message (with agents,
+        samples and modes) that `convert` makes one once this head has passed the rules.
+        deadline: event-loop time after which the caller no longer waits (Predictor.deadline);
+        work still queued then is dropped and answered DeadlineExceeded."""
         with self._guard():
             rules.check_window_head(len(request.agents), request.samples, request.modes,
                                     self.limits)
@@ -213,15 +189,15 @@ class Predictor:
             raise NotFound(f"session_id: session {session_id!r} was deleted while this frame "
                            "waited (a new session of that id is open now)", "session_id")
 
-    async def push(self, session_id: str | None, request: F, api: str = "rest",
-                   deadline: float | None = None, convert: Callable[[F], Frame] | None = None,
+    async def push(self, session_id: str | None, request: Any, api: str = "rest",
+                   deadline: float | None = None, convert: Callable[[Any], Frame] | None = None,
                    home: str | None = None) -> SessionUpdate:
-        """Apply one frame (a Frame, or a wire's message that `convert` makes one once its head
-        has passed the rules): every grid step it completes, then the latest prediction. A
-        frame whose deadline passes before its last step ran changes nothing
-        (DeadlineExceeded); the latest frame taken, sent again, changes nothing either and is
-        answered again. session_id None: a session is opened for a frame that passes the rules
-        (with the id `home`, else a new one), and released again unless the frame is taken."""
+        """Apply one frame (a Frame, or a wire's message with t, detections, samples and modes
+        that `convert` makes one once this head has passed the rules): every grid step it
+        completes, then the latest prediction. A frame whose deadline passes before its last
+        step ran changes nothing (DeadlineExceeded); the latest frame taken, sent again, changes
+        nothing either and is answered again. session_id None: a session is opened for a frame
+        that passes the rules (with the id `home`, else a new one), released unless taken."""
         with self._guard():
             if session_id is not None:
                 rules.check_named(session_id)

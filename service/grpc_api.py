@@ -31,7 +31,7 @@ from sattn_client.convert_pb import (
 )
 from sattn_client.errors import InvalidArgument, ResourceExhausted, SattnError
 from sattn_client.proto import predictor_pb2 as pb
-from sattn_client.types import HEALS_KEY, MAX_ID_CHARS, SESSION_HEADER, SessionUpdate, Window
+from sattn_client.types import HEALS_KEY, MAX_ID_CHARS, SESSION_HEADER, SessionUpdate
 
 __all__ = ["SERVICE", "add_services", "rich_status", "set_serving"]
 
@@ -138,11 +138,6 @@ def _ended(context: grpc.aio.ServicerContext, status: str, stream: bool = False)
     return "CANCELLED" if status == "CANCELLED" or context.cancelled() else "OK"
 
 
-def _window(m: pb.PredictRequest) -> Window:
-    """The window of a message: an agent's first TOO_MANY_POSITIONS positions only."""
-    return window_from_pb(m, rules.TOO_MANY_POSITIONS)
-
-
 class PredictorServicer:
     def __init__(self, core: Predictor) -> None:
         self.core = core
@@ -158,13 +153,8 @@ class PredictorServicer:
         REST's POST /v1/sessions does; None (a server-made id) for a call that came straight,
         or when that key is taken or not a valid id."""
         home = _metadata(context, ROUTE_KEY)
-        if not home or self.core.peek_session(home) is not None:
-            return None
-        try:
-            rules.check_session_id(home)
-        except SattnError:
-            return None
-        return home
+        free = home and self.core.peek_session(home) is None and rules.SESSION_ID.fullmatch(home)
+        return home if free else None
 
     async def _update(self, u: SessionUpdate) -> pb.SessionUpdate:
         m = pb.SessionUpdate(session_id=u.session_id, t=u.t, steps=u.steps)
@@ -203,8 +193,9 @@ class PredictorServicer:
     async def Predict(self, request: pb.PredictRequest, context: grpc.aio.ServicerContext,
                       ) -> pb.Prediction:
         async def call() -> pb.Prediction:
-            p = await self.core.predict(request, "grpc",
-                                        self.core.deadline(context.time_remaining()), _window)
+            p = await self.core.predict(  # (an agent's first TOO_MANY_POSITIONS positions only)
+                request, "grpc", self.core.deadline(context.time_remaining()),
+                lambda m: window_from_pb(m, rules.TOO_MANY_POSITIONS))
             return await off_loop(heavy(p), prediction_to_pb, p)
         return await self._answer("Predict", context, request, call)
 

@@ -34,7 +34,7 @@ from sattn_client.convert_json import (
     session_to_json,
     window_from_agents,
 )
-from sattn_client.errors import SattnError
+from sattn_client.errors import InvalidArgument, SattnError
 from sattn_client.types import TIMEOUT_HEADER, Frame, Prediction, Window
 from starlette.exceptions import HTTPException
 from starlette.routing import Match
@@ -113,10 +113,6 @@ PARSE_IN_THREAD_BYTES = 16 << 10  # bodies this large are parsed and checked off
 MAX_KEYS = 16  # more keys than any object of the API has
 
 
-class _Refused(ValueError):
-    """A body that is JSON, but no body of this API (refused as it is parsed)."""
-
-
 def _object(pairs: list[tuple[str, Any]]) -> dict[str, Any]:
     """A JSON object as a dict; a key given twice, or more keys than any of the API's objects
     has, is refused (another parser might keep the first of two keys where json keeps the last,
@@ -126,11 +122,12 @@ def _object(pairs: list[tuple[str, Any]]) -> dict[str, Any]:
         seen: set[str] = set()
         for key, _ in pairs:
             if key in seen:
-                raise _Refused(f"the key {_text(key)[:64]!r} appears twice in one object")
+                raise InvalidArgument(f"body: the key {_text(key)[:64]!r} appears twice in one "
+                                      "object", "body")
             seen.add(key)
     if len(d) > MAX_KEYS:
-        raise _Refused(f"an object with {len(d)} keys (the API's objects have at most "
-                       f"{MAX_KEYS}; unknown fields are not allowed)")
+        raise InvalidArgument(f"body: an object with {len(d)} keys (the API's objects have at "
+                              f"most {MAX_KEYS}; unknown fields are not allowed)", "body")
     return d
 
 
@@ -207,9 +204,6 @@ class ThreadParsedRoute(APIRoute):
                 raise RequestValidationError([{
                     "type": "json_invalid", "loc": ("body", e.pos), "msg": "JSON decode error",
                     "input": {}, "ctx": {"error": e.msg}}], body=e.doc) from e
-            except _Refused as e:
-                raise RequestValidationError([{"type": "json_refused", "loc": ("body",),
-                                               "msg": str(e), "input": None}]) from e
             except (RequestValidationError, SattnError):
                 raise
             except Exception as e:  # not UTF-8, nested too deeply, a number too long
@@ -357,7 +351,7 @@ def _http_problem(request: Request, err: HTTPException) -> Response:
         headers["Allow"] = ", ".join(sorted(
             m for router in (predict, sessions, health) for r in router.routes
             if isinstance(r, APIRoute) and r.matches(request.scope)[0] != Match.NONE
-            for m in r.methods))
+            for m in r.methods or ()))
     return problem(err.status_code, detail, code, field, headers or None)
 
 

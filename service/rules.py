@@ -1,5 +1,5 @@
 """The rules a request must satisfy, each written once: the core checks them for both wires,
-and the REST schema states them (schemas.openapi). Each raises a SattnError naming the field at
+and the REST schema states them (schemas.stating). Each raises a SattnError naming the field at
 fault; no fastapi, grpc or torch here."""
 
 from __future__ import annotations
@@ -9,7 +9,7 @@ import re
 from collections.abc import Sequence
 from dataclasses import dataclass
 
-from sattn_client.errors import FailedPrecondition, InvalidArgument, NotFound
+from sattn_client.errors import FailedPrecondition, InvalidArgument
 from sattn_client.types import (
     MAX_COORD_M,
     MAX_ID_CHARS,
@@ -25,10 +25,9 @@ from sattn_client.types import (
 
 from sattn import defaults
 
-__all__ = ["TOO_MANY_POSITIONS", "Limits", "brief", "check_after", "check_agents",
-           "check_count", "check_detections", "check_frame_head", "check_id", "check_named",
-           "check_routed", "check_session_id", "check_session_ref", "check_timeout",
-           "check_window_head", "coord_ok", "unknown_session"]
+__all__ = ["SESSION_ID", "TOO_MANY_POSITIONS", "Limits", "brief", "check_after", "check_agents",
+           "check_count", "check_detections", "check_frame_head", "check_named", "check_routed",
+           "check_session_id", "check_session_ref", "check_timeout", "check_window_head"]
 
 
 @dataclass(frozen=True)
@@ -82,18 +81,18 @@ def check_frame_head(t: float, samples: int, modes: int, n: int, limits: Limits)
     check_count("detections", n, limits.max_agents)
 
 
-def coord_ok(v: float) -> bool:
+def _coord_ok(v: float) -> bool:
     """A position coordinate: finite metres, at most MAX_COORD_M from the origin."""
     return math.isfinite(v) and abs(v) <= MAX_COORD_M
 
 
 def _check_coord(v: float, where: str) -> None:
-    if not coord_ok(v):
+    if not _coord_ok(v):
         raise InvalidArgument(f"{where}: must be finite metres within {MAX_COORD_M:g} of the "
                               f"origin, not {v}", where)
 
 
-def check_id(agent_id: str, ids: set[str], where: str) -> None:
+def _check_id(agent_id: str, ids: set[str], where: str) -> None:
     """A 1 to MAX_ID_CHARS character id of valid Unicode, not among `ids` (which gains it)."""
     if not agent_id:
         raise InvalidArgument(f"{where}.id: must not be empty", f"{where}.id")
@@ -121,7 +120,7 @@ def _check_positions(positions: Sequence[Point | None], where: str) -> None:
                               "be null", f"{where}.positions")
     for k, p in enumerate(positions):
         if p is not None and (len(p) != 2 or not all(
-                isinstance(v, float | int) and not isinstance(v, bool) and coord_ok(v)
+                isinstance(v, float | int) and not isinstance(v, bool) and _coord_ok(v)
                 for v in p)):
             raise InvalidArgument(
                 f"{where}.positions[{k}]: must be [x, y], finite metres within "
@@ -132,7 +131,7 @@ def check_agents(agents: Sequence[AgentWindow]) -> None:
     """A window's agents: unique ids, 1 to OBS_LEN positions each, the last not null."""
     ids: set[str] = set()
     for i, a in enumerate(agents):
-        check_id(a.id, ids, f"agents[{i}]")
+        _check_id(a.id, ids, f"agents[{i}]")
         _check_positions(a.positions, f"agents[{i}]")
 
 
@@ -141,7 +140,7 @@ def check_detections(detections: Sequence[Detection]) -> None:
     ids: set[str] = set()
     for i, d in enumerate(detections):
         where = f"detections[{i}]"
-        check_id(d.id, ids, where)
+        _check_id(d.id, ids, where)
         _check_coord(d.x, f"{where}.x")
         _check_coord(d.y, f"{where}.y")
 
@@ -153,13 +152,13 @@ def check_after(t: float, last: float | None) -> None:
                                  "t")
 
 
-_SESSION_ID = re.compile(SESSION_ID_PATTERN)
+SESSION_ID = re.compile(SESSION_ID_PATTERN)
 
 
 def check_session_id(session_id: str) -> None:
     """A caller's new session id: 1 to 64 of A-Z a-z 0-9 _ - (safe in a URL, a header, a
     hash)."""
-    if not _SESSION_ID.fullmatch(session_id):
+    if not SESSION_ID.fullmatch(session_id):
         raise InvalidArgument(f"session_id: {session_id[:80]!r} is not 1 to 64 characters of "
                               "A-Z a-z 0-9 _ -", "session_id")
 
@@ -176,11 +175,6 @@ def check_session_ref(session_id: str) -> None:
     if len(session_id) > MAX_ID_CHARS:
         raise InvalidArgument(f"session_id: {len(session_id)} characters, more than "
                               f"MAX_ID_CHARS = {MAX_ID_CHARS}", "session_id")
-
-
-def unknown_session(session_id: str, why: str | None) -> NotFound:
-    return NotFound(f"session_id: session {session_id!r} " + (why or "does not exist"),
-                    "session_id")
 
 
 def brief(session_id: str) -> str:

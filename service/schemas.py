@@ -150,9 +150,7 @@ def stating(limits: Limits, doc: dict[str, Any]) -> dict[str, Any]:
     for model, many in (("WindowIn", "agents"), ("FrameIn", "detections")):
         fields = shapes[model]["properties"]
         fields[many]["maxItems"] = limits.max_agents
-        fields[many]["description"] = f"at most {limits.max_agents} (MAX_AGENTS)"
         fields["samples"]["maximum"] = limits.samples_max
-        fields["samples"]["description"] += f": at most {limits.samples_max} here"
         fields["modes"]["maximum"] = limits.modes_max
     for p in doc["paths"]["/v1/sessions/{session_id}"]["put"]["parameters"]:
         if p["name"] == "session_id":
@@ -205,14 +203,13 @@ def shape_error(errors: Sequence[Any]) -> tuple[int, InvalidArgument]:
         why = (first.get("ctx") or {}).get("error", "")
         return 400, InvalidArgument(f"body: not valid JSON ({why} at character {loc[-1]})",
                                     "body")
-    if kind == "json_refused":
-        return 422, InvalidArgument(f"body: {first['msg']}", "body")
     if not loc:  # the body itself: not an object, or a key that is not text
         msg = first["msg"] if kind == "string_unicode" else (
             "must be a JSON object, sent with Content-Type: application/json")
         return 422, InvalidArgument(f"body: {msg}", "body")
     if len(loc) == 5 and loc[0:3:2] == ("agents", "positions"):  # a coordinate of a position:
-        loc, what = loc[:4], f"{'xy'[loc[4]]} is {_shown(first.get('input'))}"  # named by it
+        what = f"{'xy'[loc[4]]} is {_shown(first.get('input'))}"  # named by its position
+        loc = loc[:4]
     else:
         what = "missing" if kind == "missing" else f"not {_shown(first.get('input'))}"
     where = _where(loc)

@@ -12,7 +12,7 @@ from sattn.service import logs, memory, rules
 from sattn.service.metrics import Metrics
 from sattn.service.rules import Limits
 from sattn.service.session import Session
-from sattn_client.errors import ResourceExhausted
+from sattn_client.errors import NotFound, ResourceExhausted
 
 __all__ = ["SessionStore"]
 
@@ -74,7 +74,8 @@ class SessionStore:
         rules.check_session_ref(session_id)
         s = self._sessions.get(session_id)
         if s is None:
-            raise rules.unknown_session(session_id, self._released.get(session_id))
+            why = self._released.get(session_id) or "does not exist"
+            raise NotFound(f"session_id: session {session_id!r} {why}", "session_id")
         s.last_used = self.clock()
         return s
 
