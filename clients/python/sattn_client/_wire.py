@@ -1,26 +1,26 @@
-"""What the sync and async clients share: inputs to domain types, requests per call and
-transport, answers and errors back to domain types, the replay history of a session."""
+"""The SDK's one core, I/O-free (the sans-I/O shape of h11): inputs to domain types, the
+requests of each call and transport, answers and errors back to domain types, retries, and a
+session's push, healing and stream as programs: generators that yield what to do next (a call,
+a stream's read) and are sent what came of it. The sync and async clients are thin loops that
+carry them out (_transport holds their sockets)."""
 
 from __future__ import annotations
 
 import contextlib
-import contextvars
 import json
 import math
 import numbers
 import operator
 import random
 import secrets
-import ssl
+import threading
 import time
 from collections import deque
-from collections.abc import Iterable, Iterator, Mapping, Sequence
-from pathlib import Path
-from typing import Any
+from collections.abc import Generator, Iterable, Mapping, Sequence
+from typing import Any, Literal, NamedTuple, TypeVar
 from urllib.parse import urlsplit
 
 import grpc
-import httpcore
 import httpx
 from google.protobuf.message import DecodeError
 from google.rpc import error_details_pb2, status_pb2
@@ -29,7 +29,9 @@ from . import convert_json as js
 from . import convert_pb as cv
 from .errors import (
     DeadlineExceeded,
+    FailedPrecondition,
     InvalidArgument,
+    NotFound,
     ResourceExhausted,
     SattnError,
     Unavailable,
@@ -46,14 +48,18 @@ from .types import (
     AgentWindow,
     Detection,
     Frame,
+    SessionUpdate,
     Window,
 )
 
-__all__ = ["KEEPALIVE_S", "Budget", "DetectionLike", "History", "Target", "WindowLike",
-           "backoff_s", "to_frame", "to_window"]
+__all__ = ["KEEPALIVE_S", "Budget", "Call", "ClientCore", "DetectionLike", "Feed",
+           "FrameLike", "History", "SessionCore", "Steps", "Target", "WindowLike", "as_frame",
+           "to_frame", "to_window"]
 
 WindowLike = Window | Mapping[str, Sequence[Sequence[float] | None]]
 DetectionLike = Detection | Mapping[str, Any] | tuple[str, float, float]
+FrameLike = Frame | tuple[float, Iterable[DetectionLike]]
+T = TypeVar("T")
 
 
 def new_session_id() -> str:
@@ -99,121 +105,7 @@ class Target:
             raise ValueError(f"url must be http(s)://host:port or grpc(s)://host:port, not "
                              f"{url!r}")
         self.scheme, self.netloc, self.url = u.scheme, u.netloc, url.rstrip("/")
-
-    @property
-    def is_grpc(self) -> bool:
-        return self.scheme in ("grpc", "grpcs")
-
-    @property
-    def tls(self) -> bool:
-        return self.scheme in ("https", "grpcs")
-
-
-def grpc_credentials(ca: str | None) -> grpc.ChannelCredentials:
-    """TLS credentials trusting the CA certificate file `ca` (None: the system's roots)."""
-    return grpc.ssl_channel_credentials(None if ca is None else Path(ca).read_bytes())
-
-
-def grpc_channel(target: Target, ca: str | None, aio: bool = False,
-                 keepalive_s: float = 0.0) -> Any:
-    """The channel to a grpc:// (plain) or grpcs:// (TLS, trusting `ca`) target, sync or
-    asyncio; pinging every keepalive_s seconds during calls (channel_options)."""
-    mod = grpc.aio if aio else grpc
-    options = channel_options(keepalive_s)
-    if target.tls:
-        return mod.secure_channel(target.netloc, grpc_credentials(ca), options)
-    return mod.insecure_channel(target.netloc, options)
-
-
-def close_watched(channel: grpc.Channel, callback: Any) -> None:
-    """Unsubscribe `callback` from the channel's connectivity, then close it once grpc's poller
-    thread has seen that (within its 0.2 s watch): a channel closed under a poller about to
-    watch again makes that thread raise "Cannot monitor channel state: Channel closed!"."""
-    channel.unsubscribe(callback)
-    poller = getattr(channel, "_connectivity_state", None)  # (grpc's own; absent: no wait)
-    end = time.monotonic() + 1.0
-    while getattr(poller, "polling", False) and time.monotonic() < end:
-        time.sleep(0.005)
-    channel.close()
-
-
-# The deadline of the sync REST call under way on this thread (monotonic seconds; None: none).
-# httpx's timeout bounds each read, so a server that trickles its answer a byte at a time held
-# a call for ever: every read and write of the call's connection is bounded by what is left.
-_DEADLINE: contextvars.ContextVar[float | None] = contextvars.ContextVar("_DEADLINE",
-                                                                          default=None)
-
-
-def _left(timeout: float | None) -> float | None:
-    end = _DEADLINE.get()
-    if end is None:
-        return timeout
-    left = end - time.monotonic()
-    if left <= 0:
-        raise httpcore.ReadTimeout("the call's deadline passed")
-    return left if timeout is None else min(timeout, left)
-
-
-class _DeadlineStream(httpcore.NetworkStream):
-    def __init__(self, stream: httpcore.NetworkStream) -> None:
-        self._stream = stream
-
-    def read(self, max_bytes: int, timeout: float | None = None) -> bytes:
-        return self._stream.read(max_bytes, _left(timeout))
-
-    def write(self, buffer: bytes, timeout: float | None = None) -> None:
-        self._stream.write(buffer, _left(timeout))
-
-    def close(self) -> None:
-        self._stream.close()
-
-    def start_tls(self, ssl_context: ssl.SSLContext, server_hostname: str | None = None,
-                  timeout: float | None = None) -> httpcore.NetworkStream:
-        return _DeadlineStream(self._stream.start_tls(ssl_context, server_hostname,
-                                                      _left(timeout)))
-
-    def get_extra_info(self, info: str) -> Any:
-        return self._stream.get_extra_info(info)
-
-
-class _DeadlineBackend(httpcore.SyncBackend):
-    def connect_tcp(self, host: str, port: int, timeout: float | None = None,
-                    local_address: str | None = None,
-                    socket_options: Iterable[Any] | None = None) -> httpcore.NetworkStream:
-        return _DeadlineStream(super().connect_tcp(host, port, _left(timeout), local_address,
-                                                   socket_options))
-
-
-def http_transport(ca: str | None) -> httpx.HTTPTransport:
-    """The sync client's transport, whose connections honour the call's whole deadline
-    (call_deadline), not only httpx's per-read timeout."""
-    verify = http_verify(ca)
-    transport = httpx.HTTPTransport(verify=verify)
-    transport._pool = httpcore.ConnectionPool(  # (httpx's own pool and limits, our backend)
-        ssl_context=httpx.create_ssl_context(verify=verify), max_connections=100,
-        max_keepalive_connections=20, keepalive_expiry=5.0, network_backend=_DeadlineBackend())
-    return transport
-
-
-@contextlib.contextmanager
-def call_deadline(timeout: float | None) -> Iterator[None]:
-    """Within: the sync REST call under way ends by `timeout` seconds from now, whatever the
-    server trickles (a read past it is a ReadTimeout: DeadlineExceeded)."""
-    token = _DEADLINE.set(None if timeout is None else time.monotonic() + timeout)
-    try:
-        yield
-    finally:
-        _DEADLINE.reset(token)
-
-
-def http_verify(ca: str | None) -> ssl.SSLContext | bool:
-    """httpx's verify: a context trusting the CA certificate file `ca`, or the system's roots."""
-    return True if ca is None else ssl.create_default_context(cafile=ca)
-
-
-def auth_metadata(api_key: str | None) -> tuple[tuple[str, str], ...]:
-    """gRPC metadata carrying the API key (none without one)."""
-    return () if api_key is None else (("authorization", f"Bearer {api_key}"),)
+        self.is_grpc, self.tls = u.scheme.startswith("grpc"), u.scheme.endswith("s")
 
 
 def _number(v: Any, field: str) -> float:
@@ -307,6 +199,11 @@ def to_frame(t: float, detections: Iterable[DetectionLike] | Mapping[Any, Any],
     return Frame(_number(t, "t"), tuple(_detection(d, f"detections[{k}]")
                                         for k, d in enumerate(items)),
                  _count(samples, "samples"), _count(modes, "modes"))
+
+
+def as_frame(item: FrameLike) -> Frame:
+    """A frame of a stream: a Frame, or (t, detections) as push takes them."""
+    return item if isinstance(item, Frame) else to_frame(item[0], item[1])
 
 
 # -- REST ------------------------------------------------------------------------------------
@@ -482,7 +379,7 @@ def update_error(m: pb.SessionUpdate) -> SattnError | None:
 
 # -- retries and healing ---------------------------------------------------------------------
 
-MAX_BACKOFF_S = 1.0
+MAX_BACKOFF_S = 1.0  # (and gRPC's reconnect backoff, _transport.channel_options)
 # A connection can go silent without closing (a NAT or a Wi-Fi access point that forgot it): a
 # stream over it would wait for its next update for ever. While a call is open, the channel pings
 # every KEEPALIVE_S seconds, and a ping unanswered for as long closes the connection: the call
@@ -490,75 +387,40 @@ MAX_BACKOFF_S = 1.0
 # that often (service/server.py; grpc's default would count pings more often than every 5 min,
 # without data, as abuse).
 KEEPALIVE_S = 20.0
-
-
 MAX_ANSWER_BYTES = 64 * 2**20  # an answer, decoded, on either transport
 
 
-class CappedBody:
+class CappedBody(bytearray):
     """A REST answer's body, refused past MAX_ANSWER_BYTES (as gRPC refuses one) rather than
     read whole into memory, however large a server or proxy sends it (or its gzip inflates):
-    add each chunk as it is read (sync or async), then take `content`."""
-
-    def __init__(self) -> None:
-        self.parts: list[bytes] = []
-        self.size = 0
+    add each chunk as it is read (sync or async)."""
 
     def add(self, chunk: bytes) -> None:
-        self.size += len(chunk)
-        if self.size > MAX_ANSWER_BYTES:
+        if len(self) + len(chunk) > MAX_ANSWER_BYTES:
             raise ResourceExhausted(
                 f"the answer is over {MAX_ANSWER_BYTES // 2**20} MiB: not read")
-        self.parts.append(chunk)
-
-    @property
-    def content(self) -> bytes:
-        return b"".join(self.parts)
-
-
-def channel_options(keepalive_s: float) -> tuple[tuple[str, int], ...]:
-    """gRPC's own reconnect backoff starts at 1 s and grows to 120 s: a restarted server would
-    be found late, so it reconnects within a second; and keepalive pings during calls every
-    keepalive_s seconds (0: none)."""
-    options = [("grpc.initial_reconnect_backoff_ms", 100),
-               ("grpc.min_reconnect_backoff_ms", 100),
-               ("grpc.max_reconnect_backoff_ms", int(MAX_BACKOFF_S * 1000)),
-               # grpc's own 4 MiB would refuse, after the server's work, the answer of a server
-               # whose MAX_AGENTS is raised (an answer grows with pedestrians, samples, modes)
-               ("grpc.max_receive_message_length", MAX_ANSWER_BYTES)]
-    if keepalive_s > 0:
-        ms = max(int(keepalive_s * 1000), 1)
-        options += [("grpc.keepalive_time_ms", ms), ("grpc.keepalive_timeout_ms", ms),
-                    ("grpc.http2.max_pings_without_data", 0),
-                    ("grpc.http2.ping_timeout_ms", ms)]  # (any ping: grpc's own wait 60 s)
-    return tuple(options)
-
-
-def backoff_s(attempt: int, base_s: float) -> float:
-    """Exponential backoff with jitter, seconds, before retry `attempt` (0-based), at most
-    MAX_BACKOFF_S."""
-    return min(base_s * (2 ** attempt), MAX_BACKOFF_S) * (0.5 + random.random() / 2)
+        self.extend(chunk)
 
 
 class Budget:
     """The time left for retries: `reconnect_s` from the first failure of a call."""
 
+    started: float | None  # (monotonic s)
+    attempt: int
+
     def __init__(self, reconnect_s: float, base_s: float) -> None:
         self.reconnect_s, self.base_s = reconnect_s, base_s
-        self.started: float | None = None
-        self.attempt = 0
+        self.reset()
 
     def next_delay(self) -> float | None:
-        """Seconds to wait before the next attempt; None when the budget is spent."""
+        """Seconds to wait before the next attempt, None when the budget is spent: exponential
+        backoff from base_s, with jitter, at most MAX_BACKOFF_S."""
         now = time.monotonic()
-        if self.started is None:
-            self.started = now
+        self.started = now if self.started is None else self.started
         left = self.reconnect_s - (now - self.started)
-        if left <= 0:
-            return None
-        delay = min(backoff_s(self.attempt, self.base_s), left)
         self.attempt += 1
-        return delay
+        backoff = min(self.base_s * 2 ** (self.attempt - 1), MAX_BACKOFF_S)
+        return None if left <= 0 else min(backoff * (0.5 + random.random() / 2), left)
 
     def reset(self) -> None:
         self.started, self.attempt = None, 0
@@ -582,3 +444,236 @@ class History:
             if not out or out[-1].t - f.t >= DT - 1e-6:
                 out.append(f)
         return [Frame(f.t, f.detections, 0) for f in reversed(out[:OBS_LEN + 1])]
+
+
+class ClientCore:
+    """What the sync and async clients hold: the target, the settings of their calls (see
+    Client); each connects in `_connect`."""
+
+    def __init__(self, url: str, timeout: float | None = 10.0, reconnect_s: float = 30.0,
+                 backoff_s: float = 0.1, api_key: str | None = None,
+                 ca: str | None = None, keepalive_s: float = KEEPALIVE_S) -> None:
+        self.target = Target(url)
+        self.timeout, self.reconnect_s, self.backoff_s = timeout, reconnect_s, backoff_s
+        self._auth = () if api_key is None else (("authorization", f"Bearer {api_key}"),)
+        self._connect(http_headers(timeout, api_key), ca, keepalive_s)
+
+    def _connect(self, headers: dict[str, str], ca: str | None, keepalive_s: float) -> None:
+        raise NotImplementedError
+
+
+# -- sessions: programs that the clients carry out -------------------------------------------
+
+# A program is a generator that yields what to do and is sent what came of it (or thrown its
+# error): a Call of the client's public API; in a stream also Open, READ, SHUT and Wait; and
+# the SessionUpdates to give the caller.
+Program = Generator[Any, Any, T]
+READ = "read"  # the open call's next message: a pb.SessionUpdate, None at its end, or its error
+SHUT = "shut"  # end the open call: answered with its frames sent and not answered, oldest first
+
+
+class Call(NamedTuple):
+    method: str  # the client's public method, called with args
+    args: tuple[Any, ...]
+
+
+class Open(NamedTuple):
+    session_id: str  # open a StreamFrames call for this session, its requests the Feed's
+
+
+class Wait(NamedTuple):
+    budget: Budget  # back off before the stream is reopened; error, when the budget is spent
+    error: SattnError
+
+
+class Steps:
+    """A program as a client carries it out: iterate over what it yields, setting `answer` (or
+    `error`) to what came of each before the next; what it returns is then `result`."""
+
+    def __init__(self, program: Program[Any]) -> None:
+        self.program = program
+        self.answer: Any = None
+        self.error: BaseException | None = None
+        self.result: Any = None
+
+    def __iter__(self) -> Steps:
+        return self
+
+    def __next__(self) -> Any:
+        answer, error, self.answer, self.error = self.answer, self.error, None, None
+        try:
+            return self.program.send(answer) if error is None else self.program.throw(error)
+        except StopIteration as stop:
+            self.result = stop.value
+            raise StopIteration from None
+
+
+class Feed:
+    """The frames of one stream, fed to one gRPC call at a time (`call`, the client's), which
+    pulls them with `kept` and `sending` (a sync client's on grpc's thread). Closing
+    a call hands back the frames it sent that were not answered; a frame pulled after that is
+    kept for the next call, so that no frame reaches a session before older ones. An exception
+    of the caller's frames ends the requests and is kept in `error`, for the stream to raise
+    (grpc would report it as its own "Exception iterating requests!")."""
+
+    def __init__(self) -> None:
+        self._lock = threading.Lock()  # guards the fields below
+        self.epoch = 0  # the current call
+        self._sent: deque[tuple[Frame, float]] = deque()  # sent in this call, unanswered, when
+        self._kept: deque[Frame] = deque()  # pulled for a closed call, not sent
+        self.finished = False  # every frame pulled
+        self.error: Exception | None = None
+        self.call: Any = None
+        self.cancelled = -1  # the last call that `watching` cancelled
+
+    def kept(self, epoch: int) -> Frame | Literal[False] | None:
+        """False once call `epoch` is closed; else a frame pulled for an older call, to send
+        first, or None: pull the next."""
+        with self._lock:
+            if epoch != self.epoch:
+                return False
+            return self._kept.popleft() if self._kept else None
+
+    def sending(self, epoch: int, f: Frame | Exception | Literal[False] | None) -> Frame | None:
+        """f, if call `epoch` sends it now (it then waits for its answer); else None: once that
+        call is closed (f is kept for the next), or the caller's frames ended (None) or raised."""
+        if not isinstance(f, Frame):
+            if f is not False:
+                self.error, self.finished = f, True
+            return None
+        with self._lock:
+            if epoch != self.epoch:
+                self._kept.appendleft(f)
+                return None
+            self._sent.append((f, time.monotonic()))
+            return f
+
+    def answered(self) -> Frame:
+        """The oldest frame sent and not yet answered, which an update answers."""
+        with self._lock:
+            if not self._sent:
+                raise SattnError("the server sent an update that answers no frame")
+            return self._sent.popleft()[0]
+
+    def waiting_since(self) -> float | None:
+        """When the oldest frame not yet answered was sent (None: none waits)."""
+        with self._lock:
+            return self._sent[0][1] if self._sent else None
+
+    def watching(self, epoch: int, timeout: float) -> bool:
+        """Whether call `epoch` is open and no frame has waited `timeout` seconds for its update;
+        else that call is cancelled (a server that takes frames and never answers held a stream
+        for ever, its pings still answered)."""
+        since = self.waiting_since()
+        if epoch != self.epoch or since is None or time.monotonic() - since <= timeout:
+            return epoch == self.epoch
+        self.cancelled = epoch
+        self.call.cancel()
+        return False
+
+    def close(self) -> list[Frame]:
+        """End the current call's requests; its unanswered frames, oldest first."""
+        with self._lock:
+            self.epoch += 1
+            lost = [f for f, _ in self._sent]
+            self._sent.clear()
+        return lost
+
+    def shut(self) -> list[Frame]:
+        """End the open call, requests first (`cancel` is sync in grpc and grpc.aio alike)."""
+        lost = self.close()
+        if self.call is not None:
+            self.call.cancel()
+        return lost
+
+
+class SessionCore:
+    """A session as both clients hold it: its id, how many times it was rebuilt, the frames it
+    was sent lately, and the programs of its push, close and stream, which its client carries
+    out (calling only its public methods)."""
+
+    def __init__(self, client: Any, session_id: str) -> None:
+        self.client = client
+        self.session_id = session_id
+        self.healed = 0  # how many times the session was rebuilt
+        self.history = History()
+
+    def _push(self, f: Frame) -> Call:
+        return Call("push", (self.session_id, f.t, f.detections, f.samples, f.modes))
+
+    def closing(self) -> Program[None]:
+        """Delete the session on the server: one try, whatever comes of it (already gone, or
+        the server away: it expires by itself after its idle time), so that leaving a `with`
+        block neither waits out a retry budget nor hides the error that ended the block."""
+        with contextlib.suppress(SattnError):
+            yield Call("delete_session", (self.session_id, False))  # (retry=False)
+
+    def pushing(self, frame: Frame) -> Program[SessionUpdate]:
+        """One frame; on NOT_FOUND into a new session, rebuilt from the history first."""
+        try:
+            u = yield self._push(frame)
+        except NotFound:
+            self.session_id = yield Call("create_session", (new_session_id(), self.session_id))
+            self.healed += 1
+            for f in self.history.replay():
+                with contextlib.suppress(SattnError):  # a frame it cannot take changes nothing
+                    yield self._push(f)
+            try:
+                u = yield self._push(frame)
+            except NotFound:  # unknown as soon as made: the calls do not reach where it was
+                yield from self.closing()  # made (a proxy routing them elsewhere); not one per
+                raise  # frame
+        self.history.add(frame)
+        return u
+
+    def resending(self, frame: Frame) -> Program[SessionUpdate]:
+        """Push a frame that went out on a broken stream: the server may have taken it."""
+        try:
+            return (yield from self.pushing(frame))
+        except FailedPrecondition:  # it did: the session is already past it
+            info = yield Call("get_session", (self.session_id,))
+            if info.prediction is None:
+                raise
+            self.history.add(frame)
+            return SessionUpdate(info.session_id, frame.t, info.steps, info.prediction)
+
+    def streaming(self, feed: Feed) -> Program[None]:
+        """One update per frame of `feed`, in order, over a gRPC stream: a frame the server
+        rejects raises its error; NOT_FOUND heals the session, and a broken stream is reopened
+        for up to the client's reconnect_s; a frame unanswered past its timeout raises
+        DeadlineExceeded."""
+        budget = Budget(self.client.reconnect_s, self.client.backoff_s)
+        while True:
+            yield Open(self.session_id)
+            refused: list[Frame] = []  # refused, retryably: not taken
+            while (m := (yield READ)) is not None and not isinstance(m, BaseException):
+                f = feed.answered()
+                err = update_error(m)
+                if err is None:
+                    budget.reset()
+                    self.history.add(f)
+                    yield cv.update_from_pb(m)
+                elif isinstance(err, NotFound | Unavailable):  # heal, or retry
+                    refused = [f]
+                    break
+                else:
+                    raise err
+            else:  # the call ended, or failed
+                if m is not None and feed.cancelled == feed.epoch:
+                    raise DeadlineExceeded(f"no update for a frame within "
+                                           f"{self.client.timeout:g} s") from m
+                if feed.error is not None:
+                    raise feed.error from None
+                if m is None and feed.finished and feed.waiting_since() is None:
+                    return  # every frame sent and answered
+                e: SattnError = Unavailable("the stream ended early")  # (frames unanswered)
+                if m is not None and not isinstance(e := stream_error(m), Unavailable):
+                    raise e from m
+                yield Wait(budget, e)  # then reopened
+            lost = yield SHUT  # this call sends nothing more; a new one takes over
+            for f in refused:  # in order, before any newer frame (healing first if need be)
+                yield (yield from self.pushing(f))
+            for f in lost:
+                yield (yield from self.resending(f))
+            if refused or lost:
+                budget.reset()  # (they went through: the stream is making progress)

@@ -20,7 +20,7 @@ from .types import (
 
 __all__ = [
     "frame_to_json", "prediction_from_json", "prediction_to_json", "session_from_json",
-    "session_to_json", "update_from_json", "update_to_json", "window_from_agents",
+    "session_to_json", "update_from_json", "window_from_agents",
     "window_to_json", "detections_from_json",
 ]
 
@@ -78,12 +78,6 @@ def session_from_json(d: dict[str, Any]) -> SessionInfo:
     t0 = None if d.get("t0") is None else float(d["t0"])
     return SessionInfo(str(d["session_id"]), t0, int(d["steps"]), tracks,
                        prediction_from_json(p) if p else None)
-
-
-def update_to_json(u: SessionUpdate) -> dict[str, Any]:
-    """The latest prediction's JSON, with the session id, the frame's t and the steps taken."""
-    return {"session_id": u.session_id, "t": u.t, "steps": u.steps,
-            **prediction_to_json(u.prediction)}
 
 
 def update_from_json(d: dict[str, Any]) -> SessionUpdate:

@@ -19,7 +19,7 @@ from .types import (
 
 __all__ = [
     "frame_from_pb", "frame_to_pb", "prediction_from_pb", "prediction_to_pb", "session_from_pb",
-    "session_to_pb", "update_from_pb", "update_to_pb", "window_from_pb", "window_to_pb",
+    "session_to_pb", "update_from_pb", "window_from_pb", "window_to_pb",
 ]
 
 
@@ -87,11 +87,6 @@ def session_from_pb(m: pb.Session) -> SessionInfo:
     tracks = tuple(Track(t.id, _pt(t.position), t.last_seen, t.coasting) for t in m.tracks)
     pred = prediction_from_pb(m.prediction) if m.HasField("prediction") else None
     return SessionInfo(m.session_id, m.t0 if m.HasField("t0") else None, m.steps, tracks, pred)
-
-
-def update_to_pb(u: SessionUpdate) -> pb.SessionUpdate:
-    return pb.SessionUpdate(session_id=u.session_id, t=u.t, steps=u.steps,
-                            prediction=prediction_to_pb(u.prediction))
 
 
 def update_from_pb(m: pb.SessionUpdate) -> SessionUpdate:
