@@ -1,10 +1,11 @@
 """How the clients connect (the SDK's sockets; what goes over them is _wire's): gRPC channels,
-the sync REST transport that honours a call's whole deadline, and TLS."""
+the sync REST transport that honours a call's whole deadline, TLS, the probe of a silent port."""
 
 from __future__ import annotations
 
 import contextlib
 import contextvars
+import socket
 import ssl
 import time
 from collections.abc import Iterable, Iterator
@@ -15,10 +16,10 @@ import grpc
 import httpcore
 import httpx
 
-from ._wire import MAX_ANSWER_BYTES, MAX_BACKOFF_S, Target
+from ._wire import H2_PREFACE, MAX_ANSWER_BYTES, MAX_BACKOFF_S, Target
 
 __all__ = ["call_deadline", "close_watched", "grpc_channel", "http_transport",
-           "http_verify"]
+           "http_verify", "probe"]
 
 
 def channel_options(keepalive_s: float) -> tuple[tuple[str, int], ...]:
@@ -136,3 +137,21 @@ def call_deadline(timeout: float | None) -> Iterator[None]:
         yield
     finally:
         _DEADLINE.reset(token)
+
+
+PROBE_S = 2.0
+
+
+def probe(target: Target) -> bytes | str:
+    """The first bytes that the target's port answers HTTP/2's preface with (within PROBE_S;
+    b"": none), or why it takes no plain TCP connection ("connection refused", ...)."""
+    try:
+        sock = socket.create_connection((target.host, target.port), PROBE_S)
+    except OSError as err:  # (refused, timed out, an unknown host: "name or service not known")
+        return (err.strerror or str(err) or type(err).__name__).lower()
+    with sock:
+        try:
+            sock.sendall(H2_PREFACE)
+            return sock.recv(16)
+        except OSError:
+            return b""

@@ -1,8 +1,8 @@
 """The SDK's one core, I/O-free (the sans-I/O shape of h11): inputs to domain types, the
-requests of each call and transport, answers and errors back to domain types, retries, and a
-session's push, healing and stream as programs: generators that yield what to do next (a call,
-a stream's read) and are sent what came of it. The sync and async clients are thin loops that
-carry them out (_transport holds their sockets)."""
+requests of each call and transport, answers and errors back to domain types, what a port that
+never answered is, retries, and a session's push, healing and stream as programs: generators
+that yield what to do next (a call, a stream's read) and are sent what came of it. The sync
+and async clients are thin loops that carry them out (_transport holds their sockets)."""
 
 from __future__ import annotations
 
@@ -54,7 +54,7 @@ from .types import (
 
 __all__ = ["KEEPALIVE_S", "Budget", "Call", "ClientCore", "DetectionLike", "Feed",
            "FrameLike", "History", "SessionCore", "Steps", "Target", "WindowLike", "as_frame",
-           "to_frame", "to_window"]
+           "first_contact", "to_frame", "to_window"]
 
 WindowLike = Window | Mapping[str, Sequence[Sequence[float] | None]]
 DetectionLike = Detection | Mapping[str, Any] | tuple[str, float, float]
@@ -106,6 +106,7 @@ class Target:
                              f"{url!r}")
         self.scheme, self.netloc, self.url = u.scheme, u.netloc, url.rstrip("/")
         self.is_grpc, self.tls = u.scheme.startswith("grpc"), u.scheme.endswith("s")
+        self.host, self.port = u.hostname or "", u.port or (80 if u.scheme == "http" else 443)
 
 
 def _number(v: Any, field: str) -> float:
@@ -377,6 +378,29 @@ def update_error(m: pb.SessionUpdate) -> SattnError | None:
                           m.error.retry_after_s or None)
 
 
+# -- a port that never answered --------------------------------------------------------------
+
+# What a client sends first on a port that gave it no answer yet (_transport.probe): HTTP/2's
+# preface and an empty SETTINGS frame, which a gRPC server answers with its own SETTINGS frame
+# and an HTTP/1.1 server with an error status line.
+H2_PREFACE = b"PRI * HTTP/2.0\r\n\r\nSM\r\n\r\n" + bytes([0, 0, 0, 4, 0, 0, 0, 0, 0])
+
+
+def first_contact(target: Target, err: SattnError, probed: bytes | str) -> None:
+    """`err` failed a call before any answer came from the target: raise what is wrong and what
+    to do, in one line, when nothing takes a connection at its port (`probed`: why) or the port
+    speaks the other wire (`probed`: its answer to H2_PREFACE); else the call is retried."""
+    if isinstance(probed, str):
+        raise Unavailable(f"nothing answers at {target.url} ({probed}): is `sattn serve` "
+                          "running? REST is on :8000, gRPC on :50051 by default") from err
+    if target.is_grpc and probed.startswith(b"HTTP/"):
+        raise Unavailable(f"{target.url}: this port speaks REST (HTTP/1.1), not gRPC: use "
+                          f"http://{target.netloc} (gRPC is on :50051 by default)") from err
+    if not target.is_grpc and probed[3:4] == b"\x04":  # the frame type of SETTINGS
+        raise Unavailable(f"{target.url}: this port speaks gRPC (HTTP/2), not REST: use "
+                          f"grpc://{target.netloc} (REST is on :8000 by default)") from err
+
+
 # -- retries and healing ---------------------------------------------------------------------
 
 MAX_BACKOFF_S = 1.0  # (and gRPC's reconnect backoff, _transport.channel_options)
@@ -448,7 +472,7 @@ class History:
 
 class ClientCore:
     """What the sync and async clients hold: the target, the settings of their calls (see
-    Client); each connects in `_connect`."""
+    Client), whether a server of the target's kind answered; each connects in `_connect`."""
 
     def __init__(self, url: str, timeout: float | None = 10.0, reconnect_s: float = 30.0,
                  backoff_s: float = 0.1, api_key: str | None = None,
@@ -456,6 +480,7 @@ class ClientCore:
         self.target = Target(url)
         self.timeout, self.reconnect_s, self.backoff_s = timeout, reconnect_s, backoff_s
         self._auth = () if api_key is None else (("authorization", f"Bearer {api_key}"),)
+        self._reached = False  # whether a server of the target's kind has answered
         self._connect(http_headers(timeout, api_key), ca, keepalive_s)
 
     def _connect(self, headers: dict[str, str], ca: str | None, keepalive_s: float) -> None:

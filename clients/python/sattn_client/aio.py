@@ -54,6 +54,7 @@ class AsyncClient(w.ClientCore):
             try:  # (the whole call: httpx's timeout bounds each read, not a trickled answer)
                 async with (asyncio.timeout(self.timeout),
                             self._http.stream(method, path, **w.http_body(body)) as r):
+                    self._reached = True
                     content = w.CappedBody()
                     async for chunk in r.aiter_bytes():
                         content.add(chunk)
@@ -68,10 +69,14 @@ class AsyncClient(w.ClientCore):
                                                 metadata=meta + self._auth)
         except grpc.RpcError as err:
             raise w.grpc_error(err) from err
+        self._reached = True
         return w.grpc_decode(op, m)
 
     async def _wait(self, budget: w.Budget, err: SattnError) -> None:
         """As Client._wait."""
+        if not self._reached:
+            w.first_contact(self.target, err, await asyncio.to_thread(net.probe, self.target))
+            self._reached = True
         delay = budget.next_delay()
         if delay is None:
             raise err

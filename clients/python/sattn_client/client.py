@@ -26,10 +26,12 @@ class Client(w.ClientCore):
     timeout: seconds, the deadline of every unary call. reconnect_s: seconds for which a call
     that meets UNAVAILABLE / 503 (overloaded, restarting, unreachable) is retried, with backoff
     from `backoff_s` doubling up to 1 s; a gRPC client retries as soon as its channel is back.
-    api_key: sent with every call, when the server wants one. https:// and grpcs:// speak TLS,
-    trusting the CA certificate file `ca` (default: the system's roots). keepalive_s (gRPC):
-    during a call, a ping every keepalive_s seconds; one unanswered as long means the connection
-    went silent, and the call is retried on a new one (0: no pings).
+    A server never reached is not waited for: the first call fails at once, saying what answers
+    at the port (nothing, or the other wire). api_key: sent with every call, when the server
+    wants one. https:// and grpcs:// speak TLS, trusting the CA certificate file `ca` (default:
+    the system's roots). keepalive_s (gRPC): during a call, a ping every keepalive_s seconds;
+    one unanswered as long means the connection went silent, and the call is retried on a new
+    one (0: no pings).
     """
 
     _http: httpx.Client | None = None
@@ -66,6 +68,7 @@ class Client(w.ClientCore):
             try:
                 with (net.call_deadline(self.timeout),  # (the whole call, not each read)
                       self._http.stream(method, path, **w.http_body(body)) as r):
+                    self._reached = True
                     content = w.CappedBody()
                     for chunk in r.iter_bytes():
                         content.add(chunk)
@@ -77,11 +80,16 @@ class Client(w.ClientCore):
             m = getattr(self._stub, name)(req, timeout=self.timeout, metadata=meta + self._auth)
         except grpc.RpcError as err:
             raise w.grpc_error(err) from err
+        self._reached = True
         return w.grpc_decode(op, m)
 
     def _wait(self, budget: w.Budget, err: SattnError) -> None:
-        """Back off before a retry; raise `err` when the budget is spent. A gRPC channel that is
-        not connected is waited on until it is (within the backoff)."""
+        """Back off before a retry; raise `err` when the budget is spent, or before any answer
+        came, what answers at the port instead (w.first_contact). A gRPC channel that is not
+        connected is waited on until it is (within the backoff)."""
+        if not self._reached:
+            w.first_contact(self.target, err, net.probe(self.target))
+            self._reached = True
         delay = budget.next_delay()
         if delay is None:
             raise err
