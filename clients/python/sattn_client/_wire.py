@@ -16,8 +16,8 @@ import secrets
 import threading
 import time
 from collections import deque
-from collections.abc import Generator, Iterable, Mapping, Sequence
-from typing import Any, Literal, NamedTuple, TypeVar
+from collections.abc import Generator, Iterable, Iterator, Mapping, Sequence
+from typing import Any, NamedTuple, TypeVar
 from urllib.parse import urlsplit
 
 import grpc
@@ -209,30 +209,19 @@ def as_frame(item: FrameLike) -> Frame:
 
 # -- REST ------------------------------------------------------------------------------------
 
-def http_request(op: str, **kw: Any) -> tuple[str, str, Any]:
-    """(method, path, JSON body) of a call."""
-    sid = kw.get("session_id", "")
+def http_request(op: str, **kw: Any) -> tuple[str, str, dict[str, Any]]:
+    """(method, path, httpx's arguments) of a call. A JSON body goes out with NaN and infinities
+    as such, for the server to reject with the field named (httpx's encoder would refuse them)."""
+    path, body = f"/v1/sessions/{kw.get('session_id', '')}", None
     if op == "predict":
-        return "POST", "/v1/predict", js.window_to_json(kw["window"])
-    if op == "create":  # with an id the client proposes (what a proxy routes on)
-        heals = kw.get("heals")
-        return "PUT", f"/v1/sessions/{sid}" + (f"?heals={heals}" if heals else ""), None
-    if op == "get":
-        return "GET", f"/v1/sessions/{sid}", None
-    if op == "delete":
-        return "DELETE", f"/v1/sessions/{sid}", None
-    if op == "push":
-        return "POST", f"/v1/sessions/{sid}/frames", js.frame_to_json(kw["frame"])
-    raise ValueError(op)
-
-
-def http_body(body: Any) -> dict[str, Any]:
-    """httpx arguments of a JSON body; NaN and infinities go out as such, for the server to
-    reject with the field named (httpx's own encoder would refuse them)."""
-    if body is None:
-        return {}
-    return {"content": json.dumps(body).encode(),
-            "headers": {"content-type": "application/json"}}
+        method, path, body = "POST", "/v1/predict", js.window_to_json(kw["window"])
+    elif op == "push":
+        method, path, body = "POST", path + "/frames", js.frame_to_json(kw["frame"])
+    else:  # create (with an id the client proposes: what a proxy routes on), get, delete
+        method = {"create": "PUT", "get": "GET", "delete": "DELETE"}[op]
+        path += f"?heals={kw['heals']}" if op == "create" and kw.get("heals") else ""
+    return method, path, {} if body is None else {
+        "content": json.dumps(body).encode(), "headers": {"content-type": "application/json"}}
 
 
 # A proxy's own page: its gateway statuses mean what ours do (502, no replica: retried as 503).
@@ -298,19 +287,15 @@ def http_decode(op: str, status: int, content: bytes, retry_after: str | None = 
 def grpc_request(op: str, **kw: Any) -> tuple[str, Any, tuple[tuple[str, str], ...]]:
     """(stub method, request message, metadata) of a call."""
     sid = kw.get("session_id", "")
-    meta = ((SESSION_HEADER, sid),) if sid else ()
+    meta: tuple[tuple[str, str], ...] = ((SESSION_HEADER, sid),) if sid else ()
     if op == "predict":
         return "Predict", cv.window_to_pb(kw["window"]), meta
-    if op == "create":  # (healing: the lost session's id, for the server's log)
-        heals = ((HEALS_KEY, kw["heals"]),) if kw.get("heals") else ()
-        return "CreateSession", pb.CreateSessionRequest(session_id=sid), meta + heals
-    if op == "get":
-        return "GetSession", pb.GetSessionRequest(session_id=sid), meta
-    if op == "delete":
-        return "DeleteSession", pb.DeleteSessionRequest(session_id=sid), meta
     if op == "push":
         return "PushFrame", cv.frame_to_pb(kw["frame"], sid), meta
-    raise ValueError(op)
+    if op == "create" and kw.get("heals"):  # (healing: the lost session's id, for the log)
+        meta += ((HEALS_KEY, kw["heals"]),)
+    name = {"create": "CreateSession", "get": "GetSession", "delete": "DeleteSession"}[op]
+    return name, getattr(pb, name + "Request")(session_id=sid), meta
 
 
 def grpc_decode(op: str, m: Any) -> Any:
@@ -511,7 +496,7 @@ class Wait(NamedTuple):
     error: SattnError
 
 
-class Steps:
+class Steps(Iterator[Any]):
     """A program as a client carries it out: iterate over what it yields, setting `answer` (or
     `error`) to what came of each before the next; what it returns is then `result`."""
 
@@ -520,9 +505,6 @@ class Steps:
         self.answer: Any = None
         self.error: BaseException | None = None
         self.result: Any = None
-
-    def __iter__(self) -> Steps:
-        return self
 
     def __next__(self) -> Any:
         answer, error, self.answer, self.error = self.answer, self.error, None, None
@@ -535,36 +517,31 @@ class Steps:
 
 class Feed:
     """The frames of one stream, fed to one gRPC call at a time (`call`, the client's), which
-    pulls them with `kept` and `sending` (a sync client's on grpc's thread). Closing
-    a call hands back the frames it sent that were not answered; a frame pulled after that is
-    kept for the next call, so that no frame reaches a session before older ones. An exception
-    of the caller's frames ends the requests and is kept in `error`, for the stream to raise
-    (grpc would report it as its own "Exception iterating requests!")."""
+    pulls them with `take` and `sending` (a sync client's on grpc's thread). A frame pulled for a
+    call already shut is kept for the next, so that no frame reaches a session before older ones.
+    An exception of the caller's frames ends the requests and is kept in `error`, for the stream
+    to raise (grpc would report it as its own "Exception iterating requests!")."""
 
     def __init__(self) -> None:
         self._lock = threading.Lock()  # guards the fields below
         self.epoch = 0  # the current call
         self._sent: deque[tuple[Frame, float]] = deque()  # sent in this call, unanswered, when
-        self._kept: deque[Frame] = deque()  # pulled for a closed call, not sent
+        self._kept: deque[Frame] = deque()  # pulled for a call shut since, not sent
         self.finished = False  # every frame pulled
         self.error: Exception | None = None
         self.call: Any = None
         self.cancelled = -1  # the last call that `watching` cancelled
 
-    def kept(self, epoch: int) -> Frame | Literal[False] | None:
-        """False once call `epoch` is closed; else a frame pulled for an older call, to send
-        first, or None: pull the next."""
+    def take(self) -> Frame | None:
+        """A frame pulled for an older call, to send first; None: pull the next."""
         with self._lock:
-            if epoch != self.epoch:
-                return False
             return self._kept.popleft() if self._kept else None
 
-    def sending(self, epoch: int, f: Frame | Exception | Literal[False] | None) -> Frame | None:
+    def sending(self, epoch: int, f: Frame | Exception | None) -> Frame | None:
         """f, if call `epoch` sends it now (it then waits for its answer); else None: once that
-        call is closed (f is kept for the next), or the caller's frames ended (None) or raised."""
+        call is shut (f is kept for the next), or the caller's frames ended (None) or raised."""
         if not isinstance(f, Frame):
-            if f is not False:
-                self.error, self.finished = f, True
+            self.error, self.finished = self.error or f, True
             return None
         with self._lock:
             if epoch != self.epoch:
@@ -596,19 +573,14 @@ class Feed:
         self.call.cancel()
         return False
 
-    def close(self) -> list[Frame]:
-        """End the current call's requests; its unanswered frames, oldest first."""
+    def shut(self) -> list[Frame]:
+        """End the open call, its requests first; its frames not answered, oldest first."""
         with self._lock:
             self.epoch += 1
             lost = [f for f, _ in self._sent]
             self._sent.clear()
-        return lost
-
-    def shut(self) -> list[Frame]:
-        """End the open call, requests first (`cancel` is sync in grpc and grpc.aio alike)."""
-        lost = self.close()
         if self.call is not None:
-            self.call.cancel()
+            self.call.cancel()  # (sync in grpc and grpc.aio alike)
         return lost
 
 

@@ -50,10 +50,10 @@ class AsyncClient(w.ClientCore):
 
     async def _once(self, op: str, **kw: Any) -> Any:
         if self._http is not None:
-            method, path, body = w.http_request(op, **kw)
+            method, path, args = w.http_request(op, **kw)
             try:  # (the whole call: httpx's timeout bounds each read, not a trickled answer)
                 async with (asyncio.timeout(self.timeout),
-                            self._http.stream(method, path, **w.http_body(body)) as r):
+                            self._http.stream(method, path, **args) as r):
                     self._reached = True
                     content = w.CappedBody()
                     async for chunk in r.aiter_bytes():
@@ -187,7 +187,7 @@ class _AsyncFeed(w.Feed):
         epoch = self.epoch
         while True:
             async with self._pull:
-                f = self.kept(epoch)
+                f = self.take()
                 f = self.sending(epoch, await self._next() if f is None else f)
             if f is None:
                 return

@@ -64,10 +64,10 @@ class Client(w.ClientCore):
 
     def _once(self, op: str, **kw: Any) -> Any:
         if self._http is not None:
-            method, path, body = w.http_request(op, **kw)
+            method, path, args = w.http_request(op, **kw)
             try:
                 with (net.call_deadline(self.timeout),  # (the whole call, not each read)
-                      self._http.stream(method, path, **w.http_body(body)) as r):
+                      self._http.stream(method, path, **args) as r):
                     self._reached = True
                     content = w.CappedBody()
                     for chunk in r.iter_bytes():
@@ -195,7 +195,7 @@ class _Feed(w.Feed):
         epoch = self.epoch
         while True:
             with self._pull:
-                f = self.kept(epoch)
+                f = self.take()
                 f = self.sending(epoch, self._next() if f is None else f)
             if f is None:
                 return
