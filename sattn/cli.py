@@ -7,17 +7,13 @@ import contextlib
 import json
 import sys
 from collections.abc import Sequence
-from pathlib import Path
 from typing import Any
 
-from sattn.defaults import OBS_LEN, TrainArgs
+from sattn.defaults import TrainArgs
 from sattn.model.checkpoint import HEADS
 from sattn.model.data import FOLDS
-from sattn.model.network import ARCHS, CrowdModel
+from sattn.model.network import ARCHS
 
-# the scene cases of plot-attention (model/figures.py), named here so that --help needs no plotting
-CASE_NAMES = ("close-dynamic", "stationary-near-moving-far", "uniform-far", "fail-far-moving",
-              "fail-uniform", "fail-far-stationary")
 TRAIN = TrainArgs(fold="", out="")  # the training flags' defaults
 DATA_HELP = "ETH/UCY root, standard or compact (default $SATTN_DATA, else the packaged copy)"
 
@@ -77,83 +73,6 @@ def _evaluate(a: argparse.Namespace) -> int:
     evaluate_folds(parse_folds(a.fold), archs, a.protocol, a.samples, a.model, a.data, a.seed,
                    a.bf16, a.device, a.json, a.stride, a.sampling, a.split, a.head)
     return 0
-
-
-def _scene_model(fold: str, path: str | None, head: str = "modes") -> CrowdModel:
-    from sattn.model.checkpoint import default_checkpoint, load_model
-
-    model = load_model(path or default_checkpoint(fold, head=head))
-    if model.cfg.arch != "social-attention":
-        raise ValueError(f"a {model.cfg.arch} model has no attention to look at")
-    return model
-
-
-def _plot_attention(a: argparse.Namespace) -> int:
-    from sattn.model.attention_stats import collect_pairs
-    from sattn.model.data import split_windows
-    from sattn.model.figures import pick_scene, plot_scene
-
-    if a.agent is not None and a.window is None:
-        raise ValueError("--agent needs --window")
-    model = _scene_model(a.fold, a.model, a.head)
-    windows = split_windows(a.fold, "test", a.protocol, a.stride, a.data)
-    if a.window is not None and not 0 <= a.window < len(windows):
-        raise ValueError(f"--window must be in 0..{len(windows) - 1} for {a.fold} test "
-                         f"({a.protocol} protocol, stride {a.stride})")
-    k, agent, score = a.window, a.agent, None
-    if agent is None:  # find the scene (or the pedestrian of the given window) that fits
-        pool = windows if k is None else [windows[k]]
-        found, agent, score = pick_scene(collect_pairs(model, pool, a.bf16, progress=True),
-                                         a.case)
-        k = found if k is None else k
-    w = windows[k]
-    now = w.start + OBS_LEN - 1  # the scene step of the window's present
-    title = (f"{a.fold} test ({w.scene}, step {now}), window {k}, pedestrian {agent}"
-             + ("" if score is None else f"\ncase {a.case}: score {score:.2f}"))
-    weights = plot_scene(model, w, agent, a.out, a.samples, title, a.seed)
-    print(json.dumps({"fold": a.fold, "window": k, "agent": agent, "scene": w.scene,
-                      "present_step": now, "case": None if score is None else a.case,
-                      "score": score,
-                      "weights": weights, "out": a.out}))
-    return 0
-
-
-def _attention_stats(a: argparse.Namespace) -> int:
-    from sattn.model.attention_stats import collect_pairs, format_summaries, summarize
-    from sattn.model.data import split_windows
-    from sattn.model.evaluate import parse_folds
-
-    summaries = {}
-    for fold in parse_folds(a.fold):
-        model = _scene_model(fold, a.model, a.head)
-        windows = split_windows(fold, "test", a.protocol, a.stride, a.data)
-        print(f"[{fold}] {len(windows)} windows", file=sys.stderr)
-        pairs = collect_pairs(model, windows, a.bf16, progress=True)
-        summaries[fold] = {**summarize(pairs), "cases": _best_scenes(pairs)}
-    print(format_summaries(summaries))
-    if a.json:
-        Path(a.json).write_text(json.dumps(
-            {"protocol": a.protocol, "stride": a.stride, "head": a.head, "model": a.model,
-             "folds": summaries}, indent=2) + "\n")
-    if a.plot:
-        from sattn.model.figures import plot_stats
-
-        plot_stats(summaries, a.plot)
-    return 0
-
-
-def _best_scenes(pairs: Any) -> dict[str, dict[str, Any] | None]:
-    """Per scene case of plot-attention, the window and pedestrian that fit it best."""
-    from sattn.model.figures import CASES, pick_scene
-
-    out: dict[str, dict[str, Any] | None] = {}
-    for case in CASES:
-        try:
-            k, agent, score = pick_scene(pairs, case)
-            out[case] = {"window": k, "agent": agent, "score": score}
-        except ValueError:
-            out[case] = None
-    return out
 
 
 def _data(a: argparse.Namespace) -> int:
@@ -318,38 +237,6 @@ def build_parser() -> argparse.ArgumentParser:
                    "numbers, as ETH/UCY's), to put the files on the 0.4 s grid by time; "
                    "default: each distinct frame is one 0.4 s step")
     e.set_defaults(fn=_evaluate)
-
-    pa = sub.add_parser("plot-attention",
-                        help="draw one pedestrian's attention on a test scene (Figure 4)")
-    pa.add_argument("--fold", choices=FOLDS, required=True)
-    pa.add_argument("--window", type=int, help="index of the window in the fold's test split")
-    pa.add_argument("--agent", type=int, help="pedestrian id (needs --window)")
-    pa.add_argument("--case", choices=CASE_NAMES, default="stationary-near-moving-far",
-                    help="without --agent: the kind of scene to look for")
-    pa.add_argument("--out", required=True, help="PNG to write")
-    pa.add_argument("--model", help="checkpoint (default: the fold's shipped checkpoint)")
-    pa.add_argument("--head", choices=HEADS, default="modes", help="which shipped checkpoint")
-    pa.add_argument("--protocol", choices=("sgan", "paper"), default="paper",
-                    help="which pedestrians are inputs (paper: everyone in the window)")
-    pa.add_argument("--stride", type=int, default=1, help="steps between test windows")
-    pa.add_argument("--samples", type=int, default=5, help="sampled futures to draw")
-    pa.add_argument("--seed", type=int, default=0)
-    pa.add_argument("--bf16", action="store_true", help="bf16 autocast while searching")
-    pa.add_argument("--data", help=DATA_HELP)
-    pa.set_defaults(fn=_plot_attention)
-
-    st = sub.add_parser("attention-stats",
-                        help="attention weight against distance, closing speed, standing still")
-    st.add_argument("--fold", choices=(*FOLDS, "all"), default="all")
-    st.add_argument("--model", help="checkpoint (default: each fold's shipped checkpoint)")
-    st.add_argument("--head", choices=HEADS, default="modes", help="which shipped checkpoints")
-    st.add_argument("--protocol", choices=("sgan", "paper"), default="paper")
-    st.add_argument("--stride", type=int, default=1)
-    st.add_argument("--bf16", action="store_true")
-    st.add_argument("--json", help="write the statistics here")
-    st.add_argument("--plot", help="write the figure here (PNG)")
-    st.add_argument("--data", help=DATA_HELP)
-    st.set_defaults(fn=_attention_stats)
 
     d = sub.add_parser(
         "data", help="download the public ETH/UCY files (needs internet), or check a copy")

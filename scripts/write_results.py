@@ -13,12 +13,12 @@ from __future__ import annotations
 
 import json
 import math
+import sys
 from collections.abc import Iterable, Sequence
 from pathlib import Path
 from string import Template
 from typing import Any
 
-from sattn.model.attention_stats import format_summaries
 from sattn.model.bench import TARGET_AGENTS, TARGETS, crowd_targets, format_crowd_table
 from sattn.model.bench import format_table as bench_table
 from sattn.model.checkpoint import CHECKPOINT_DIR, load_checkpoint
@@ -26,6 +26,9 @@ from sattn.model.data import FOLDS
 from sattn.model.evaluate import fold_mean
 
 ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT / "research" / "attention"))
+from attention_stats import format_summaries  # noqa: E402  (the attention table's layout)
+
 RES = ROOT / "results"
 TEMPLATES = RES / "templates"  # a page's text, whose $fields this script fills
 PAGES = ("RESULTS.md", "results/accuracy.md", "results/reproduction.md", "results/training.md",

@@ -4,7 +4,12 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from sattn.model.attention_stats import Pairs, binned_mean, pair_features, spearman, summarize
+
+from tests.script_loader import load_script
+
+stats = load_script("research/attention/attention_stats.py")
+Pairs, binned_mean, pair_features = stats.Pairs, stats.binned_mean, stats.pair_features
+spearman, summarize = stats.spearman, stats.summarize
 
 
 def test_pair_features_of_a_hand_built_scene() -> None:

@@ -1,6 +1,6 @@
-"""plot-attention and attention-stats from the shipped checkpoints on the real test files: the
-scene picked, the weights and tracks drawn and the statistics, each against an independent
-computation."""
+"""research/attention/attention.py plot and stats from the shipped checkpoints on the real test
+files: the scene picked, the weights and tracks drawn and the statistics, each against an
+independent computation."""
 
 from __future__ import annotations
 
@@ -13,14 +13,16 @@ from typing import Any
 import numpy as np
 import pytest
 import torch
-from sattn.model.attention_stats import Pairs
 from sattn.model.checkpoint import default_checkpoint, load_model
 from sattn.model.data import OBS_LEN, Window, collate, split_windows
 from sattn.model.evaluate import observable
-from sattn.model.figures import pick_scene
 
-from sattn.cli import main
+from tests.script_loader import load_script
 from tests.test_network import reference
+
+Pairs = load_script("research/attention/attention_stats.py").Pairs
+pick_scene = load_script("research/attention/figures.py").pick_scene
+main = load_script("research/attention/attention.py").main
 
 pytest.importorskip("matplotlib")
 
@@ -91,7 +93,7 @@ def test_plot_attention_draws_the_given_pedestrian(
     agent = present[0]
     v = ids.index(agent)
     out = tmp_path / "fig.png"
-    rc = main(["plot-attention", "--fold", "hotel", "--window", "40", "--agent", str(agent),
+    rc = main(["plot", "--fold", "hotel", "--window", "40", "--agent", str(agent),
                "--head", "rollout", "--out", str(out)])
     assert rc == 0
     assert png_size(out) == (640, 640)
@@ -135,7 +137,7 @@ def test_plot_attention_with_the_modes_head_draws_its_most_likely_future_and_mod
     v = int(np.nonzero(w.present[OBS_LEN - 1])[0][0])
     agent = int(w.ped_ids[v])
     out = tmp_path / "fig.png"
-    assert main(["plot-attention", "--fold", "hotel", "--window", "40", "--agent", str(agent),
+    assert main(["plot", "--fold", "hotel", "--window", "40", "--agent", str(agent),
                  "--samples", "3", "--out", str(out)]) == 0
     info = json.loads(capsys.readouterr().out)
     model = load_model(default_checkpoint("hotel"))  # the modes head
@@ -186,7 +188,7 @@ def test_plot_attention_picks_the_pedestrian_of_a_window(
     assert len(scores) == 1  # one candidate in this window
     ((agent, score),) = scores.items()
     out = tmp_path / "fig.png"
-    rc = main(["plot-attention", "--fold", "zara1", "--window", "100", "--case",
+    rc = main(["plot", "--fold", "zara1", "--window", "100", "--case",
                "close-dynamic", "--head", "rollout", "--out", str(out)])
     assert rc == 0 and png_size(out) == (640, 640)
     info = json.loads(capsys.readouterr().out)
@@ -208,7 +210,7 @@ def test_plot_attention_bad_arguments(
     tmp_path: Path, capsys: pytest.CaptureFixture[str], args: list[str], message: str
 ) -> None:
     out = tmp_path / "fig.png"
-    assert main(["plot-attention", "--fold", "hotel", "--out", str(out), *args]) == 2
+    assert main(["plot", "--fold", "hotel", "--out", str(out), *args]) == 2
     assert message in capsys.readouterr().err
     assert not out.exists()
 
@@ -238,7 +240,7 @@ def test_attention_stats_command(
     tmp_path: Path, capsys: pytest.CaptureFixture[str], figures: list[Any]
 ) -> None:
     js, fig = tmp_path / "a.json", tmp_path / "a.png"
-    rc = main(["attention-stats", "--fold", "hotel", "--stride", "40", "--json", str(js),
+    rc = main(["stats", "--fold", "hotel", "--stride", "40", "--json", str(js),
                "--plot", str(fig)])
     assert rc == 0
     s = json.loads(js.read_text())["folds"]["hotel"]
@@ -278,11 +280,3 @@ def test_attention_stats_command(
     (line,) = figures[-1].axes[0].lines[:1]
     np.testing.assert_allclose(line.get_ydata(), [b["mean"] for b in s["by_distance"]
                                                   if b["n"] >= 20])
-
-
-def test_the_cli_names_every_case() -> None:
-    from sattn.model.figures import CASES
-
-    from sattn.cli import CASE_NAMES
-
-    assert tuple(CASES) == CASE_NAMES

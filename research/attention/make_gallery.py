@@ -1,12 +1,12 @@
-"""Draw the paper's six Figure 4 cases from the scenes `sattn attention-stats` found.
+"""Draw the paper's six Figure 4 cases from the scenes `attention.py stats` found.
 
-    sattn attention-stats --fold all --bf16 --json research/attention/attention.json \
-        --plot research/attention/attention_stats.png
+    python research/attention/attention.py stats --fold all --bf16 \
+        --json research/attention/attention.json --plot research/attention/attention_stats.png
     python research/attention/make_gallery.py
 
 For each case in turn, the test fold whose best-fitting scene scores highest, among the folds
 not yet drawn twice, is drawn with that fold's own leave-one-out checkpoint, as
-`sattn plot-attention --fold F --window K --agent ID` would.
+`python research/attention/attention.py plot --fold F --window K --agent ID` would.
 Writes research/attention/attention_CASE.png and research/attention/gallery.json.
 """
 
@@ -20,9 +20,9 @@ HERE = Path(__file__).resolve().parent
 ROOT = HERE.parents[1]
 sys.path.insert(0, str(ROOT))
 
+from figures import CASES, plot_scene  # noqa: E402
 from sattn.model.checkpoint import default_checkpoint, load_model  # noqa: E402
 from sattn.model.data import OBS_LEN, split_windows  # noqa: E402
-from sattn.model.figures import CASES, plot_scene  # noqa: E402
 
 
 def main() -> None:

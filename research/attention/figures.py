@@ -11,7 +11,7 @@ from typing import Any
 
 import numpy as np
 import torch
-from sattn.model.attention_stats import STATIONARY_MPS, Pairs, target_groups
+from attention_stats import STATIONARY_MPS, Pairs, target_groups
 from sattn.model.data import OBS_LEN, PRED_LEN, Window, collate
 from sattn.model.evaluate import observable
 from sattn.model.network import CrowdModel
