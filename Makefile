@@ -1,7 +1,7 @@
 # The project's commands. CI runs `./run test` (through .ci/run); `make test` is the same.
 PY ?= python
 
-.PHONY: setup test lint typecheck unit evaluate bench serve proto
+.PHONY: setup test lint typecheck unit evaluate levels bench serve proto
 
 setup:  # the venv, torch (CPU), the project and what the tests drive (./run does this itself)
 	scripts/bootstrap.sh test
@@ -28,6 +28,11 @@ evaluate:  # the scores RESULTS.md and results/*.md are written from (per fold: 
 	sattn evaluate --fold all --head rollout --protocol sgan --samples 20 --bf16 --json results/sgan.json
 	sattn evaluate --fold all --head rollout --protocol sgan --samples 0 --json results/sgan_fp32.json
 	sattn evaluate --fold all --head rollout --protocol paper --samples 20 --bf16 --json results/paper.json
+	$(PY) scripts/write_results.py
+
+levels:  # the modes-head checkpoints' conformal factors (`levels`), and the shares they hold
+	$(PY) scripts/fit_levels.py
+	sattn evaluate --fold all --protocol sgan --samples 0 --json results/levels_sgan.json
 	$(PY) scripts/write_results.py
 
 bench:  # the speed and load numbers of RESULTS.md, results/speed.md and results/serving.md

@@ -14,7 +14,7 @@ from typing import Any, Literal
 
 import numpy as np
 import torch
-from sattn.model.checkpoint import default_checkpoint, load_model
+from sattn.model.checkpoint import LevelScales, default_checkpoint, load_levels, load_model
 from sattn.model.data import (
     FOLDS,
     OBS_LEN,
@@ -37,6 +37,7 @@ from sattn.model.metrics import (
     best_of_k_field,
     constant_velocity,
     ellipse_shares,
+    level_shares,
     mixture_levels,
     mixture_nll,
 )
@@ -91,6 +92,7 @@ def _scored_agents(x: torch.Tensor, scored: np.ndarray) -> np.ndarray:
 
 
 CALIBRATION_STEPS = (2, 5, 11)  # 1.2, 2.4 and 4.8 s ahead
+REPORTED_LEVELS = (0.5, 0.9, 0.95)  # the conformal regions' shares reported (level* keys)
 MIXTURE_DRAWS = 200  # draws per agent and step that place the truth in its mixture
 
 
@@ -106,11 +108,14 @@ def evaluate_windows(
     sampling: Literal["marginal", "feedback"] = "marginal",
     collect: dict[str, np.ndarray] | None = None,
     mixture_draws: int = MIXTURE_DRAWS,
+    levels: LevelScales | None = None,
 ) -> dict[str, dict[str, float]]:
     """Mean metrics in metres over the scored agents of the windows; with collect, also puts
     the truth (A, S, 2), validity (A, S) and the served Gaussian (mean, sigma, rho) in it.
     The modes head's mixture calibration (mix* keys) takes mixture_draws draws per agent and
-    step; 0 skips it (training's per-epoch val, which reads ADE only)."""
+    step; 0 skips it (training's per-epoch val, which reads ADE only). With the checkpoint's
+    conformal factors (levels), the share of true positions inside each REPORTED_LEVELS
+    region (level0.9_1.2s: p = 0.9, 1.2 s ahead)."""
     if not windows:
         raise ValueError("no windows to evaluate")
     device = next(model.parameters()).device
@@ -119,7 +124,7 @@ def evaluate_windows(
     cv_cols: dict[str, list[np.ndarray]] = {"ade": [], "fde": []}
     gauss: dict[str, list[np.ndarray]] = {k: [] for k in ("truth", "mean", "sigma", "rho",
                                                           "valid")}
-    levels: list[np.ndarray] = []  # the modes head: each truth's level in its mixture
+    mix_levels: list[np.ndarray] = []  # the modes head: each truth's level in its mixture
     level_valid: list[np.ndarray] = []
     rng = np.random.default_rng(seed)
     per_window = max(samples, 1) if sampling == "feedback" else 1
@@ -162,7 +167,8 @@ def evaluate_windows(
                    ms.transpose(0, 3, 1, 2, 4)[scored], mr.transpose(0, 3, 1, 2)[scored])
             cols.setdefault("nll", []).append(mixture_nll(truth, *mix, valid))
             if mixture_draws:
-                levels.append(mixture_levels(truth, *mix, CALIBRATION_STEPS, mixture_draws, rng))
+                mix_levels.append(mixture_levels(truth, *mix, CALIBRATION_STEPS, mixture_draws,
+                                                 rng))
                 level_valid.append(valid[:, list(CALIBRATION_STEPS)])
         else:  # the rollout's per-step Gaussians, a mixture of one
             cols.setdefault("nll", []).append(mixture_nll(
@@ -186,8 +192,14 @@ def evaluate_windows(
     shares = ellipse_shares(g["truth"], g["mean"], g["sigma"], g["rho"], g["valid"],
                             CALIBRATION_STEPS)
     res.update(_calibration_keys(shares))
-    if levels:  # the share of truths inside the mixture's smallest 39.3 % and 86.5 % regions
-        lv, ok = np.concatenate(levels), np.concatenate(level_valid)
+    if levels is not None:
+        inside = level_shares(g["truth"], g["mean"], g["sigma"], g["rho"], g["valid"],
+                              np.asarray(levels.at(REPORTED_LEVELS)), CALIBRATION_STEPS)
+        for i, level in enumerate(REPORTED_LEVELS):
+            for j, step in enumerate(CALIBRATION_STEPS):
+                res[f"level{level:g}_{(step + 1) * STEP_S:.1f}s"] = float(inside[i, j])
+    if mix_levels:  # the share of truths inside the mixture's smallest 39.3 % and 86.5 % regions
+        lv, ok = np.concatenate(mix_levels), np.concatenate(level_valid)
         for j, step in enumerate(CALIBRATION_STEPS):
             for r, q in ELLIPSE_CALIBRATED.items():
                 res[f"mix{r}_{(step + 1) * STEP_S:.1f}s"] = float((lv[ok[:, j], j] <= q).mean())
@@ -305,7 +317,7 @@ def evaluate_folds(
                 raise ValueError(f"{path} holds a {model.cfg.arch} model, not {arch}")
             print(f"[{fold}] {len(windows)} windows, {arch} checkpoint {path}", file=sys.stderr)
             r = evaluate_windows(model, windows, samples, seed, bf16, progress=True,
-                                 sampling=sampling)
+                                 sampling=sampling, levels=load_levels(path))
             entry[arch], cv = r["model"], r["cv"]
         result["folds"][fold] = {**entry, "cv": cv}
     result["mean"] = fold_mean(result["folds"])
@@ -337,7 +349,7 @@ def evaluate_scenes(
     displacements (not absolute positions) sees each file about its own mean position, so that
     map coordinates (UTM: millions of metres) lose nothing to float32."""
     path = Path(model_path) if model_path else default_checkpoint("all", head=head)
-    model = load_model(path, device)
+    model, levels = load_model(path, device), load_levels(path)
     result: dict[str, Any] = {"protocol": protocol, "samples": samples, "stride": stride,
                               "model": str(path), "frame_s": frame_s, "scenes": {}}
     names = [Path(f).name for f in paths]
@@ -357,14 +369,15 @@ def evaluate_scenes(
             continue
         print(f"[{f}] {len(windows)} windows, checkpoint {path}", file=sys.stderr)
         r = evaluate_windows(model, windows, samples, seed, bf16, progress=True,
-                             sampling=sampling)
+                             sampling=sampling, levels=levels)
         key = name if names.count(name) == 1 else os.fspath(f)
         result["scenes"][key] = {model.cfg.arch: r["model"], "cv": r["cv"]}
         everything += windows
     if not everything:
         raise ValueError("no file has a window to score (20 steps of 0.4 s; see --frame-s)")
     if len(result["scenes"]) > 1:
-        r = evaluate_windows(model, everything, samples, seed, bf16, sampling=sampling)
+        r = evaluate_windows(model, everything, samples, seed, bf16, sampling=sampling,
+                             levels=levels)
         result["all"] = {model.cfg.arch: r["model"], "cv": r["cv"]}
     else:
         result["all"] = next(iter(result["scenes"].values()))

@@ -15,9 +15,11 @@ __all__ = [
     "best_of_k",
     "best_of_k_field",
     "calibrating_scales",
+    "conformal_scales",
     "constant_velocity",
     "ellipse_shares",
     "gaussian_log_density",
+    "level_shares",
     "mixture_levels",
     "mixture_nll",
 ]
@@ -200,6 +202,40 @@ def calibrating_scales(
         share = {r: np.searchsorted(d, r * grid, side="right") / len(d) for r in (1, 2)}
         miss = np.maximum(*(np.abs(share[r] - ELLIPSE_CALIBRATED[r]) for r in (1, 2)))
         out[s] = grid[int(np.argmin(miss))]
+    return out
+
+
+def conformal_scales(
+    truth: np.ndarray, mean: np.ndarray, sigma: np.ndarray, rho: np.ndarray, valid: np.ndarray,
+    levels: np.ndarray,
+) -> np.ndarray:
+    """Split conformal: per level p (L,) and step, the factor k on the sigmas (A, S, 2) whose
+    ellipse holds share p of the valid true positions (A, S, 2): the empirical p-quantile of the
+    Mahalanobis distance (the finite-sample rank ceil((n + 1) p), at most n). (L, S); NaN for a
+    step with no valid truth."""
+    m = np.sqrt(_mahalanobis2(truth, mean, sigma, rho))  # (A, S)
+    out = np.full((len(levels), m.shape[1]), math.nan)
+    for s in range(m.shape[1]):
+        d = np.sort(m[valid[:, s], s])
+        if len(d):
+            rank = np.minimum(np.ceil((len(d) + 1) * np.asarray(levels)), len(d)).astype(int)
+            out[:, s] = d[rank - 1]
+    return out
+
+
+def level_shares(
+    truth: np.ndarray, mean: np.ndarray, sigma: np.ndarray, rho: np.ndarray, valid: np.ndarray,
+    scales: np.ndarray, steps: tuple[int, ...] = (2, 5, 11),
+) -> np.ndarray:
+    """The share of the valid true positions (A, S, 2) inside each level's region, the ellipse
+    of (sigma * k, rho) for its factors scales (L, S): (L, len(steps)); NaN with no valid
+    truth."""
+    m = np.sqrt(_mahalanobis2(truth, mean, sigma, rho))  # (A, S)
+    out = np.full((len(scales), len(steps)), math.nan)
+    for j, s in enumerate(steps):
+        v = valid[:, s]
+        if v.any():
+            out[:, j] = (m[v, s][None] <= np.asarray(scales)[:, s, None]).mean(-1)
     return out
 
 

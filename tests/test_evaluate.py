@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
-from sattn.model.checkpoint import default_checkpoint, load_model, save_checkpoint
+from sattn.model.checkpoint import default_checkpoint, load_levels, load_model, save_checkpoint
 from sattn.model.data import DataRoot, split_windows
 from sattn.model.evaluate import evaluate_windows
 from sattn.model.network import ModelConfig, SocialAttention
@@ -116,7 +116,8 @@ def test_evaluate_gives_one_entry_per_architecture(tmp_path: Path) -> None:
     assert list(entry) == ["lstm", "social-lstm", "social-attention", "cv"]
     windows = split_windows("eth", "test", "sgan", stride=4)
     for arch in ("lstm", "social-lstm", "social-attention"):  # each its own checkpoint
-        want = evaluate_windows(load_model(default_checkpoint("eth", arch)), windows, samples=0)
+        path = default_checkpoint("eth", arch)  # (with its conformal factors, if it has any)
+        want = evaluate_windows(load_model(path), windows, samples=0, levels=load_levels(path))
         assert entry[arch] == pytest.approx(want["model"], rel=1e-9)
         assert entry["cv"] == pytest.approx(want["cv"], rel=1e-9)
     assert list(r["mean"]) == ["lstm", "social-lstm", "social-attention", "cv"]
