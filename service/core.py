@@ -48,11 +48,11 @@ class Predictor:
 
     def __init__(
         self, runner: ModelRunner, settings: Settings,
-        warm_up: Callable[[], None] | None = None, modes_max: int = 0,
+        warm_up: Callable[[], None] | None = None, modes_max: int = 0, levels: bool = False,
     ) -> None:
         self.settings = s = settings
         self.metrics = Metrics()
-        self.limits = Limits(s.max_agents, s.samples_max, s.track_coast_s, modes_max)
+        self.limits = Limits(s.max_agents, s.samples_max, s.track_coast_s, modes_max, levels)
         self.store = SessionStore(self.limits, s.max_sessions, s.session_ttl_s, self.metrics)
         self.batcher = Batcher(runner, s.batch_wait_ms / 1000, s.max_batch_agents, s.queue_max,
                                self.metrics, s.window_chunk_agent_steps)
@@ -112,12 +112,12 @@ class Predictor:
     async def predict(self, request: Any, api: str = "rest", deadline: float | None = None,
                       convert: Callable[[Any], Window] | None = None) -> Prediction:
         """The prediction of a window: `request` a Window, or a wire's message (with agents,
-        samples and modes) that `convert` makes one once this head has passed the rules.
+        samples, modes and levels) that `convert` makes one once this head has passed the rules.
         deadline: event-loop time after which the caller no longer waits (Predictor.deadline);
         work still queued then is dropped and answered DeadlineExceeded."""
         with self._guard():
             rules.check_window_head(len(request.agents), request.samples, request.modes,
-                                    self.limits)
+                                    request.levels, self.limits)
             window: Window = _as(request, convert)
             rules.check_agents(window.agents)
             job = window_job(window)
@@ -192,8 +192,8 @@ class Predictor:
     async def push(self, session_id: str | None, request: Any, api: str = "rest",
                    deadline: float | None = None, convert: Callable[[Any], Frame] | None = None,
                    home: str | None = None) -> SessionUpdate:
-        """Apply one frame (a Frame, or a wire's message with t, detections, samples and modes
-        that `convert` makes one once this head has passed the rules): every grid step it
+        """Apply one frame (a Frame, or a wire's message with t, detections, samples, modes and
+        levels that `convert` makes one once this head has passed the rules): every grid step it
         completes, then the latest prediction. A frame whose deadline passes before its last
         step ran changes nothing (DeadlineExceeded); the latest frame taken, sent again, changes
         nothing either and is answered again. session_id None: a session is opened for a frame
@@ -201,7 +201,7 @@ class Predictor:
         with self._guard():
             if session_id is not None:
                 rules.check_named(session_id)
-            rules.check_frame_head(request.t, request.samples, request.modes,
+            rules.check_frame_head(request.t, request.samples, request.modes, request.levels,
                                    len(request.detections), self.limits)
             frame: Frame = _as(request, convert)
             if session_id is not None:

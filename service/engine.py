@@ -22,7 +22,7 @@ from typing import Any
 
 import numpy as np
 import torch
-from sattn.model.checkpoint import load_model
+from sattn.model.checkpoint import LevelScales, load_levels, load_model
 from sattn.model.data import crowd_origin
 from sattn.model.network import CrowdModel, CrowdState, Rollout, StepOutput, draw_gaussian
 from sattn.service.jobs import Forecast, Job, StepJob, WindowJob
@@ -73,8 +73,9 @@ class Engine:
     steps at a time (start_windows, advance, finish); not thread-safe."""
 
     def __init__(self, model: CrowdModel, device: torch.device, seed: int = 0,
-                 bf16: bool = False) -> None:
+                 bf16: bool = False, levels: LevelScales | None = None) -> None:
         self.model = model.to(device).eval()
+        self.levels = levels  # the checkpoint's conformal factors (None: it has none)
         self.device = device
         self.bf16 = bf16  # the model's matmuls in bfloat16 (autocast); states and outputs fp32
         self.generator = torch.Generator(device=device).manual_seed(seed)
@@ -86,7 +87,7 @@ class Engine:
         if threads > 0:
             torch.set_num_threads(threads)
         dev = pick_device(device)
-        return cls(load_model(path, dev), dev, bf16=bf16)
+        return cls(load_model(path, dev), dev, bf16=bf16, levels=load_levels(path))
 
     def _precision(self) -> Any:
         if not self.bf16:
@@ -192,9 +193,22 @@ class Engine:
         self, jobs: list[Any], state: CrowdState, last: StepOutput, origins: np.ndarray,
         keep_state: bool
     ) -> list[Forecast]:
-        """Each job's forecast, its positions about origins[b] (B, 2) made absolute (float64)."""
-        if self.model.modes_head is not None:
-            return self._mode_forecasts(jobs, state, last, origins, keep_state)
+        """Each job's forecast, its positions about origins[b] (B, 2) made absolute (float64),
+        with the factors of the levels it asked for."""
+        out = (self._mode_forecasts if self.model.modes_head is not None else self._rollouts)(
+            jobs, state, last, origins, keep_state)
+        for j, f in zip(jobs, out, strict=True):
+            if j.levels:
+                assert self.levels is not None  # (the rules refuse levels without factors)
+                f.levels, f.level_scale = j.levels, np.asarray(self.levels.at(j.levels))
+        return out
+
+    def _rollouts(
+        self, jobs: list[Any], state: CrowdState, last: StepOutput, origins: np.ndarray,
+        keep_state: bool
+    ) -> list[Forecast]:
+        """The paper's rollout head: its most-likely rollout's Gaussians; samples drawn from
+        them."""
         ml = self.model.rollout(state, last, HORIZON)  # (B, S, N, ...)
         mean, sigma = ml.mean.float().cpu().numpy(), ml.sigma.float().cpu().numpy()
         rho, attn = ml.rho.float().cpu().numpy(), last.attention.float().cpu().numpy()

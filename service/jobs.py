@@ -18,6 +18,7 @@ class WindowJob:
     present: np.ndarray  # (T, N) bool
     samples: int = 0
     modes: int = 0  # the most probable modes wanted
+    levels: tuple[float, ...] = ()  # the confidence levels wanted
 
     @property
     def agents(self) -> int:
@@ -33,6 +34,7 @@ class StepJob:
     positions: np.ndarray  # (N, 2) metres at this step
     samples: int = 0
     modes: int = 0
+    levels: tuple[float, ...] = ()
 
     @property
     def agents(self) -> int:
@@ -56,6 +58,8 @@ class Forecast:
     mode_mean: np.ndarray | None = None  # (M, 12, N, 2) metres
     mode_sigma: np.ndarray | None = None  # (M, 12, N, 2) metres
     mode_rho: np.ndarray | None = None  # (M, 12, N)
+    levels: tuple[float, ...] = ()  # the levels asked for, and each one's factors (L, 12) on
+    level_scale: np.ndarray | None = None  # every agent's sigmas
 
 
 class ModelRunner(Protocol):

@@ -14,6 +14,7 @@ from sattn_client.types import (
     DT,
     OBS_LEN,
     AgentPrediction,
+    Level,
     Mode,
     Prediction,
     Window,
@@ -70,7 +71,7 @@ def window_job(w: Window) -> WindowJob:
             if p is not None:
                 pos[k, a_i] = p
                 present[k, a_i] = True
-    return WindowJob(pos, present, w.samples, w.modes)
+    return WindowJob(pos, present, w.samples, w.modes, w.levels)
 
 
 def check_forecast(f: Forecast, where: str) -> None:
@@ -98,6 +99,10 @@ def to_prediction(ids: list[str], f: Forecast, t0: float) -> Prediction:
                 modes[v].append(Mode(mp[j][v], tuple((q[v][0], q[v][1]) for q in mm[j]),
                                      tuple((q[v][0], q[v][1]) for q in ms[j]),
                                      tuple(r[v] for r in mr[j])))
+    levels: tuple[Level, ...] = ()  # (one factor per step, the same for every agent)
+    if f.level_scale is not None:
+        levels = tuple(Level(p, tuple(k)) for p, k in zip(f.levels, f.level_scale.tolist(),
+                                                          strict=True))
     agents = []
     for v, i in enumerate(ids):
         agents.append(AgentPrediction(
@@ -105,5 +110,5 @@ def to_prediction(ids: list[str], f: Forecast, t0: float) -> Prediction:
             tuple((s[v][0], s[v][1]) for s in sigma), tuple(r[v] for r in rho),
             tuple(tuple((p[v][0], p[v][1]) for p in smp) for smp in samples),
             {u: attn[v][k] for k, u in enumerate(ids) if k != v and attn[v][k] > 0},
-            tuple(modes[v])))
+            tuple(modes[v]), levels))
     return Prediction(t0, DT, tuple(agents))

@@ -244,12 +244,13 @@ async def post_predict(body: WindowIn, core: Core, request: Request) -> Response
 
 
 def _window(body: WindowIn) -> Window:
-    return window_from_agents([a.model_dump() for a in body.agents], body.samples, body.modes)
+    return window_from_agents([a.model_dump() for a in body.agents], body.samples, body.modes,
+                              body.levels)
 
 
 def _frame(body: FrameIn) -> Frame:
     return Frame(body.t, detections_from_json([d.model_dump() for d in body.detections]),
-                 body.samples, body.modes)
+                 body.samples, body.modes, tuple(body.levels))
 
 
 @sessions.post("", status_code=201, response_model=CreatedOut, responses=_ERRORS)

@@ -13,6 +13,7 @@ from sattn_client.errors import FailedPrecondition, InvalidArgument
 from sattn_client.types import (
     MAX_COORD_M,
     MAX_ID_CHARS,
+    MAX_LEVELS,
     MAX_TIME_S,
     OBS_LEN,
     SESSION_HEADER,
@@ -38,6 +39,7 @@ class Limits:
     samples_max: int = defaults.SAMPLES_MAX
     coast_s: float = defaults.TRACK_COAST_S
     modes_max: int = 0  # the served model's K (0: no modes head)
+    levels: bool = False  # whether the served checkpoint has conformal factors
 
 
 # A wire converts at most this many positions of an agent: one past OBS_LEN is refused as any
@@ -65,19 +67,44 @@ def _check_modes(modes: int, modes_max: int) -> None:
         raise InvalidArgument(f"modes: {why}, not {modes}", "modes")
 
 
-def check_window_head(n: int, samples: int, modes: int, limits: Limits) -> None:
-    """What a window is refused for before any agent is read: its agent count, samples, modes."""
+def _check_levels(levels: Sequence[float], calibrated: bool) -> None:
+    """Confidence levels: at most MAX_LEVELS numbers, each in (0, 1), none twice (none for a
+    model without conformal factors)."""
+    if not levels:
+        return
+    if not calibrated:
+        raise InvalidArgument("levels: must be empty: the model served has no conformal "
+                              "factors (make levels writes them into its checkpoint)", "levels")
+    if len(levels) > MAX_LEVELS:
+        raise InvalidArgument(f"levels: {len(levels)} levels, more than {MAX_LEVELS}", "levels")
+    for k, p in enumerate(levels):
+        where = f"levels[{k}]"
+        if isinstance(p, bool) or not isinstance(p, float | int) or not 0 < p < 1:
+            raise InvalidArgument(f"{where}: must be a number between 0 and 1 (both "
+                                  f"excluded), not {p!r}", where)
+        if p in levels[:k]:
+            raise InvalidArgument(f"{where}: duplicate level {p!r}", where)
+
+
+def check_window_head(n: int, samples: int, modes: int, levels: Sequence[float],
+                      limits: Limits) -> None:
+    """What a window is refused for before any agent is read: its agent count, samples, modes,
+    levels."""
     check_count("agents", n, limits.max_agents)
     _check_samples(samples, limits.samples_max)
     _check_modes(modes, limits.modes_max)
+    _check_levels(levels, limits.levels)
 
 
-def check_frame_head(t: float, samples: int, modes: int, n: int, limits: Limits) -> None:
-    """What a frame is refused for before any detection is read: t, samples, modes, count."""
+def check_frame_head(t: float, samples: int, modes: int, levels: Sequence[float], n: int,
+                     limits: Limits) -> None:
+    """What a frame is refused for before any detection is read: t, samples, modes, levels,
+    count."""
     if not (math.isfinite(t) and abs(t) <= MAX_TIME_S):
         raise InvalidArgument(f"t: must be finite seconds within {MAX_TIME_S:g} of 0, not {t}", "t")
     _check_samples(samples, limits.samples_max)
     _check_modes(modes, limits.modes_max)
+    _check_levels(levels, limits.levels)
     check_count("detections", n, limits.max_agents)
 
 

@@ -15,7 +15,14 @@ from typing import Annotated, Any
 from pydantic import BaseModel, BeforeValidator, ConfigDict, Field
 from sattn.service.rules import Limits
 from sattn_client.errors import InvalidArgument
-from sattn_client.types import MAX_COORD_M, MAX_ID_CHARS, MAX_TIME_S, OBS_LEN, SESSION_ID_PATTERN
+from sattn_client.types import (
+    MAX_COORD_M,
+    MAX_ID_CHARS,
+    MAX_LEVELS,
+    MAX_TIME_S,
+    OBS_LEN,
+    SESSION_ID_PATTERN,
+)
 
 from sattn.defaults import MAX_AGENTS_CAP
 
@@ -48,8 +55,8 @@ Samples = Annotated[int, BeforeValidator(_whole), Field(
     "SAMPLES_MAX)")]
 
 __all__ = [
-    "AgentIn", "AgentOut", "CreatedOut", "DetectionIn", "FrameIn", "ModeOut", "PredictionOut",
-    "SessionOut",
+    "AgentIn", "AgentOut", "CreatedOut", "DetectionIn", "FrameIn", "LevelOut", "ModeOut",
+    "PredictionOut", "SessionOut",
     "TrackOut", "UpdateOut", "WindowIn",
 ]
 
@@ -71,11 +78,20 @@ Modes = Annotated[int, BeforeValidator(_whole), Field(
     "pedestrian in the answer (0 to the model's K; 0 for a model without the modes head)")]
 
 
+Levels = Annotated[list[Annotated[float, Field(strict=True, json_schema_extra={
+    "exclusiveMinimum": 0, "exclusiveMaximum": 1})]], Field(
+    json_schema_extra={"maxItems": MAX_LEVELS, "uniqueItems": True},
+    description=f"confidence levels, each in (0, 1), at most {MAX_LEVELS}, none twice: each "
+    "pedestrian's answer gets their conformal regions (a model without conformal factors "
+    "takes none)")]
+
+
 class WindowIn(_In):
     agents: list[AgentIn] = Field(max_length=MAX_AGENTS_CAP,
                                   description="at most MAX_AGENTS of this server")
     samples: Samples = 0
     modes: Modes = 0
+    levels: Levels = []
 
 
 class DetectionIn(_In):
@@ -91,6 +107,7 @@ class FrameIn(_In):
                                           description="at most MAX_AGENTS of this server")
     samples: Samples = 0
     modes: Modes = 0
+    levels: Levels = []
 
 
 class ModeOut(BaseModel):
@@ -98,6 +115,13 @@ class ModeOut(BaseModel):
     mean: list[tuple[float, float]] = Field(description="12 positions, metres")
     sigma: list[tuple[float, float]] = Field(description="12 standard deviations (x, y), m")
     rho: list[float] = Field(description="12 correlations of x and y")
+
+
+class LevelOut(BaseModel):
+    p: float = Field(description="the level asked for")
+    scale: list[float] = Field(description="12 factors: the ellipse of (sigma * scale[i], rho) "
+                               "about step i's most-likely point holds share p of the true "
+                               "positions (split conformal, on scenes the model never saw)")
 
 
 class AgentOut(BaseModel):
@@ -109,6 +133,7 @@ class AgentOut(BaseModel):
     samples: list[list[tuple[float, float]]] = Field(description="K futures of 12 points, m")
     attention: dict[str, float] = Field(description="neighbour id -> attention weight now")
     modes: list[ModeOut] = Field(description="the most probable modes first, as many as asked")
+    levels: list[LevelOut] = Field(description="the confidence levels asked for, in order")
 
 
 class PredictionOut(BaseModel):
@@ -172,6 +197,8 @@ SHAPES = {
     "x": "x is a number, metres", "y": "y is a number, metres",
     "t": "t is a number, seconds",
     "samples": "samples is a whole number", "modes": "modes is a whole number",
+    "levels": "levels is a list of numbers between 0 and 1",
+    "levels[]": "a level is a number between 0 and 1 (both excluded)",
 }
 
 

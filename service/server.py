@@ -102,7 +102,8 @@ class Service:
             self.engine = await asyncio.get_running_loop().run_in_executor(
                 None, Engine.load, s.model, s.device, s.threads, s.precision == "bf16")
         self.core = Predictor(self.engine, s, warm_up=self.engine.warm_up,
-                              modes_max=self.engine.modes_max)
+                              modes_max=self.engine.modes_max,
+                              levels=self.engine.levels is not None)
         await self.core.start()
         # What start-up made (torch, the model, the modules: over a million objects) is kept for
         # good, out of the collector's sight: each full collection walked all of it, and the

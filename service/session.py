@@ -180,7 +180,8 @@ class Draft:
         index = np.array([slot.get(i, -1) for i in ids], np.int64)
         positions = np.asarray(xy, np.float64).reshape(-1, 2)
         self._pending = (ids, positions, g)
-        return StepJob(c.state, index, positions, self.frame.samples, self.frame.modes)
+        return StepJob(c.state, index, positions, self.frame.samples, self.frame.modes,
+                       self.frame.levels)
 
     def apply(self, forecast: Forecast | None) -> None:
         """Take the pending step with its forecast (None for a step without agents)."""

@@ -22,7 +22,7 @@ def test_a_push_that_meets_not_found_heals_by_the_programs_calls_alone():
     for k in range(3):  # frames 0.4 s apart, answered: the history to replay
         steps = w.Steps(s.pushing(w.to_frame(0.4 * k, [("a", 0.4 * k, 0.0)])))
         assert next(steps) == w.Call("push", ("old", 0.4 * k, (Detection("a", 0.4 * k, 0.0),),
-                                               0, 0))
+                                               0, 0, ()))
         steps.answer = update("old", 0.4 * k)
         assert list(steps) == [] and steps.result.t == 0.4 * k
     steps = w.Steps(s.pushing(Frame(1.2, (Detection("a", 1.2, 0.0),))))

@@ -29,6 +29,7 @@ from .types import (
     AgentWindow,
     Detection,
     Frame,
+    Level,
     Mode,
     Point,
     Prediction,
@@ -41,7 +42,8 @@ from .types import (
 __all__ = [
     "DT", "HORIZON", "OBS_LEN", "AgentPrediction", "AgentWindow", "AsyncClient", "AsyncSession",
     "Client", "DeadlineExceeded", "Detection", "FailedPrecondition", "Frame", "InvalidArgument",
-    "Mode", "NotFound", "Point", "Prediction", "ResourceExhausted", "SattnError", "Session",
-    "SessionInfo", "SessionUpdate", "Track", "Unauthenticated", "Unavailable", "Window",
+    "Level", "Mode", "NotFound", "Point", "Prediction", "ResourceExhausted", "SattnError",
+    "Session", "SessionInfo", "SessionUpdate", "Track", "Unauthenticated", "Unavailable",
+    "Window",
 ]
 __version__ = "0.1.0"

@@ -128,6 +128,15 @@ def _count(v: Any, field: str) -> int:
                               f"{v!r}", field) from None
 
 
+def _levels(v: Any) -> tuple[float, ...]:
+    """Confidence levels: numbers (the server checks that they are in (0, 1), at most 8,
+    none twice)."""
+    if isinstance(v, str | bytes) or not isinstance(v, Iterable):
+        raise InvalidArgument(f"levels: must be a list of numbers, not {type(v).__name__}",
+                              "levels")
+    return tuple(_number(p, f"levels[{k}]") for k, p in enumerate(v))
+
+
 def _id(v: Any, field: str) -> str:
     """A track id: a string, or a tracker's whole number."""
     if isinstance(v, str):
@@ -146,7 +155,8 @@ def _point(p: Any, field: str) -> tuple[float, float]:
     return _number(x, f"{field}.x"), _number(y, f"{field}.y")
 
 
-def to_window(window: WindowLike, samples: int = 0, modes: int = 0) -> Window:
+def to_window(window: WindowLike, samples: int = 0, modes: int = 0,
+              levels: Iterable[float] = ()) -> Window:
     """{"p1": [[x, y], None, ...], ...} (or a Window) as a Window; a malformed one is
     InvalidArgument here, naming the field as the server would."""
     if isinstance(window, Window):
@@ -163,7 +173,8 @@ def to_window(window: WindowLike, samples: int = 0, modes: int = 0) -> Window:
         agents.append(AgentWindow(_id(i, f"{field}.id"), tuple(
             None if p is None else _point(p, f"{field}.positions[{j}]")
             for j, p in enumerate(ps))))
-    return Window(tuple(agents), _count(samples, "samples"), _count(modes, "modes"))
+    return Window(tuple(agents), _count(samples, "samples"), _count(modes, "modes"),
+                  _levels(levels))
 
 
 def _detection(d: Any, field: str) -> Detection:
@@ -187,7 +198,7 @@ def _detection(d: Any, field: str) -> Detection:
 
 
 def to_frame(t: float, detections: Iterable[DetectionLike] | Mapping[Any, Any],
-             samples: int = 0, modes: int = 0) -> Frame:
+             samples: int = 0, modes: int = 0, levels: Iterable[float] = ()) -> Frame:
     """A frame at t seconds from Detection objects, {"id", "x", "y"} dicts, (id, x, y)
     tuples, or one {id: (x, y)} mapping; a malformed one is InvalidArgument here."""
     if isinstance(detections, Mapping):  # {id: (x, y)}: not its keys, read as detections
@@ -199,7 +210,7 @@ def to_frame(t: float, detections: Iterable[DetectionLike] | Mapping[Any, Any],
         items = list(detections)
     return Frame(_number(t, "t"), tuple(_detection(d, f"detections[{k}]")
                                         for k, d in enumerate(items)),
-                 _count(samples, "samples"), _count(modes, "modes"))
+                 _count(samples, "samples"), _count(modes, "modes"), _levels(levels))
 
 
 def as_frame(item: FrameLike) -> Frame:
@@ -596,7 +607,7 @@ class SessionCore:
         self.history = History()
 
     def _push(self, f: Frame) -> Call:
-        return Call("push", (self.session_id, f.t, f.detections, f.samples, f.modes))
+        return Call("push", (self.session_id, f.t, f.detections, f.samples, f.modes, f.levels))
 
     def closing(self) -> Program[None]:
         """Delete the session on the server: one try, whatever comes of it (already gone, or

@@ -95,10 +95,11 @@ class AsyncClient(w.ClientCore):
             except Unavailable as err:
                 await self._wait(budget, err)
 
-    async def predict(self, window: w.WindowLike, samples: int = 0, modes: int = 0) -> Prediction:
+    async def predict(self, window: w.WindowLike, samples: int = 0, modes: int = 0,
+                      levels: Iterable[float] = ()) -> Prediction:
         """As Client.predict."""
         return await self._call(
-            "predict", window=w.to_window(window, samples, modes))
+            "predict", window=w.to_window(window, samples, modes, levels))
 
     async def create_session(self, session_id: str | None = None,
                              heals: str | None = None) -> str:
@@ -114,9 +115,10 @@ class AsyncClient(w.ClientCore):
         await (self._call if retry else self._once)("delete", session_id=session_id)
 
     async def push(self, session_id: str, t: float, detections: Iterable[w.DetectionLike],
-                   samples: int = 0, modes: int = 0) -> SessionUpdate:
-        return await self._call(
-            "push", session_id=session_id, frame=w.to_frame(t, detections, samples, modes))
+                   samples: int = 0, modes: int = 0, levels: Iterable[float] = ()
+                   ) -> SessionUpdate:
+        return await self._call("push", session_id=session_id,
+                                frame=w.to_frame(t, detections, samples, modes, levels))
 
     async def session(self, session_id: str | None = None) -> AsyncSession:
         """A new session; `async with await client.session() as s:` deletes it at the end."""
@@ -133,7 +135,7 @@ class AsyncClient(w.ClientCore):
         items = _frames(frames)
         if not self.target.is_grpc:
             async for f in items:
-                yield await session.push(f.t, f.detections, f.samples, f.modes)
+                yield await session.push(f.t, f.detections, f.samples, f.modes, f.levels)
             return
         feed = _AsyncFeed(items, self.timeout)
         steps = w.Steps(session.streaming(feed))
@@ -243,8 +245,9 @@ class AsyncSession(w.SessionCore):
         return await self.client.get_session(self.session_id)
 
     async def push(self, t: float, detections: Iterable[w.DetectionLike],
-                   samples: int = 0, modes: int = 0) -> SessionUpdate:
-        return await self._run(self.pushing(w.to_frame(t, detections, samples, modes)))
+                   samples: int = 0, modes: int = 0, levels: Iterable[float] = ()
+                   ) -> SessionUpdate:
+        return await self._run(self.pushing(w.to_frame(t, detections, samples, modes, levels)))
 
     def stream(self, frames: Frames) -> AsyncIterator[SessionUpdate]:
         """As Session.stream: one update per frame, in order."""

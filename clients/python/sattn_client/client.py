@@ -111,10 +111,11 @@ class Client(w.ClientCore):
             except Unavailable as err:
                 self._wait(budget, err)
 
-    def predict(self, window: w.WindowLike, samples: int = 0, modes: int = 0) -> Prediction:
+    def predict(self, window: w.WindowLike, samples: int = 0, modes: int = 0,
+                levels: Iterable[float] = ()) -> Prediction:
         """Predict one window: {"p1": [[x, y], ...], ...}, up to 8 positions (m) 0.4 s apart,
         oldest first, the last at the present, None where not seen."""
-        return self._call("predict", window=w.to_window(window, samples, modes))
+        return self._call("predict", window=w.to_window(window, samples, modes, levels))
 
     def create_session(self, session_id: str | None = None, heals: str | None = None) -> str:
         """A new session, with the id given or a random one the client makes (so that a proxy
@@ -130,10 +131,11 @@ class Client(w.ClientCore):
         (self._call if retry else self._once)("delete", session_id=session_id)
 
     def push(self, session_id: str, t: float, detections: Iterable[w.DetectionLike],
-             samples: int = 0, modes: int = 0) -> SessionUpdate:
+             samples: int = 0, modes: int = 0, levels: Iterable[float] = ()
+             ) -> SessionUpdate:
         """One frame into a session, without healing (see Session.push)."""
-        return self._call(
-            "push", session_id=session_id, frame=w.to_frame(t, detections, samples, modes))
+        return self._call("push", session_id=session_id,
+                          frame=w.to_frame(t, detections, samples, modes, levels))
 
     def session(self, session_id: str | None = None) -> Session:
         """A new session (or one that exists); as a context manager it is deleted at the end."""
@@ -151,7 +153,7 @@ class Client(w.ClientCore):
         items = (w.as_frame(f) for f in frames)
         if not self.target.is_grpc:
             for f in items:
-                yield session.push(f.t, f.detections, f.samples, f.modes)
+                yield session.push(f.t, f.detections, f.samples, f.modes, f.levels)
             return
         feed = _Feed(items, self.timeout)
         steps = w.Steps(session.streaming(feed))
@@ -244,9 +246,10 @@ class Session(w.SessionCore):
         return self.client.get_session(self.session_id)
 
     def push(self, t: float, detections: Iterable[w.DetectionLike],
-             samples: int = 0, modes: int = 0) -> SessionUpdate:
+             samples: int = 0, modes: int = 0, levels: Iterable[float] = ()
+             ) -> SessionUpdate:
         """One frame at t seconds: detections as (id, x, y), {"id", "x", "y"} or Detection."""
-        return self._run(self.pushing(w.to_frame(t, detections, samples, modes)))
+        return self._run(self.pushing(w.to_frame(t, detections, samples, modes, levels)))
 
     def stream(self, frames: Iterable[w.FrameLike]) -> Iterator[SessionUpdate]:
         """One update per frame, in order: a gRPC bidirectional stream (REST: one push each).

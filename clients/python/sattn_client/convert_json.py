@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from typing import Any
 
 from .types import (
@@ -9,6 +10,7 @@ from .types import (
     AgentWindow,
     Detection,
     Frame,
+    Level,
     Mode,
     Point,
     Prediction,
@@ -32,12 +34,17 @@ def _pt(p: Any) -> Point:
 def window_to_json(w: Window) -> dict[str, Any]:
     return {"agents": [{"id": a.id, "positions": [list(p) if p is not None else None
                                                   for p in a.positions]} for a in w.agents],
-            "samples": w.samples, "modes": w.modes}
+            "samples": w.samples, "modes": w.modes, **_asked(w.levels)}
 
 
 def frame_to_json(f: Frame) -> dict[str, Any]:
     return {"t": f.t, "detections": [{"id": d.id, "x": d.x, "y": d.y} for d in f.detections],
-            "samples": f.samples, "modes": f.modes}
+            "samples": f.samples, "modes": f.modes, **_asked(f.levels)}
+
+
+def _asked(levels: tuple[float, ...]) -> dict[str, Any]:
+    """levels, when any are asked for (a server without them takes the request as before)."""
+    return {"levels": list(levels)} if levels else {}
 
 
 def prediction_to_json(p: Prediction) -> dict[str, Any]:
@@ -47,7 +54,8 @@ def prediction_to_json(p: Prediction) -> dict[str, Any]:
          "samples": [[list(q) for q in s] for s in a.samples], "attention": dict(a.attention),
          "modes": [{"p": md.p, "mean": [list(q) for q in md.mean],
                     "sigma": [list(q) for q in md.sigma], "rho": list(md.rho)}
-                   for md in a.modes]}
+                   for md in a.modes],
+         "levels": [{"p": lv.p, "scale": list(lv.scale)} for lv in a.levels]}
         for a in p.agents]}
 
 
@@ -60,7 +68,9 @@ def prediction_from_json(d: dict[str, Any]) -> Prediction:
             {str(k): float(v) for k, v in a.get("attention", {}).items()},
             tuple(Mode(float(md["p"]), tuple(_pt(q) for q in md["mean"]),
                        tuple(_pt(q) for q in md["sigma"]), tuple(float(r) for r in md["rho"]))
-                  for md in a.get("modes", ())))
+                  for md in a.get("modes", ())),
+            tuple(Level(float(lv["p"]), tuple(float(k) for k in lv["scale"]))
+                  for lv in a.get("levels", ())))
         for a in d["agents"]))
 
 
@@ -89,6 +99,8 @@ def detections_from_json(items: list[dict[str, Any]]) -> tuple[Detection, ...]:
     return tuple(Detection(str(i["id"]), float(i["x"]), float(i["y"])) for i in items)
 
 
-def window_from_agents(agents: list[dict[str, Any]], samples: int, modes: int = 0) -> Window:
+def window_from_agents(agents: list[dict[str, Any]], samples: int, modes: int = 0,
+                       levels: Sequence[float] = ()) -> Window:
     return Window(tuple(AgentWindow(str(a["id"]), tuple(
-        None if p is None else _pt(p) for p in a["positions"])) for a in agents), samples, modes)
+        None if p is None else _pt(p) for p in a["positions"])) for a in agents), samples, modes,
+        tuple(levels))

@@ -8,6 +8,7 @@ from .types import (
     AgentWindow,
     Detection,
     Frame,
+    Level,
     Mode,
     Point,
     Prediction,
@@ -28,9 +29,10 @@ def _pt(p: pb.Point) -> Point:
 
 
 def window_to_pb(w: Window) -> pb.PredictRequest:
-    return pb.PredictRequest(samples=w.samples, modes=w.modes, agents=[pb.AgentWindow(
-        id=a.id, positions=[pb.Observation(missing=True) if p is None
-                            else pb.Observation(x=p[0], y=p[1]) for p in a.positions])
+    return pb.PredictRequest(samples=w.samples, modes=w.modes, levels=w.levels, agents=[
+        pb.AgentWindow(id=a.id, positions=[pb.Observation(missing=True) if p is None
+                                           else pb.Observation(x=p[0], y=p[1])
+                                           for p in a.positions])
         for a in w.agents])
 
 
@@ -39,17 +41,18 @@ def window_from_pb(m: pb.PredictRequest, max_positions: int | None = None) -> Wi
     that refuses more than it takes need not convert them all)."""
     return Window(tuple(AgentWindow(a.id, tuple(
         None if o.missing else (o.x, o.y) for o in a.positions[:max_positions]))
-        for a in m.agents), m.samples, m.modes)
+        for a in m.agents), m.samples, m.modes, tuple(m.levels))
 
 
 def frame_to_pb(f: Frame, session_id: str = "") -> pb.Frame:
-    return pb.Frame(session_id=session_id, t=f.t, samples=f.samples, modes=f.modes, detections=[
-        pb.Detection(id=d.id, x=d.x, y=d.y) for d in f.detections])
+    return pb.Frame(session_id=session_id, t=f.t, samples=f.samples, modes=f.modes,
+                    levels=f.levels, detections=[
+                        pb.Detection(id=d.id, x=d.x, y=d.y) for d in f.detections])
 
 
 def frame_from_pb(m: pb.Frame) -> Frame:
     return Frame(m.t, tuple(Detection(d.id, d.x, d.y) for d in m.detections), m.samples,
-                 m.modes)
+                 m.modes, tuple(m.levels))
 
 
 def _points(ps: tuple[Point, ...]) -> list[pb.Point]:
@@ -62,7 +65,8 @@ def prediction_to_pb(p: Prediction) -> pb.Prediction:
         samples=[pb.Trajectory(points=_points(s)) for s in a.samples],
         attention=dict(a.attention), modes=[pb.Mode(
             p=md.p, mean=_points(md.mean), sigma=_points(md.sigma), rho=md.rho)
-            for md in a.modes]) for a in p.agents])
+            for md in a.modes], levels=[pb.Level(p=lv.p, scale=lv.scale) for lv in a.levels])
+        for a in p.agents])
 
 
 def prediction_from_pb(m: pb.Prediction) -> Prediction:
@@ -71,7 +75,8 @@ def prediction_from_pb(m: pb.Prediction) -> Prediction:
         tuple(a.rho), tuple(tuple(_pt(q) for q in s.points) for s in a.samples),
         dict(a.attention), tuple(Mode(md.p, tuple(_pt(q) for q in md.mean),
                                       tuple(_pt(q) for q in md.sigma), tuple(md.rho))
-                                 for md in a.modes)) for a in m.agents))
+                                 for md in a.modes),
+        tuple(Level(lv.p, tuple(lv.scale)) for lv in a.levels)) for a in m.agents))
 
 
 def session_to_pb(s: SessionInfo) -> pb.Session:

@@ -14,9 +14,9 @@ if TYPE_CHECKING:
     import numpy as np
 
 __all__ = [
-    "DT", "HEALS_KEY", "HORIZON", "MAX_COORD_M", "MAX_ID_CHARS", "MAX_TIME_S", "OBS_LEN",
-    "SESSION_HEADER", "SESSION_ID_PATTERN", "TIMEOUT_HEADER",
-    "AgentPrediction", "AgentWindow", "Detection", "Frame", "Mode", "Point",
+    "DT", "HEALS_KEY", "HORIZON", "MAX_COORD_M", "MAX_ID_CHARS", "MAX_LEVELS", "MAX_TIME_S",
+    "OBS_LEN", "SESSION_HEADER", "SESSION_ID_PATTERN", "TIMEOUT_HEADER",
+    "AgentPrediction", "AgentWindow", "Detection", "Frame", "Level", "Mode", "Point",
     "Prediction", "SessionInfo", "SessionUpdate", "Track", "Window",
 ]
 
@@ -31,6 +31,7 @@ TIMEOUT_HEADER = "X-Request-Timeout"  # REST: seconds the caller waits (gRPC: it
 HEALS_KEY = "x-sattn-heals"  # gRPC metadata of a CreateSession that heals a lost session: the
 # id of the session it rebuilds
 SESSION_HEADER = "x-sattn-session"  # gRPC metadata naming the session, for affinity routing
+MAX_LEVELS = 8  # confidence levels a request may ask for, each in (0, 1)
 MAX_ID_CHARS = 128  # an id is 1 to 128 characters of valid Unicode (no lone surrogates)
 SESSION_ID_PATTERN = "[A-Za-z0-9_-]{1,64}"  # a session id the caller proposes (a URL, a header)
 
@@ -48,13 +49,14 @@ class Detection:
 
 @dataclass(frozen=True)
 class Frame:
-    """The detections of one instant t (seconds); `samples` sampled futures and the `modes` most
-    probable modes wanted in the prediction."""
+    """The detections of one instant t (seconds); `samples` sampled futures, the `modes` most
+    probable modes and the confidence `levels` wanted in the prediction."""
 
     t: float
     detections: tuple[Detection, ...]
     samples: int = 0
     modes: int = 0
+    levels: tuple[float, ...] = ()
 
 
 @dataclass(frozen=True)
@@ -72,6 +74,7 @@ class Window:
     agents: tuple[AgentWindow, ...]
     samples: int = 0
     modes: int = 0
+    levels: tuple[float, ...] = ()
 
 
 @dataclass(frozen=True)
@@ -83,6 +86,15 @@ class Mode:
     mean: tuple[Point, ...]
     sigma: tuple[Point, ...]
     rho: tuple[float, ...]
+
+
+@dataclass(frozen=True)
+class Level:
+    """A confidence region per step: the ellipse of (sigma * scale[i], rho) about the
+    most-likely point of step i holds share p of the true positions (conformal, held out)."""
+
+    p: float
+    scale: tuple[float, ...]
 
 
 @dataclass(frozen=True)
@@ -98,6 +110,7 @@ class AgentPrediction:
     attention: Mapping[str, float] = field(default_factory=dict)  # neighbour id -> weight
     # (over the neighbours attended to: the k nearest within R)
     modes: tuple[Mode, ...] = ()  # the most probable modes first, when asked for
+    levels: tuple[Level, ...] = ()  # the confidence levels asked for, in their order
 
     def as_numpy(self) -> dict[str, np.ndarray]:
         """Arrays: t (12,), mean and sigma (12, 2), rho (12,), samples (K, 12, 2)."""

@@ -34,14 +34,16 @@ class AgentWindow(_message.Message):
     def __init__(self, id: _Optional[str] = ..., positions: _Optional[_Iterable[_Union[Observation, _Mapping]]] = ...) -> None: ...
 
 class PredictRequest(_message.Message):
-    __slots__ = ("agents", "samples", "modes")
+    __slots__ = ("agents", "samples", "modes", "levels")
     AGENTS_FIELD_NUMBER: _ClassVar[int]
     SAMPLES_FIELD_NUMBER: _ClassVar[int]
     MODES_FIELD_NUMBER: _ClassVar[int]
+    LEVELS_FIELD_NUMBER: _ClassVar[int]
     agents: _containers.RepeatedCompositeFieldContainer[AgentWindow]
     samples: int
     modes: int
-    def __init__(self, agents: _Optional[_Iterable[_Union[AgentWindow, _Mapping]]] = ..., samples: _Optional[int] = ..., modes: _Optional[int] = ...) -> None: ...
+    levels: _containers.RepeatedScalarFieldContainer[float]
+    def __init__(self, agents: _Optional[_Iterable[_Union[AgentWindow, _Mapping]]] = ..., samples: _Optional[int] = ..., modes: _Optional[int] = ..., levels: _Optional[_Iterable[float]] = ...) -> None: ...
 
 class Trajectory(_message.Message):
     __slots__ = ("points",)
@@ -61,8 +63,16 @@ class Mode(_message.Message):
     rho: _containers.RepeatedScalarFieldContainer[float]
     def __init__(self, p: _Optional[float] = ..., mean: _Optional[_Iterable[_Union[Point, _Mapping]]] = ..., sigma: _Optional[_Iterable[_Union[Point, _Mapping]]] = ..., rho: _Optional[_Iterable[float]] = ...) -> None: ...
 
+class Level(_message.Message):
+    __slots__ = ("p", "scale")
+    P_FIELD_NUMBER: _ClassVar[int]
+    SCALE_FIELD_NUMBER: _ClassVar[int]
+    p: float
+    scale: _containers.RepeatedScalarFieldContainer[float]
+    def __init__(self, p: _Optional[float] = ..., scale: _Optional[_Iterable[float]] = ...) -> None: ...
+
 class AgentPrediction(_message.Message):
-    __slots__ = ("id", "t", "mean", "sigma", "rho", "samples", "attention", "modes")
+    __slots__ = ("id", "t", "mean", "sigma", "rho", "samples", "attention", "modes", "levels")
     class AttentionEntry(_message.Message):
         __slots__ = ("key", "value")
         KEY_FIELD_NUMBER: _ClassVar[int]
@@ -78,6 +88,7 @@ class AgentPrediction(_message.Message):
     SAMPLES_FIELD_NUMBER: _ClassVar[int]
     ATTENTION_FIELD_NUMBER: _ClassVar[int]
     MODES_FIELD_NUMBER: _ClassVar[int]
+    LEVELS_FIELD_NUMBER: _ClassVar[int]
     id: str
     t: _containers.RepeatedScalarFieldContainer[float]
     mean: _containers.RepeatedCompositeFieldContainer[Point]
@@ -86,7 +97,8 @@ class AgentPrediction(_message.Message):
     samples: _containers.RepeatedCompositeFieldContainer[Trajectory]
     attention: _containers.ScalarMap[str, float]
     modes: _containers.RepeatedCompositeFieldContainer[Mode]
-    def __init__(self, id: _Optional[str] = ..., t: _Optional[_Iterable[float]] = ..., mean: _Optional[_Iterable[_Union[Point, _Mapping]]] = ..., sigma: _Optional[_Iterable[_Union[Point, _Mapping]]] = ..., rho: _Optional[_Iterable[float]] = ..., samples: _Optional[_Iterable[_Union[Trajectory, _Mapping]]] = ..., attention: _Optional[_Mapping[str, float]] = ..., modes: _Optional[_Iterable[_Union[Mode, _Mapping]]] = ...) -> None: ...
+    levels: _containers.RepeatedCompositeFieldContainer[Level]
+    def __init__(self, id: _Optional[str] = ..., t: _Optional[_Iterable[float]] = ..., mean: _Optional[_Iterable[_Union[Point, _Mapping]]] = ..., sigma: _Optional[_Iterable[_Union[Point, _Mapping]]] = ..., rho: _Optional[_Iterable[float]] = ..., samples: _Optional[_Iterable[_Union[Trajectory, _Mapping]]] = ..., attention: _Optional[_Mapping[str, float]] = ..., modes: _Optional[_Iterable[_Union[Mode, _Mapping]]] = ..., levels: _Optional[_Iterable[_Union[Level, _Mapping]]] = ...) -> None: ...
 
 class Prediction(_message.Message):
     __slots__ = ("t0", "dt", "agents")
@@ -109,18 +121,20 @@ class Detection(_message.Message):
     def __init__(self, id: _Optional[str] = ..., x: _Optional[float] = ..., y: _Optional[float] = ...) -> None: ...
 
 class Frame(_message.Message):
-    __slots__ = ("session_id", "t", "detections", "samples", "modes")
+    __slots__ = ("session_id", "t", "detections", "samples", "modes", "levels")
     SESSION_ID_FIELD_NUMBER: _ClassVar[int]
     T_FIELD_NUMBER: _ClassVar[int]
     DETECTIONS_FIELD_NUMBER: _ClassVar[int]
     SAMPLES_FIELD_NUMBER: _ClassVar[int]
     MODES_FIELD_NUMBER: _ClassVar[int]
+    LEVELS_FIELD_NUMBER: _ClassVar[int]
     session_id: str
     t: float
     detections: _containers.RepeatedCompositeFieldContainer[Detection]
     samples: int
     modes: int
-    def __init__(self, session_id: _Optional[str] = ..., t: _Optional[float] = ..., detections: _Optional[_Iterable[_Union[Detection, _Mapping]]] = ..., samples: _Optional[int] = ..., modes: _Optional[int] = ...) -> None: ...
+    levels: _containers.RepeatedScalarFieldContainer[float]
+    def __init__(self, session_id: _Optional[str] = ..., t: _Optional[float] = ..., detections: _Optional[_Iterable[_Union[Detection, _Mapping]]] = ..., samples: _Optional[int] = ..., modes: _Optional[int] = ..., levels: _Optional[_Iterable[float]] = ...) -> None: ...
 
 class Track(_message.Message):
     __slots__ = ("id", "position", "last_seen", "coasting")
