@@ -470,6 +470,40 @@ def calibration_table(r: dict[str, Any], keys: Sequence[str] | None = None) -> s
               "l" + "r" * 6)
 
 
+LEVELS, LEVEL_BAR = (0.5, 0.9, 0.95), 0.03  # the conformal regions reported, and the most a
+# pooled share may miss its level by (issue 28)
+
+
+def level_fields(r: dict[str, Any]) -> dict[str, str]:
+    """The shares inside the conformal regions of each fold checkpoint on its own test scene
+    (factors from the other four folds), per fold, fold mean and pooled (weighted by the scored
+    pedestrians, each with all 12 future steps), against the 1- and 2-sigma ellipses."""
+    keys = [f"level{p:g}_{t}" for p in LEVELS for t in CAL_STEPS]
+    folds = {f: r["folds"][f][SA] for f in ROWS if f in r["folds"]}
+    n = sum(x["n_peds"] for x in folds.values())
+    pooled = {k: sum(x[k] * x["n_peds"] for x in folds.values()) / n
+              for k in (*keys, *(f"in{j}_{t}" for j in (1, 2) for t in CAL_STEPS))}
+    rows = [[NAMES[f], *(pct(x[k]) for k in keys), x["n_peds"]] for f, x in folds.items()]
+    rows += [["**mean of folds**", *(pct(r["mean"][SA][k]) for k in keys), ""],
+             ["**pooled**", *(pct(pooled[k]) for k in keys), n]]
+    table = md(["test scene", *(f"p = {p:g} at {t[:-1]} s" for p in LEVELS for t in CAL_STEPS),
+                "scored"], rows, "l" + "r" * (len(keys) + 1))
+    cell = {k: f"{pct(pooled[k])} for p = {k[5:].split('_')[0]} at {k.split('_')[1][:-1]} s"
+            for k in keys}
+    held = [cell[k] for k in keys if abs(pooled[k] - float(k[5:].split("_")[0])) <= LEVEL_BAR]
+    off = [cell[k] for k in keys if abs(pooled[k] - float(k[5:].split("_")[0])) > LEVEL_BAR]
+    c1, c2 = 1 - math.exp(-0.5), 1 - math.exp(-2.0)
+    sigma = "; ".join(f"the {j}-sigma ellipse "
+                      f"{', '.join(pct(pooled[f'in{j}_{t}']) for t in CAL_STEPS)} "
+                      f"({pct(c)} wanted)" for j, c in ((1, c1), (2, c2)))
+    verdict = (f"Pooled over the five test scenes, a region is within {100 * LEVEL_BAR:.0f} "
+               f"points of its level in {len(held)} of {len(keys)} cells"
+               + (f" ({and_list(held)})" if held else "")
+               + (f"; not {and_list(off)}" if off else "") + ". The same checkpoints' served "
+               f"Gaussians hold, pooled, at 1.2, 2.4 and 4.8 s: {sigma}.")
+    return {"levels": table, "levels_verdict": verdict}
+
+
 def modes_verdicts(r: dict[str, Any]) -> list[str]:
     """Social Attention's modes head against the bar, the aim, constant velocity, anchors, its own
     prior and the rollout head."""
@@ -982,7 +1016,7 @@ def pages(root: Path = ROOT, checkpoints: Sequence[dict[str, Any]] = ()) -> dict
     """Each page's text (by its path relative to root): its template filled from root's
     results/ and research/ and the checkpoints (checkpoint_rows)."""
     fields = {"RESULTS.md": {**headline_accuracy(root), **headline_speed(root),
-                             **headline_load(root)},
+                             **headline_load(root), **level_fields(load("levels_sgan", root))},
               "results/accuracy.md": accuracy_fields(root, checkpoints),
               "results/reproduction.md": reproduction_fields(root),
               "results/training.md": {"training_table": training_table(checkpoints),

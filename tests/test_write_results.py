@@ -364,3 +364,22 @@ def test_modes_verdicts_follow_the_numbers(tmp_path: Path) -> None:
     assert "heavy-tailed" in wr.calibration_note(r)
     assert "| Social Attention, rollout head | 0.510 |" in wr.modes_table(r)
     assert "| Social Attention | 0.530 | 1.060 |" in wr.modes_table(r)
+
+
+def test_levels_verdict_follows_the_pooled_numbers() -> None:
+    keys = [f"level{p:g}_{t}" for p in wr.LEVELS for t in wr.CAL_STEPS]
+    sigma = {f"in{j}_{t}": 0.5 for j in (1, 2) for t in wr.CAL_STEPS}
+
+    def result(small: float, big: float) -> dict[str, Any]:
+        """Two folds: one of 100 pedestrians, one of 300, each at its level plus an offset."""
+        folds = {f: {wr.SA: {**sigma, "n_peds": n, **{k: float(k[5:].split("_")[0]) + d
+                                                      for k in keys}}}
+                 for f, n, d in (("eth", 100, small), ("univ", 300, big))}
+        return {"folds": folds, "mean": wr.fold_mean(folds)}
+
+    held = wr.level_fields(result(-0.08, 0.02))  # pooled: level - 0.005
+    assert "in 9 of 9 cells" in held["levels_verdict"] and "; not" not in held["levels_verdict"]
+    assert "| **pooled** | 49.5 % |" in held["levels"]
+    off = wr.level_fields(result(-0.2, 0.02))  # pooled: level - 0.035
+    assert "in 0 of 9 cells; not 46.5 % for p = 0.5 at 1.2 s" in off["levels_verdict"]
+    assert "| **mean of folds** | 41.0 % |" in off["levels"]
