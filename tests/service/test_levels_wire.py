@@ -65,9 +65,11 @@ def test_a_frame_asks_for_levels_like_modes(server):
         assert ug.prediction.agents[0].levels == ur.prediction.agents[0].levels
         info = r.info()  # the session's latest prediction keeps them
         assert info.prediction is not None and info.prediction.agents[0].levels[0].p == 0.9
-        # a frame sent again with other levels is a new frame: not a retry, so 409
+        # the same frame again is a retry, answered again; with other levels it is a new frame
+        # at the same time, refused 409
+        assert r.push(0.4 * 8, dets, levels=[0.9]) == ur
         with pytest.raises(FailedPrecondition) as e:
-            r.push(0.4 * 8, [("a", 3.2, 0.0), ("b", 3.0, 2.4)], levels=[0.5])
+            r.push(0.4 * 8, dets, levels=[0.5])
         assert e.value.field == "t"
 
 
