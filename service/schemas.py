@@ -55,9 +55,9 @@ Samples = Annotated[int, BeforeValidator(_whole), Field(
     "SAMPLES_MAX)")]
 
 __all__ = [
-    "AgentIn", "AgentOut", "CreatedOut", "DetectionIn", "FrameIn", "LevelOut", "ModeOut",
-    "PredictionOut", "SessionOut",
-    "TrackOut", "UpdateOut", "WindowIn",
+    "AgentIn", "AgentOut", "CreatedOut", "DetectionIn", "FrameIn", "HorizonQualityOut",
+    "LevelOut", "LevelShareOut", "ModeOut", "PredictionOut", "SessionOut", "TrackOut",
+    "UpdateOut", "WindowIn",
 ]
 
 
@@ -155,6 +155,24 @@ class TrackOut(BaseModel):
     coasting: bool = Field(description="not detected lately: moving on its own prediction")
 
 
+class LevelShareOut(BaseModel):
+    p: float
+    count: int = Field(description="the matured predictions that asked for this level")
+    share: float | None = Field(description="of their true positions, the share inside the "
+                                "level's region (null before any)")
+
+
+class HorizonQualityOut(BaseModel):
+    horizon: float = Field(description="seconds ahead")
+    count: int = Field(description="matured predictions scored: of pedestrians detected when "
+                       "predicted, at the step before and at the predicted step")
+    ade: float | None = Field(description="metres, the model's mean displacement (null before "
+                              "any)")
+    cv_ade: float | None = Field(description="metres, constant velocity's on the same "
+                                 "pedestrians")
+    levels: list[LevelShareOut]
+
+
 class SessionOut(BaseModel):
     session_id: str
     t0: float | None = Field(description="seconds, the latest step (null before the first "
@@ -162,6 +180,8 @@ class SessionOut(BaseModel):
     steps: int
     tracks: list[TrackOut]
     prediction: PredictionOut | None
+    quality: list[HorizonQualityOut] = Field(
+        description="live accuracy per horizon, 0.4 s to 4.8 s ahead")
 
 
 class CreatedOut(BaseModel):

@@ -18,6 +18,7 @@ import numpy as np
 from sattn.service import rules
 from sattn.service.jobs import Forecast, StepJob
 from sattn.service.predictions import heavy_forecast, to_prediction
+from sattn.service.quality import Quality
 from sattn.service.rules import Limits
 from sattn_client.errors import InvalidArgument
 from sattn_client.types import (
@@ -69,6 +70,7 @@ class Session:
         # the latest prediction as each wire encodes it (Predictor.encoded), kept until the next
         self.encoded: dict[str, tuple[Prediction, Any]] = {}
         self.last_frame: Frame | None = None  # the latest frame taken (repeats answers it again)
+        self.quality = Quality()
 
     def draft(self, frame: Frame, checked: bool = False) -> Draft:
         """The frame (its head passed the rules; its detections too if `checked`) against the
@@ -88,6 +90,13 @@ class Session:
         before = self.crowd.prediction
         self.crowd = draft.finish()
         self.last_frame = draft.frame
+        for step, ids, xy, f in draft.taken:
+            if f is None:
+                self.quality.step(step, ids, xy)
+            else:
+                n = len(ids)  # (the detected pedestrians come first in the forecast)
+                self.quality.step(step, ids, xy, f.mean[:, :n], f.sigma[:, :n], f.rho[:, :n],
+                                  f.levels, f.level_scale)
         if self.crowd.prediction is not before:  # (a frame between two steps keeps it)
             self.encoded = {}
 
@@ -97,7 +106,7 @@ class Session:
             Track(i, (float(p[0]), float(p[1])), c.seen[i].t, c.seen[i].t < self.t0 - EPS)
             for i, p in zip(c.slots, c.positions, strict=True))
         steps, t0 = self.clock()
-        return SessionInfo(self.id, t0, steps, tracks, c.prediction)
+        return SessionInfo(self.id, t0, steps, tracks, c.prediction, self.quality.report())
 
     def clock(self) -> tuple[int, float | None]:
         """(grid steps taken, the latest step's time; None before the first)."""
@@ -129,7 +138,9 @@ class Draft:
         self.dets = {d.id: (d.x, d.y) for d in frame.detections}
         if self.c.grid0 is None:
             self.c.grid0 = frame.t
-        self._pending: tuple[list[str], np.ndarray, float] | None = None
+        self._pending: tuple[list[str], np.ndarray, float, int] | None = None
+        # each step taken: (its number, the ids detected there, their positions, the forecast)
+        self.taken: list[tuple[int, list[str], np.ndarray, Forecast | None]] = []
         self._forecast: tuple[list[str], Forecast, float] | None = None
         self._taken = 0  # steps this frame has asked for
         self._max_steps = int(limits.coast_s / DT) + 8
@@ -164,7 +175,7 @@ class Draft:
                 continue
             ids.append(i)
             xy.append(q)
-        taken = set(ids)
+        taken, detected = set(ids), len(ids)
         coasting = [i for i in slot  # missing at g: coast on the prediction, for a while
                     if i not in taken and i not in self.dets and g - c.seen[i].t <= coast + EPS]
         # (detected now but not before g, for too long: it joins anew later.) Detections come
@@ -179,15 +190,16 @@ class Draft:
             xy.append((float(c.next_pos[slot[i], 0]), float(c.next_pos[slot[i], 1])))
         index = np.array([slot.get(i, -1) for i in ids], np.int64)
         positions = np.asarray(xy, np.float64).reshape(-1, 2)
-        self._pending = (ids, positions, g)
+        self._pending = (ids, positions, g, detected)
         return StepJob(c.state, index, positions, self.frame.samples, self.frame.modes,
                        self.frame.levels)
 
     def apply(self, forecast: Forecast | None) -> None:
         """Take the pending step with its forecast (None for a step without agents)."""
         assert self._pending is not None
-        ids, positions, g = self._pending
+        ids, positions, g, detected = self._pending
         c = self.c
+        self.taken.append((c.steps, ids[:detected], positions[:detected], forecast))
         c.slots, c.positions, c.steps = ids, positions, c.steps + 1
         if forecast is None:
             c.state, c.next_pos = None, np.zeros((0, 2), np.float32)

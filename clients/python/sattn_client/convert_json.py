@@ -10,7 +10,9 @@ from .types import (
     AgentWindow,
     Detection,
     Frame,
+    HorizonQuality,
     Level,
+    LevelShare,
     Mode,
     Point,
     Prediction,
@@ -78,7 +80,21 @@ def session_to_json(s: SessionInfo) -> dict[str, Any]:
     return {"session_id": s.session_id, "t0": s.t0, "steps": s.steps,
             "tracks": [{"id": t.id, "position": list(t.position), "last_seen": t.last_seen,
                         "coasting": t.coasting} for t in s.tracks],
-            "prediction": prediction_to_json(s.prediction) if s.prediction else None}
+            "prediction": prediction_to_json(s.prediction) if s.prediction else None,
+            "quality": [quality_to_json(q) for q in s.quality]}
+
+
+def quality_to_json(q: HorizonQuality) -> dict[str, Any]:
+    return {"horizon": q.horizon, "count": q.count, "ade": q.ade, "cv_ade": q.cv_ade,
+            "levels": [{"p": lv.p, "count": lv.count, "share": lv.share} for lv in q.levels]}
+
+
+def quality_from_json(d: dict[str, Any]) -> HorizonQuality:
+    opt = lambda x: None if x is None else float(x)  # noqa: E731
+    return HorizonQuality(float(d["horizon"]), int(d["count"]), opt(d.get("ade")),
+                          opt(d.get("cv_ade")), tuple(
+                              LevelShare(float(lv["p"]), int(lv["count"]), opt(lv.get("share")))
+                              for lv in d.get("levels", ())))
 
 
 def session_from_json(d: dict[str, Any]) -> SessionInfo:
@@ -87,7 +103,8 @@ def session_from_json(d: dict[str, Any]) -> SessionInfo:
     p = d.get("prediction")
     t0 = None if d.get("t0") is None else float(d["t0"])
     return SessionInfo(str(d["session_id"]), t0, int(d["steps"]), tracks,
-                       prediction_from_json(p) if p else None)
+                       prediction_from_json(p) if p else None,
+                       tuple(quality_from_json(q) for q in d.get("quality", ())))
 
 
 def update_from_json(d: dict[str, Any]) -> SessionUpdate:

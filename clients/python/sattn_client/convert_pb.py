@@ -8,7 +8,9 @@ from .types import (
     AgentWindow,
     Detection,
     Frame,
+    HorizonQuality,
     Level,
+    LevelShare,
     Mode,
     Point,
     Prediction,
@@ -85,13 +87,23 @@ def session_to_pb(s: SessionInfo) -> pb.Session:
                  last_seen=t.last_seen, coasting=t.coasting) for t in s.tracks])
     if s.prediction is not None:
         m.prediction.CopyFrom(prediction_to_pb(s.prediction))
+    m.quality.extend(pb.HorizonQuality(
+        horizon=q.horizon, count=q.count, ade=q.ade, cv_ade=q.cv_ade,
+        levels=[pb.LevelShare(p=lv.p, count=lv.count, share=lv.share) for lv in q.levels])
+        for q in s.quality)
     return m
 
 
 def session_from_pb(m: pb.Session) -> SessionInfo:
     tracks = tuple(Track(t.id, _pt(t.position), t.last_seen, t.coasting) for t in m.tracks)
     pred = prediction_from_pb(m.prediction) if m.HasField("prediction") else None
-    return SessionInfo(m.session_id, m.t0 if m.HasField("t0") else None, m.steps, tracks, pred)
+    quality = tuple(HorizonQuality(
+        q.horizon, q.count, q.ade if q.HasField("ade") else None,
+        q.cv_ade if q.HasField("cv_ade") else None,
+        tuple(LevelShare(lv.p, lv.count, lv.share if lv.HasField("share") else None)
+              for lv in q.levels)) for q in m.quality)
+    return SessionInfo(m.session_id, m.t0 if m.HasField("t0") else None, m.steps, tracks, pred,
+                       quality)
 
 
 def update_from_pb(m: pb.SessionUpdate) -> SessionUpdate:

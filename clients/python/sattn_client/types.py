@@ -16,7 +16,8 @@ if TYPE_CHECKING:
 __all__ = [
     "DT", "HEALS_KEY", "HORIZON", "MAX_COORD_M", "MAX_ID_CHARS", "MAX_LEVELS", "MAX_TIME_S",
     "OBS_LEN", "SESSION_HEADER", "SESSION_ID_PATTERN", "TIMEOUT_HEADER",
-    "AgentPrediction", "AgentWindow", "Detection", "Frame", "Level", "Mode", "Point",
+    "AgentPrediction", "AgentWindow", "Detection", "Frame", "HorizonQuality", "Level",
+    "LevelShare", "Mode", "Point",
     "Prediction", "SessionInfo", "SessionUpdate", "Track", "Window",
 ]
 
@@ -167,6 +168,30 @@ class SessionInfo:
     steps: int
     tracks: tuple[Track, ...]
     prediction: Prediction | None
+    quality: tuple[HorizonQuality, ...] = ()  # per horizon, 0.4 s to 4.8 s ahead
+
+
+@dataclass(frozen=True)
+class LevelShare:
+    """Of a session's matured predictions that asked for level p: how many, and the share of
+    their true positions inside that level's region (None before any)."""
+
+    p: float
+    count: int
+    share: float | None
+
+
+@dataclass(frozen=True)
+class HorizonQuality:
+    """A session's live accuracy `horizon` seconds ahead: its matured predictions (of pedestrians
+    detected when predicted, at the step before, and when predicted for), the model's ADE there
+    and constant velocity's on the same pedestrians (m; None before any), each level's share."""
+
+    horizon: float
+    count: int
+    ade: float | None
+    cv_ade: float | None
+    levels: tuple[LevelShare, ...]
 
 
 @dataclass(frozen=True)

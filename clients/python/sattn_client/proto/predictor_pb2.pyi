@@ -175,18 +175,44 @@ class SessionUpdate(_message.Message):
     def __init__(self, session_id: _Optional[str] = ..., t: _Optional[float] = ..., steps: _Optional[int] = ..., prediction: _Optional[_Union[Prediction, _Mapping]] = ..., error: _Optional[_Union[Error, _Mapping]] = ...) -> None: ...
 
 class Session(_message.Message):
-    __slots__ = ("session_id", "t0", "steps", "tracks", "prediction")
+    __slots__ = ("session_id", "t0", "steps", "tracks", "prediction", "quality")
     SESSION_ID_FIELD_NUMBER: _ClassVar[int]
     T0_FIELD_NUMBER: _ClassVar[int]
     STEPS_FIELD_NUMBER: _ClassVar[int]
     TRACKS_FIELD_NUMBER: _ClassVar[int]
     PREDICTION_FIELD_NUMBER: _ClassVar[int]
+    QUALITY_FIELD_NUMBER: _ClassVar[int]
     session_id: str
     t0: float
     steps: int
     tracks: _containers.RepeatedCompositeFieldContainer[Track]
     prediction: Prediction
-    def __init__(self, session_id: _Optional[str] = ..., t0: _Optional[float] = ..., steps: _Optional[int] = ..., tracks: _Optional[_Iterable[_Union[Track, _Mapping]]] = ..., prediction: _Optional[_Union[Prediction, _Mapping]] = ...) -> None: ...
+    quality: _containers.RepeatedCompositeFieldContainer[HorizonQuality]
+    def __init__(self, session_id: _Optional[str] = ..., t0: _Optional[float] = ..., steps: _Optional[int] = ..., tracks: _Optional[_Iterable[_Union[Track, _Mapping]]] = ..., prediction: _Optional[_Union[Prediction, _Mapping]] = ..., quality: _Optional[_Iterable[_Union[HorizonQuality, _Mapping]]] = ...) -> None: ...
+
+class LevelShare(_message.Message):
+    __slots__ = ("p", "count", "share")
+    P_FIELD_NUMBER: _ClassVar[int]
+    COUNT_FIELD_NUMBER: _ClassVar[int]
+    SHARE_FIELD_NUMBER: _ClassVar[int]
+    p: float
+    count: int
+    share: float
+    def __init__(self, p: _Optional[float] = ..., count: _Optional[int] = ..., share: _Optional[float] = ...) -> None: ...
+
+class HorizonQuality(_message.Message):
+    __slots__ = ("horizon", "count", "ade", "cv_ade", "levels")
+    HORIZON_FIELD_NUMBER: _ClassVar[int]
+    COUNT_FIELD_NUMBER: _ClassVar[int]
+    ADE_FIELD_NUMBER: _ClassVar[int]
+    CV_ADE_FIELD_NUMBER: _ClassVar[int]
+    LEVELS_FIELD_NUMBER: _ClassVar[int]
+    horizon: float
+    count: int
+    ade: float
+    cv_ade: float
+    levels: _containers.RepeatedCompositeFieldContainer[LevelShare]
+    def __init__(self, horizon: _Optional[float] = ..., count: _Optional[int] = ..., ade: _Optional[float] = ..., cv_ade: _Optional[float] = ..., levels: _Optional[_Iterable[_Union[LevelShare, _Mapping]]] = ...) -> None: ...
 
 class CreateSessionRequest(_message.Message):
     __slots__ = ("session_id",)
