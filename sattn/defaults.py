@@ -12,6 +12,7 @@ __all__ = [
     "MAX_AGENTS", "MAX_AGENTS_CAP", "MAX_BATCH_AGENTS", "MAX_BODY_BYTES", "MAX_CONNECTIONS",
     "MAX_SESSIONS", "MAX_TIMEOUT_S", "OBS_LEN", "PRED_LEN", "QUEUE_MAX", "SAMPLES_MAX", "SEQ_LEN",
     "SESSION_TTL_S", "STEP_S", "TRACK_COAST_S", "TrainArgs", "WINDOW_CHUNK_AGENT_STEPS",
+    "CALIBRATION_STEP",
 ]
 
 # The time grid (the SDK's sattn_client.types states the same on the wire; a test checks).
@@ -33,6 +34,7 @@ WINDOW_CHUNK_AGENT_STEPS = 256  # a big window batch runs this many agents x ste
 MAX_TIMEOUT_S = 3600.0  # the longest deadline a request may carry
 QUEUE_MAX = 4096  # jobs waiting for the model
 TRACK_COAST_S = 1.2  # seconds a missing track coasts before it is dropped
+CALIBRATION_STEP = 0.02  # a session's online calibration: log-factor step per matured prediction
 SAMPLES_MAX = 20
 MAX_BODY_BYTES = 1 << 20  # REST bodies and gRPC messages
 BODY_TIMEOUT_S = 60.0  # seconds a REST request's body may take to arrive

@@ -52,7 +52,8 @@ class Predictor:
     ) -> None:
         self.settings = s = settings
         self.metrics = Metrics()
-        self.limits = Limits(s.max_agents, s.samples_max, s.track_coast_s, modes_max, levels)
+        self.limits = Limits(s.max_agents, s.samples_max, s.track_coast_s, modes_max, levels,
+                             s.calibration_step)
         self.store = SessionStore(self.limits, s.max_sessions, s.session_ttl_s, self.metrics)
         self.batcher = Batcher(runner, s.batch_wait_ms / 1000, s.max_batch_agents, s.queue_max,
                                self.metrics, s.window_chunk_agent_steps)

@@ -23,7 +23,10 @@ SCORED_LEVELS = 16  # distinct levels a session scores; levels first asked after
 class Quality:
     """Per horizon (1 to 12 steps): matured predictions, their errors and the shares inside."""
 
-    def __init__(self) -> None:
+    def __init__(self, calibration_step: float = 0.0) -> None:
+        self.gain = calibration_step
+        # online calibration: each (level, step)'s log factor on the checkpoint's
+        self.offset = np.zeros((SCORED_LEVELS, HORIZON))
         self._keys: dict[str, int] = {}  # pedestrian id -> a number of this session's own
         self._last: tuple[int, np.ndarray, np.ndarray] | None = None  # step, keys, xy (sorted)
         # the waiting predictions, one row per pedestrian and step they were made at
@@ -106,6 +109,18 @@ class Quality:
         np.add.at(self.asked, (j, s[r]), 1)
         ins = m[r] <= k[r, j]
         np.add.at(self.inside, (j[ins], s[r[ins]]), 1)
+        if self.gain:  # adaptive conformal inference on the log factor, one step per prediction
+            target = 1.0 - np.asarray(self.levels)[j]  # (q,) the share each level may miss
+            np.add.at(self.offset, (j, s[r]), self.gain * (~ins - target))
+
+    def online(self, levels: tuple[float, ...], scale: np.ndarray) -> np.ndarray:
+        """The checkpoint's factors (len(levels), 12) of levels as this session has adapted
+        them (a level not yet scored: as they are)."""
+        if not self.gain:
+            return scale
+        j = [self.levels.index(p) if p in self.levels else -1 for p in levels]
+        off = np.where(np.array(j)[:, None] >= 0, self.offset[j], 0.0)  # (L, 12)
+        return np.asarray(scale) * np.exp(off)
 
     def report(self) -> tuple[HorizonQuality, ...]:
         """Every horizon's matured predictions, ADEs (None before any) and level shares."""

@@ -40,6 +40,7 @@ class Limits:
     coast_s: float = defaults.TRACK_COAST_S
     modes_max: int = 0  # the served model's K (0: no modes head)
     levels: bool = False  # whether the served checkpoint has conformal factors
+    calibration_step: float = defaults.CALIBRATION_STEP  # online calibration's (0: off)
 
 
 # A wire converts at most this many positions of an agent: one past OBS_LEN is refused as any

@@ -70,7 +70,7 @@ class Session:
         # the latest prediction as each wire encodes it (Predictor.encoded), kept until the next
         self.encoded: dict[str, tuple[Prediction, Any]] = {}
         self.last_frame: Frame | None = None  # the latest frame taken (repeats answers it again)
-        self.quality = Quality()
+        self.quality = Quality(limits.calibration_step)
 
     def draft(self, frame: Frame, checked: bool = False) -> Draft:
         """The frame (its head passed the rules; its detections too if `checked`) against the
@@ -78,7 +78,7 @@ class Session:
         if not checked:
             rules.check_detections(frame.detections)
         rules.check_after(frame.t, self.crowd.last_t)
-        return Draft(self.crowd, frame, self.limits)
+        return Draft(self.crowd, frame, self.limits, self.quality)
 
     def repeats(self, frame: Frame) -> bool:
         """True for the latest frame taken, sent again: a client that lost its answer (a deadline
@@ -131,8 +131,9 @@ class Session:
 class Draft:
     """The steps a frame completes, taken on a copy of the session's crowd."""
 
-    def __init__(self, crowd: _Crowd, frame: Frame, limits: Limits) -> None:
+    def __init__(self, crowd: _Crowd, frame: Frame, limits: Limits, quality: Quality) -> None:
         self.c = _Crowd(**vars(crowd))
+        self.quality = quality  # (read only: the session's factors, as online calibration has them)
         self.frame = frame
         self.limits = limits
         self.dets = {d.id: (d.x, d.y) for d in frame.detections}
@@ -205,6 +206,8 @@ class Draft:
             c.state, c.next_pos = None, np.zeros((0, 2), np.float32)
             c.prediction, self._forecast = Prediction(g, DT, ()), None
         else:
+            if forecast.level_scale is not None:
+                forecast.level_scale = self.quality.online(forecast.levels, forecast.level_scale)
             c.state, c.next_pos = forecast.state, forecast.mean[0]
             self._forecast = (ids, forecast, g)  # (converted once, for the frame's last step)
         self._pending = None

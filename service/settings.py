@@ -53,6 +53,10 @@ class Settings(BaseSettings):
                            "beyond that requests get 503 / UNAVAILABLE")
     track_coast_s: float = Field(d.TRACK_COAST_S, ge=0, le=30, description="seconds a missing "
                                  "track coasts on its prediction before it is dropped")
+    calibration_step: float = Field(
+        d.CALIBRATION_STEP, ge=0, le=1, description="each session adapts its levels' factors "
+        "to the truths it sees: log factor += this x (miss - (1 - p)) per matured prediction "
+        "(0: off, the checkpoint's factors throughout)")
     samples_max: int = Field(
         d.SAMPLES_MAX, ge=0, description="sampled futures per request at most")
     max_body_bytes: int = Field(d.MAX_BODY_BYTES, ge=1024, description="largest request body "

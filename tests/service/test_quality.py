@@ -7,10 +7,16 @@ import time
 
 import numpy as np
 import pytest
+from sattn.model.checkpoint import default_checkpoint
 from sattn.model.data import load_split
+from sattn.service.engine import Engine
 from sattn.service.quality import Quality
 from sattn_client import Client
 from sattn_client.types import DT, HORIZON, Prediction
+
+from sattn.defaults import CALIBRATION_STEP
+
+from .conftest import Running, settings
 
 LEVELS = (0.5, 0.9, 0.95)
 FRAMES = 150  # 60 s of the scene
@@ -111,3 +117,68 @@ def test_quality_keeps_at_most_12_steps_and_a_step_costs_little():
     assert all(h.ade == pytest.approx(0.1 * np.sqrt(2)) for h in r)
     print(f"median step {1e3 * np.median(spent):.3f} ms for {n} pedestrians")
     assert np.median(spent) < 1e-3
+
+
+def _replay(server: Running, pos: np.ndarray, levels: tuple[float, ...]) -> list[Prediction]:
+    """Every frame of a scene (T, P, 2) pushed at its own time, each answer's prediction."""
+    preds = []
+    with Client(server.url) as rest, rest.session() as s:
+        for k in range(len(pos)):
+            dets = [(str(j), float(x), float(y)) for j, (x, y) in enumerate(pos[k])
+                    if not np.isnan(x)]
+            preds.append(s.push(DT * k, dets, levels=levels).prediction)
+    return preds
+
+
+def _shares(pos: np.ndarray, preds: list[Prediction], after_s: float
+            ) -> dict[tuple[float, int], float]:
+    """(level, steps ahead) -> the share of true positions inside the answered regions of the
+    predictions made after `after_s` (of pedestrians detected then, and at the step before)."""
+    inside: dict[tuple[float, int], list[bool]] = {}
+    present = ~np.isnan(pos[..., 0])
+    for k, pred in enumerate(preds):
+        if DT * k < after_s - 1e-9:
+            continue
+        for a in pred.agents:
+            j = int(a.id)
+            if not (present[k, j] and present[k - 1, j]):
+                continue
+            for h in range(1, HORIZON + 1):
+                if k + h >= len(preds) or not present[k + h, j]:
+                    continue
+                dx, dy = (pos[k + h, j] - a.mean[h - 1]) / a.sigma[h - 1]
+                r = a.rho[h - 1]
+                m = np.sqrt((dx * dx + dy * dy - 2 * r * dx * dy) / (1 - r * r))
+                for lv in a.levels:
+                    inside.setdefault((lv.p, h), []).append(bool(m <= lv.scale[h - 1]))
+    return {key: float(np.mean(v)) for key, v in inside.items()}
+
+
+@pytest.mark.parametrize("fold", ["zara1", "univ"])
+def test_online_regions_hold_their_level_on_a_held_out_scene(fold):
+    """The fold's checkpoint (its factors fitted on the other four scenes) on its own test
+    scene: after the first 60 s, the session's online regions for p = 0.9 hold within 3 points
+    at 1.2, 2.4 and 4.8 s ahead; the checkpoint's factors alone (calibration off) do not."""
+    engine = Engine.load(default_checkpoint(fold), "cpu")
+    pos = load_split(fold, "test")[-1].positions
+    assert engine.levels is not None
+    fitted = np.array(engine.levels.at(LEVELS))  # (3, 12) the checkpoint's
+    got, last = {}, {}
+    for step in (0.0, CALIBRATION_STEP):
+        r = Running(settings(calibration_step=step), engine)
+        try:
+            preds = _replay(r, pos, LEVELS)
+        finally:
+            r.close()
+        got[step] = _shares(pos, preds, 60.0)
+        final = next(p for p in reversed(preds) if p.agents)
+        last[step] = np.array([lv.scale for lv in final.agents[0].levels])
+    # off: the checkpoint's factors throughout; on: the session's own
+    np.testing.assert_allclose(last[0.0], fitted, rtol=1e-12)
+    assert np.abs(np.log(last[CALIBRATION_STEP] / fitted)).max() > 0.05
+    for step, shares in got.items():
+        print(fold, "step", step, {f"{p}@{0.4 * h:.1f}s": round(100 * shares[p, h], 1)
+                                    for p in LEVELS for h in (3, 6, 12)})
+    for h in (3, 6, 12):
+        assert abs(got[CALIBRATION_STEP][0.9, h] - 0.9) <= 0.03
+    assert max(abs(got[0.0][0.9, h] - 0.9) for h in (3, 6, 12)) > 0.03
