@@ -8,6 +8,7 @@ import logging
 from collections.abc import Callable, Iterator
 from typing import Any, ClassVar, TypeVar
 
+import numpy as np
 from sattn.service import logs, rules
 from sattn.service.batcher import Batcher
 from sattn.service.jobs import ModelRunner
@@ -241,7 +242,10 @@ class Predictor:
             await off_loop(draft.heavy, draft.convert)
             self._still(session_id, s)
             _in_time(deadline)  # (a frame that ran no model met no deadline yet)
+            scored = s.quality.totals()
             s.commit(draft)
+            new = s.quality.totals() - scored
+            self.metrics.scored(s.quality.levels, new[0], *np.split(new[1:], 2))
             s.last_used = self.store.clock()
             self.store.tracks_changed(s, s.tracks - before)
         self.metrics.frames.labels(api=api).inc()

@@ -122,6 +122,11 @@ class Quality:
         off = np.where(np.array(j)[:, None] >= 0, self.offset[j], 0.0)  # (L, 12)
         return np.asarray(scale) * np.exp(off)
 
+    def totals(self) -> np.ndarray:
+        """(1 + 2 L, 12): matured predictions, then per level those that asked for it and
+        those that missed its region; subtract two to count what matured between."""
+        return np.concatenate([self.count[None], self.asked, self.asked - self.inside])
+
     def report(self) -> tuple[HorizonQuality, ...]:
         """Every horizon's matured predictions, ADEs (None before any) and level shares."""
         out = []

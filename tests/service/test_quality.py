@@ -182,3 +182,29 @@ def test_online_regions_hold_their_level_on_a_held_out_scene(fold):
     for h in (3, 6, 12):
         assert abs(got[CALIBRATION_STEP][0.9, h] - 0.9) <= 0.03
     assert max(abs(got[0.0][0.9, h] - 0.9) for h in (3, 6, 12)) > 0.03
+
+
+def test_the_servers_metrics_count_what_its_sessions_scored(make_server):
+    """Two sessions of one server: /metrics sums their matured predictions and misses."""
+    r = make_server()
+    (scene,) = load_split("eth", "test")
+    infos = []
+    for part in (scene.positions[:40], scene.positions[200:240]):
+        with Client(r.url) as rest, rest.session() as s:
+            for k in range(len(part)):
+                dets = [(str(j), float(x), float(y)) for j, (x, y) in enumerate(part[k])
+                        if not np.isnan(x)]
+                s.push(DT * k, dets, levels=(0.9,) if k % 2 else (0.5, 0.9))
+            infos.append(s.info())
+    for h, label in ((2, "1.2"), (5, "2.4"), (11, "4.8")):
+        count = sum(i.quality[h].count for i in infos)
+        assert count > 0
+        assert r.metric(f'sattn_predictions_matured_total{{horizon="{label}"}}') == count
+        for j, p in enumerate((0.9, 0.5)):
+            shares = [i.quality[h].levels[j] for i in infos]
+            asked = sum(lv.count for lv in shares)
+            missed = sum(lv.count - round(lv.share * lv.count) for lv in shares if lv.count)
+            assert r.metric(f'sattn_level_predictions_matured_total{{horizon="{label}",'
+                            f'level="{p:g}"}}') == asked
+            assert r.metric(f'sattn_level_misses_total{{horizon="{label}",'
+                            f'level="{p:g}"}}') == missed
