@@ -18,6 +18,7 @@ from sattn.defaults import PRED_LEN as HORIZON
 __all__ = ["SCORED_LEVELS", "Quality"]
 
 SCORED_LEVELS = 16  # distinct levels a session scores; levels first asked after these are not
+FORGET_AFTER = 1024  # pedestrian ids remembered before those without waiting predictions go
 
 
 class Quality:
@@ -28,6 +29,7 @@ class Quality:
         # online calibration: each (level, step)'s log factor on the checkpoint's
         self.offset = np.zeros((SCORED_LEVELS, HORIZON))
         self._keys: dict[str, int] = {}  # pedestrian id -> a number of this session's own
+        self._next = 0  # the next pedestrian's number
         self._last: tuple[int, np.ndarray, np.ndarray] | None = None  # step, keys, xy (sorted)
         # the waiting predictions, one row per pedestrian and step they were made at
         self._step: np.ndarray = np.zeros(0, np.int64)  # (R,)
@@ -51,7 +53,10 @@ class Quality:
         """Grid step `step`: ids detected there at xy (n, 2) metres score the predictions that
         wait for them; then their own (mean, sigma (12, n, 2), rho (12, n), the factors
         scale (len(levels), 12)) wait. mean None: a step without a prediction."""
-        keys = np.array([self._keys.setdefault(i, len(self._keys)) for i in ids], np.int64)
+        for i in ids:
+            if i not in self._keys:
+                self._keys[i], self._next = self._next, self._next + 1
+        keys = np.array([self._keys[i] for i in ids], np.int64)
         order = np.argsort(keys)
         keys, xy = keys[order], np.asarray(xy, np.float64).reshape(-1, 2)[order]
         self._score(step, keys, xy)
@@ -80,6 +85,10 @@ class Quality:
                 rows = [np.concatenate([a, b]) for a, b in zip(rows, new, strict=True)]
         (self._step, self._key, self._mean, self._cv, self._sigma, self._rho,
          self._scale) = rows
+        if len(self._keys) > max(FORGET_AFTER, 4 * len(self._key)):  # (amortized) ids no
+            # prediction waits for are forgotten
+            live = set(self._key.tolist()) | set(keys.tolist())
+            self._keys = {i: k for i, k in self._keys.items() if k in live}
 
     def _level(self, p: float) -> int | None:
         if p not in self.levels and len(self.levels) < SCORED_LEVELS:

@@ -116,6 +116,9 @@ def test_quality_keeps_at_most_12_steps_and_a_step_costs_little():
     assert all(h.cv_ade == pytest.approx(0, abs=1e-9) for h in r)
     assert all(h.ade == pytest.approx(0.1 * np.sqrt(2)) for h in r)
     print(f"median step {1e3 * np.median(spent):.3f} ms for {n} pedestrians")
+    for step in range(200, 600):  # a tracker that renames everyone at every step
+        q.step(step, [f"{step}-{i}" for i in range(n)], vel * DT * step)
+    assert len(q._keys) <= 1024 + n
     assert np.median(spent) < 1e-3
 
 
