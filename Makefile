@@ -40,6 +40,7 @@ bench:  # the speed and load numbers of RESULTS.md, results/speed.md and results
 	$(PY) scripts/plot_bench.py
 	$(PY) scripts/profile_window.py > results/bf16_profile.md
 	sattn bench load --json results/load.json > results/load.md
+	$(PY) scripts/bench_ros.py  # sattn replay of a 10-minute bag of 20 people (docs/ros.md)
 	$(PY) scripts/write_results.py
 
 serve:  # REST on :8000, gRPC on :50051, the shipped all-scenes model (settings: SATTN_*)

@@ -128,6 +128,21 @@ def _demo(a: argparse.Namespace) -> int:
     return 0
 
 
+def _replay(a: argparse.Namespace) -> int:
+    try:
+        from sattn.ros_bag import replay
+    except ModuleNotFoundError as err:
+        if err.name != "rosbags":
+            raise
+        raise SystemExit("sattn replay: needs the rosbags library: pip install 'sattn[ros]'"
+                         ) from err
+
+    summary = replay(a.in_bag, a.out_bag, a.topic, a.fixed_frame, a.paths, a.storage,
+                     a.realtime, a.model, a.device, a.threads, progress=not a.quiet)
+    print(summary.table())
+    return 0
+
+
 class _Parser(argparse.ArgumentParser):
     """An argument parser whose --help states each flag's default, but that of a switch, of a
     flag without one, or of one whose help says it already."""
@@ -160,6 +175,26 @@ def build_parser() -> argparse.ArgumentParser:
                     "start one on free ports")
     dm.add_argument("--seconds", type=float, default=0.0, help="stop after this long (0: never)")
     dm.set_defaults(fn=_demo)
+
+    rp = sub.add_parser("replay", help="a rosbag2 of tracked people in, a bag of their "
+                        "predictions out (pip install sattn[ros]; no ROS install)")
+    rp.add_argument("in_bag", metavar="IN_BAG", help="rosbag2 folder (sqlite3 or MCAP)")
+    rp.add_argument("out_bag", metavar="OUT_BAG", help="rosbag2 folder to write (new)")
+    rp.add_argument("--topic", help="the topic of tracked people (default: the bag's one of "
+                    "a replayed type)")
+    rp.add_argument("--fixed-frame", default="odom",
+                    help="the frame predictions are made and written in")
+    rp.add_argument("--paths", type=int, default=10,
+                    help="predicted paths per object, most probable first (1 to 10)")
+    rp.add_argument("--storage", choices=("sqlite3", "mcap"),
+                    help="OUT_BAG's storage (default IN_BAG's)")
+    rp.add_argument("--realtime", action="store_true",
+                    help="pace the replay by the bag's times (default: as fast as it computes)")
+    rp.add_argument("--model", help="checkpoint (default the shipped all.pt)")
+    rp.add_argument("--device", default="cpu", help="cpu, cuda or auto")
+    rp.add_argument("--threads", type=int, default=0, help="torch threads (0: default)")
+    rp.add_argument("--quiet", action="store_true", help="no progress bar")
+    rp.set_defaults(fn=_replay)
 
     t = sub.add_parser("train", help="train a model on one leave-one-out fold")
     t.add_argument("--arch", choices=ARCHS, default=TRAIN.arch,

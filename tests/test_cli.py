@@ -19,7 +19,7 @@ from sattn.service.settings import Settings, settings_from_flags
 
 from sattn.cli import build_parser
 
-COMMANDS = ("serve", "demo", "train", "evaluate", "data", "bench")
+COMMANDS = ("serve", "demo", "replay", "train", "evaluate", "data", "bench")
 
 
 def parsers(p: argparse.ArgumentParser, path: tuple[str, ...] = ()
