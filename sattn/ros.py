@@ -22,7 +22,7 @@ import struct
 import uuid
 import zlib
 from collections import Counter
-from collections.abc import Sequence
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -373,34 +373,33 @@ class Converter:
         w = _Cdr()
         w.header(stamp, self.fixed)
         w.u32(len(p.agents))
-        for a in p.agents:
-            x0, y0 = at[a.id]
-            futures = [m.mean for m in a.modes[:MAX_PATHS]] or [a.mean]
-            prob = np.array([m.p for m in a.modes[:MAX_PATHS]] or [1.0])
-            paths = _poses(np.asarray(futures), (x0, y0))  # (M, 13, 7)
+        if not p.agents:
+            return w.bytes()
+        futures = np.array([[m.mean for m in a.modes[:MAX_PATHS]] or [a.mean]
+                            for a in p.agents])  # (N, M, 12, 2)
+        prob = np.array([[m.p for m in a.modes[:MAX_PATHS]] or [1.0] for a in p.agents])
+        prob /= prob.sum(1, keepdims=True)  # (N, M)
+        start = np.array([at[a.id] for a in p.agents])  # (N, 2)
+        poses = _poses(futures.reshape(-1, *futures.shape[2:]), start.repeat(
+            futures.shape[1], 0)).reshape(*futures.shape[:2], -1, 7)  # (N, M, 13, 7)
+        for a, paths, conf, (x0, y0) in zip(p.agents, poses, prob.tolist(), start.tolist(),
+                                            strict=True):
             kind, dims, foot = self._shapes.get(a.id, (1, PERSON_M, ()))
             w.raw(_uuid(a.id, uuids))
-            w.f32(1.0)  # existence_probability
-            w.u32(1)  # classification: a pedestrian, surely
-            w.u8(PEDESTRIAN)
-            w.f32(1.0)
-            w.f64(paths[0, 0])  # initial pose (facing its first step), its covariance 0
-            w.f64(_ZERO36)
-            speed = math.hypot(a.mean[0][0] - x0, a.mean[0][1] - y0) / DT  # along x, the
-            w.f64(np.array([speed, 0, 0, 0, 0, 0]))  # heading; twist and accel covariance 0
-            w.f64(_ZERO36)
-            w.f64(_ZERO42)  # acceleration 0
+            # existence_probability 1, one classification: a pedestrian, of probability 1
+            w.pack(4, "<fIB3xf", 1.0, 1, PEDESTRIAN, 1.0)
+            kinematics = np.zeros(127)  # the initial pose, twist, acceleration, covariances 0
+            kinematics[:7] = paths[0, 0]  # (facing its first step)
+            kinematics[43] = math.hypot(a.mean[0][0] - x0, a.mean[0][1] - y0) / DT  # along x
+            w.f64(kinematics)
             w.u32(len(paths))
-            for path, q in zip(paths, prob / prob.sum(), strict=True):
+            for path, q in zip(paths, conf, strict=True):
                 w.u32(len(path))
                 w.f64(path)
-                w.i32(0)  # time_step: 0.4 s
-                w.u32(round(DT * 1e9))
-                w.f32(float(q))
-            w.u8(kind)
-            w.u32(len(foot))
+                w.pack(4, "<iIf", 0, round(DT * 1e9), q)  # time_step 0.4 s, confidence
+            w.pack(1, "<B3xI", kind, len(foot))  # (after a float32: aligned)
             for point in foot:
-                w.f32s(point)
+                w.pack(4, "<3f", *point)
             w.f64(np.asarray(dims, float))
         return w.bytes()
 
@@ -433,38 +432,24 @@ class Converter:
                              colours))
         w = _Cdr()
         w.u32(len(todo))
+        head = _Cdr.alone(lambda h: h.header(stamp, self.fixed))
         for ns, mid, kind, action, where, scale, rgba, points, colours in todo:
-            w.header(stamp, self.fixed)
+            w.pack(4, "")
+            w.raw(head)  # (from a 4-aligned offset, 4-aligned at most: the same bytes)
             w.string(ns)
-            w.i32(mid)
-            w.i32(kind)
-            w.i32(action)  # DELETEALL first, then ADD
-            w.f64(np.asarray(where, float))
-            w.f64(np.asarray(scale, float))
-            w.f32s(rgba)
-            w.i32(0)  # lifetime 0: until the next array's DELETEALL
-            w.u32(0)
-            w.u8(0)  # frame_locked
-            w.u32(len(points))
-            if len(points):
+            w.pack(4, "<3i", mid, kind, action)  # (action: DELETEALL first, then ADD)
+            w.pack(8, "<10d4f", *where, *scale, *rgba)
+            w.pack(4, "<iIBxxxI", 0, 0, 0, len(points))  # lifetime 0: until the next
+            if len(points):  # DELETEALL; frame_locked false
                 w.f64(points)
             w.u32(len(colours))
             for c in colours:
-                w.f32s(c)
-            w.string("")  # texture_resource, texture (an empty CompressedImage)
-            w.header(0, "")
-            w.string("")
-            w.u32(0)
-            w.u32(0)  # uv_coordinates
-            w.string("")  # text, mesh_resource, mesh_file, mesh_use_embedded_materials
-            w.string("")
-            w.string("")
-            w.u32(0)
-            w.u8(0)
+                w.pack(4, "<4f", *c)
+            w.pack(4, "")
+            w.raw(_MARKER_TAIL)
         return w.bytes()
 
 
-_ZERO36, _ZERO42 = np.zeros(36), np.zeros(42)
 _IDENT = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0)  # a pose: at the origin, unrotated
 
 
@@ -478,27 +463,25 @@ class _Cdr:
     def _align(self, n: int) -> None:
         self.buf += b"\x00" * (-(len(self.buf) - 4) % n)
 
+    @staticmethod
+    def alone(fill: Callable[[_Cdr], None]) -> bytes:
+        """What `fill` writes from an 8-aligned offset: the same bytes from any offset aligned
+        to the largest number it writes."""
+        w = _Cdr()
+        fill(w)
+        return bytes(w.buf[4:])
+
     def raw(self, data: bytes) -> None:
         self.buf += data
 
-    def u8(self, v: int) -> None:
-        self.buf.append(v)
+    def pack(self, align: int, fmt: str, *values: Any) -> None:
+        """values by struct's fmt (its own padding within), aligned to `align` first."""
+        self._align(align)
+        self.buf += struct.pack(fmt, *values)
 
     def u32(self, v: int) -> None:
         self._align(4)
         self.buf += struct.pack("<I", v)
-
-    def i32(self, v: int) -> None:
-        self._align(4)
-        self.buf += struct.pack("<i", v)
-
-    def f32(self, v: float) -> None:
-        self._align(4)
-        self.buf += struct.pack("<f", v)
-
-    def f32s(self, v: Sequence[float]) -> None:
-        self._align(4)
-        self.buf += struct.pack(f"<{len(v)}f", *v)
 
     def f64(self, a: np.ndarray) -> None:
         self._align(8)
@@ -510,16 +493,33 @@ class _Cdr:
         self.buf += b
 
     def header(self, ns: int, frame: str) -> None:
-        self.i32(ns // 1_000_000_000)
-        self.u32(ns % 1_000_000_000)
+        self.pack(4, "<iI", ns // 1_000_000_000, ns % 1_000_000_000)
         self.string(frame)
 
     def bytes(self) -> bytes:
         return bytes(self.buf)
 
 
-def _poses(futures: np.ndarray, start: tuple[float, float]) -> np.ndarray:
-    """Futures (M, 12, 2) metres from `start` as poses (M, 13, 7): x, y, z, then the
+def _tail(w: _Cdr) -> None:
+    """A Marker's fields after its colours, all empty: texture_resource, texture (a
+    CompressedImage), uv_coordinates, text, mesh_resource, mesh_file, mesh_use_embedded_..."""
+    w.string("")
+    w.header(0, "")
+    w.string("")
+    w.u32(0)
+    w.u32(0)
+    w.string("")
+    w.string("")
+    w.string("")
+    w.u32(0)
+    w.buf.append(0)
+
+
+_MARKER_TAIL = _Cdr.alone(_tail)  # (no number wider than 4 bytes: the same from any 4-aligned)
+
+
+def _poses(futures: np.ndarray, start: np.ndarray) -> np.ndarray:
+    """Futures (M, 12, 2) metres from `start` (M, 2) as poses (M, 13, 7): x, y, z, then the
     quaternion of each point's heading (along the path to it; the first: along the first
     step)."""
     m, s = futures.shape[:2]

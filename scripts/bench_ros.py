@@ -81,6 +81,8 @@ def main() -> None:
     p.add_argument("--people", type=int, default=20)
     p.add_argument("--rate", type=float, default=10.0, help="detection messages per second")
     p.add_argument("--storage", nargs="+", default=["sqlite3", "mcap"])
+    p.add_argument("--paths", type=int, default=10, help="sattn replay --paths")
+    p.add_argument("--threads", type=int, default=0, help="sattn replay --threads")
     a = p.parse_args()
     started = time.perf_counter()
     msgs = messages(a.minutes, a.people, a.rate)
@@ -90,10 +92,11 @@ def main() -> None:
             src, dst = Path(tmp) / f"in-{storage}", Path(tmp) / f"out-{storage}"
             write_bag(src, storage, {"/tf": TF, "/tracks": VISION}, msgs)
             made = time.perf_counter() - started
-            s = replay(src, dst, progress=False)
+            s = replay(src, dst, paths=a.paths, threads=a.threads, progress=False)
             rows.append((storage, s.messages, s.steps, made, s.seconds))
             started = time.perf_counter()
-    print(f"sattn replay, offline: {a.minutes:g} min of {a.people} people at {a.rate:g} Hz\n")
+    print(f"sattn replay, offline: {a.minutes:g} min of {a.people} people at {a.rate:g} Hz, "
+          f"--paths {a.paths}, --threads {a.threads}\n")
     print("| storage | messages | steps predicted | bag made (s) | replay (s) |")
     print("|---|---|---|---|---|")
     for storage, m, steps, made, took in rows:
