@@ -3,7 +3,8 @@
 The bag is made here: vision_msgs/Detection3DArray in base_link of a robot driving a circle in
 odom (its /tf at 50 Hz), 20 people walking at 1.3 m/s with wandering headings in a 30 m square.
 It is replayed as `sattn replay IN OUT` does (the model loaded included) in each storage format,
-and the table gives the seconds of each.
+and the table gives the seconds of each, and the CPU time the process spent on it (all its
+threads: on a machine shared with other work, the wall time can be several times that).
 """
 
 from __future__ import annotations
@@ -92,15 +93,17 @@ def main() -> None:
             src, dst = Path(tmp) / f"in-{storage}", Path(tmp) / f"out-{storage}"
             write_bag(src, storage, {"/tf": TF, "/tracks": VISION}, msgs)
             made = time.perf_counter() - started
+            cpu = time.process_time()
             s = replay(src, dst, paths=a.paths, threads=a.threads, progress=False)
-            rows.append((storage, s.messages, s.steps, made, s.seconds))
+            rows.append((storage, s.messages, s.steps, made, s.seconds,
+                         time.process_time() - cpu))
             started = time.perf_counter()
     print(f"sattn replay, offline: {a.minutes:g} min of {a.people} people at {a.rate:g} Hz, "
           f"--paths {a.paths}, --threads {a.threads}\n")
-    print("| storage | messages | steps predicted | bag made (s) | replay (s) |")
-    print("|---|---|---|---|---|")
-    for storage, m, steps, made, took in rows:
-        print(f"| {storage} | {m} | {steps} | {made:.1f} | {took:.1f} |")
+    print("| storage | messages | steps predicted | bag made (s) | replay (s) | its CPU time (s) |")
+    print("|---|---|---|---|---|---|")
+    for storage, m, steps, made, took, cpu in rows:
+        print(f"| {storage} | {m} | {steps} | {made:.1f} | {took:.1f} | {cpu:.1f} |")
 
 
 if __name__ == "__main__":
