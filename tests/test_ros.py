@@ -466,3 +466,12 @@ def test_replay_without_rosbags_says_what_to_install(monkeypatch, capsys):
         main(["replay", "a", "b"])
     assert "pip install 'sattn[ros]'" in str(e.value)
 
+
+
+def test_the_pages_links_lead_somewhere():
+    import re
+
+    page = Path(__file__).resolve().parents[1] / "docs" / "ros.md"
+    links = re.findall(r"\]\(([^)#\s]+)", page.read_text())
+    local = [link for link in links if not link.startswith(("http://", "https://"))]
+    assert local and [link for link in local if not (page.parent / link).exists()] == []
